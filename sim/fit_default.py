@@ -1,0 +1,78 @@
+"""Make the default MMG model file: least squares of the MMG regressors to the physics
+model's forces over the operating envelope.
+
+    python -m sim.fit_default [--out sim/data/default_mmg.json] [--samples 20000] [--seed 0]
+
+The envelope: surge 2-24 m/s, drift within +-40 deg, yaw rate within +-5 deg/s, wind
+0-12 m/s from any direction, rudder within +-30 deg, pitch 0-1 (with differential) and
+bow thruster within +-1.  The propulsion forces are known to both models and are taken out
+before the fit; each equation's rows are scaled by its force scale.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import math
+
+import numpy as np
+
+from .mmg import COEFFICIENT_NAMES, MMGConstants, MMGModel
+from .modelfile import DEFAULT_MODEL_PATH, save_model
+from .physics import PhysicsModel
+
+
+def envelope_samples(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    V = rng.uniform(2.0, 24.0, n)
+    beta = np.radians(rng.uniform(-40, 40, n))
+    u, v = V * np.cos(beta), -V * np.sin(beta)
+    r = np.radians(rng.uniform(-5, 5, n))
+    psi = rng.uniform(-math.pi, math.pi, n)
+    X = np.array([np.zeros(n), np.zeros(n), psi, u, v, r])
+    p = rng.uniform(0, 1, n)
+    dp = rng.uniform(-0.2, 0.2, n)
+    C = np.array([np.radians(rng.uniform(-30, 30, n)), np.clip(p + dp, -1, 1), np.clip(p - dp, -1, 1),
+                  rng.uniform(-1, 1, n) * (rng.random(n) < 0.3)])
+    Wd = np.array([rng.uniform(0, 12, n) * (rng.random(n) < 0.7), rng.uniform(0, 2 * math.pi, n)])
+    return X, C, Wd
+
+
+def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = None):
+    const = constants or MMGConstants(mass=truth.params.mass, Iz=truth.params.Iz,
+                                      propulsion=truth.params.propulsion)
+    X, C, Wd = envelope_samples(n, seed)
+    base = MMGModel(np.zeros(len(COEFFICIENT_NAMES)), const)
+    Phi, F0 = base.regressor_batch(X, C, Wd)                    # (3, n_theta, N), (3, N)
+    F = np.array([truth.forces(X[:, k], C[:, k], Wd[:, k])[0] for k in range(n)]).T
+    y = F - F0
+    scale = np.sqrt(np.mean(y ** 2, axis=1))                  # per-equation force scale
+    A = np.concatenate([Phi[i].T / scale[i] for i in range(3)])
+    b = np.concatenate([y[i] / scale[i] for i in range(3)])
+    col = np.linalg.norm(A, axis=0)
+    col[col == 0] = 1.0
+    theta, *_ = np.linalg.lstsq(A / col, b, rcond=None)
+    theta = theta / col
+    res = y - np.einsum("enk,n->ek", Phi, theta)
+    rms = np.sqrt(np.mean(res ** 2, axis=1))
+    return MMGModel(theta, const, name="default-mmg"), {"rms_residual_N": rms.tolist(),
+                                                         "force_scale_N": scale.tolist()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
+    ap.add_argument("--samples", type=int, default=20000)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    model, stats = fit(PhysicsModel(), a.samples, a.seed)
+    prov = {"method": "least squares of MMG regressors to physics-model forces over the envelope",
+            "command": "python -m sim.fit_default", "truth": "lcac-physics-v1 (default parameters)",
+            "samples": a.samples, "seed": a.seed, **stats,
+            "date": _dt.date.today().isoformat()}
+    save_model(model, a.out, prov)
+    print(f"wrote {a.out}; rms residual X, Y, N = " + ", ".join(f"{v:.4g}" for v in stats["rms_residual_N"])
+          + " (force scale " + ", ".join(f"{v:.4g}" for v in stats["force_scale_N"]) + ")")
+
+
+if __name__ == "__main__":
+    main()
