@@ -25,7 +25,6 @@ from typing import Mapping, NamedTuple
 import numpy as np
 
 from .propulsion import Propulsion
-from .state import NX
 
 STRUCTURE = "mmg-3dof-v1"
 
@@ -99,6 +98,9 @@ TERMS: tuple[Term, ...] = (
 COEFFICIENT_NAMES: tuple[str, ...] = tuple(t.name for t in TERMS)
 EQUATIONS = ("X", "Y", "N")
 
+# Named structures: the seed's, and variants that extend it (register new ones here).
+STRUCTURES: dict[str, tuple[Term, ...]] = {STRUCTURE: TERMS}
+
 
 @dataclass(frozen=True)
 class MMGConstants:
@@ -122,10 +124,10 @@ class MMGConstants:
         return cls(propulsion=Propulsion.from_dict(d.get("propulsion", {})), **kw)
 
 
-def weight_matrix(c: MMGConstants) -> np.ndarray:
+def weight_matrix(c: MMGConstants, terms: tuple[Term, ...] = TERMS) -> np.ndarray:
     """W (3, n): how much of term k enters equation X, Y, N (force = (W * phi) @ theta)."""
-    W = np.zeros((3, len(TERMS)))
-    for k, t in enumerate(TERMS):
+    W = np.zeros((3, len(terms)))
+    for k, t in enumerate(terms):
         for eq, w in t.eqs:
             W[EQUATIONS.index(eq), k] = _const(w, c)
     return W
@@ -205,23 +207,24 @@ _HEAD = """
 """
 
 
-def generate_source(c: MMGConstants, theta: np.ndarray) -> str:
+def generate_source(c: MMGConstants, theta: np.ndarray, terms: tuple[Term, ...] = TERMS,
+                    structure: str = STRUCTURE) -> str:
     """Python source of three functions for these constants (theta baked into deriv)."""
-    W = weight_matrix(c)
+    W = weight_matrix(c, terms)
     sums = {}
     for i, eq in enumerate(EQUATIONS):
-        parts = [f"{float(theta[k] * W[i, k])!r}*{_term_expr(t)}" for k, t in enumerate(TERMS)
+        parts = [f"{float(theta[k] * W[i, k])!r}*{_term_expr(t)}" for k, t in enumerate(terms)
                  if W[i, k] != 0.0 and theta[k] != 0.0]
         sums[eq] = " + ".join(parts) if parts else "0.0"
     Mx, My, Jz = (float(a) for a in (c.mass + c.m_x, c.mass + c.m_y, c.Iz + c.J_z))
-    phis = ",\n        ".join(_term_expr(t) for t in TERMS)
+    phis = ",\n        ".join(_term_expr(t) for t in terms)
     grads = []
     for var in ("u", "v", "r", "psi"):
         g = [_term_grad(t, var) or "zero" for t in TERMS]
         grads.append("(" + ", ".join(g) + ",)")
     return f'''
 def deriv(x, c, w):
-    """State derivative (6,) for state x, control c, wind w (model {STRUCTURE})."""
+    """State derivative (6,) for state x, control c, wind w (model {structure})."""
 {_HEAD}{_preamble(c)}{_known_forces(c)}
     X = {sums["X"]} + X0
     Y = {sums["Y"]} + Y0
@@ -278,27 +281,29 @@ class MMGModel:
     force = einsum('enk,n->ek', Phi, theta) + F0 exactly.
     """
 
-    structure = STRUCTURE
-    coefficient_names = COEFFICIENT_NAMES
-
     def __init__(self, coefficients: Mapping[str, float] | np.ndarray, constants: MMGConstants | None = None,
-                 name: str = "mmg"):
+                 name: str = "mmg", structure: str = STRUCTURE):
+        if structure not in STRUCTURES:
+            raise ValueError(f"unknown MMG structure {structure!r}; known: {sorted(STRUCTURES)}")
+        self.structure = structure
+        self.terms = STRUCTURES[structure]
+        self.coefficient_names = tuple(t.name for t in self.terms)
         self.constants = constants or MMGConstants()
         if isinstance(coefficients, Mapping):
-            unknown = set(coefficients) - set(COEFFICIENT_NAMES)
+            unknown = set(coefficients) - set(self.coefficient_names)
             if unknown:
-                raise ValueError(f"unknown coefficient(s) for {STRUCTURE}: {sorted(unknown)}")
-            theta = np.array([float(coefficients.get(n, 0.0)) for n in COEFFICIENT_NAMES])
+                raise ValueError(f"unknown coefficient(s) for {structure}: {sorted(unknown)}")
+            theta = np.array([float(coefficients.get(n, 0.0)) for n in self.coefficient_names])
         else:
             theta = np.asarray(coefficients, dtype=float).copy()
-            if theta.shape != (len(TERMS),):
-                raise ValueError(f"expected {len(TERMS)} coefficients, got shape {theta.shape}")
+            if theta.shape != (len(self.terms),):
+                raise ValueError(f"expected {len(self.terms)} coefficients, got shape {theta.shape}")
         if not np.all(np.isfinite(theta)):
             raise ValueError("coefficients must be finite")
         self.theta = theta
         self.name = name
-        self.W = weight_matrix(self.constants)
-        src = generate_source(self.constants, theta)
+        self.W = weight_matrix(self.constants, self.terms)
+        src = generate_source(self.constants, theta, self.terms, structure)
         self.source = src
         s, a = _compile(src, _SCALAR_NS), _compile(src, _ARRAY_NS)
         self.deriv = s["deriv"]
@@ -310,10 +315,10 @@ class MMGModel:
 
     @property
     def coefficients(self) -> dict:
-        return dict(zip(COEFFICIENT_NAMES, self.theta.tolist()))
+        return dict(zip(self.coefficient_names, self.theta.tolist()))
 
     def with_coefficients(self, theta, name: str | None = None) -> "MMGModel":
-        return MMGModel(theta, self.constants, name or self.name)
+        return MMGModel(theta, self.constants, name or self.name, self.structure)
 
     def deriv_batch(self, X, C, W) -> np.ndarray:
         return np.array(self._deriv_batch(X, C, W))
@@ -336,12 +341,9 @@ class MMGModel:
         return c.mass + c.m_x, c.mass + c.m_y, c.Iz + c.J_z
 
     def to_dict(self) -> dict:
-        return {"structure": STRUCTURE, "coefficients": self.coefficients,
+        return {"structure": self.structure, "coefficients": self.coefficients,
                 "constants": self.constants.to_dict()}
 
 
-def coefficient_units() -> dict:
-    return {t.name: t.unit for t in TERMS}
-
-
-assert NX == 6
+def coefficient_units(structure: str = STRUCTURE) -> dict:
+    return {t.name: t.unit for t in STRUCTURES[structure]}

@@ -24,8 +24,8 @@ class ModelFileError(ValueError):
 
 def model_to_dict(model, provenance: dict | None = None, name: str | None = None) -> dict:
     d = {"name": name or model.name, **model.to_dict()}
-    if d["structure"] == mmg.STRUCTURE:
-        d["units"] = mmg.coefficient_units()
+    if d["structure"] in mmg.STRUCTURES:
+        d["units"] = mmg.coefficient_units(d["structure"])
     d["provenance"] = provenance or {}
     return d
 
@@ -36,21 +36,23 @@ def model_from_dict(d: Any):
     structure = d.get("structure")
     name = str(d.get("name", structure))
     try:
-        if structure == mmg.STRUCTURE:
+        if structure in mmg.STRUCTURES:
             co = d.get("coefficients")
             if not isinstance(co, dict):
                 raise ModelFileError("'coefficients' must be an object of name: value")
             for k, v in co.items():
                 if not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise ModelFileError(f"coefficient {k!r} must be a finite number, got {v!r}")
-            return mmg.MMGModel(co, mmg.MMGConstants.from_dict(d.get("constants", {})), name=name)
+            return mmg.MMGModel(co, mmg.MMGConstants.from_dict(d.get("constants", {})), name=name,
+                                structure=structure)
         if structure == physics.STRUCTURE:
             return physics.PhysicsModel(physics.PhysicsParams.from_dict(d.get("constants", {})), name=name)
     except (TypeError, ValueError) as e:
         if isinstance(e, ModelFileError):
             raise
         raise ModelFileError(str(e)) from e
-    raise ModelFileError(f"unknown model structure {structure!r}; known: {mmg.STRUCTURE}, {physics.STRUCTURE}")
+    known = ", ".join([*mmg.STRUCTURES, physics.STRUCTURE])
+    raise ModelFileError(f"unknown model structure {structure!r}; known: {known}")
 
 
 def load_model(path: str | Path):
