@@ -220,7 +220,7 @@ def generate_source(c: MMGConstants, theta: np.ndarray, terms: tuple[Term, ...] 
     phis = ",\n        ".join(_term_expr(t) for t in terms)
     grads = []
     for var in ("u", "v", "r", "psi"):
-        g = [_term_grad(t, var) or "zero" for t in TERMS]
+        g = [_term_grad(t, var) or "zero" for t in terms]
         grads.append("(" + ", ".join(g) + ",)")
     return f'''
 def deriv(x, c, w):
