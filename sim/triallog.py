@@ -1,0 +1,467 @@
+"""Trial logs: the CSV contract between trials (simulated or measured) and identification.
+
+A log is UTF-8 CSV (a BOM is allowed; CRLF or LF).  ``# key: value`` lines above the one
+header row carry metadata; then one row per sample.  Columns (units at the edge, SI inside):
+
+    time_s  x_m  y_m  heading_deg  u_mps  v_mps  r_degps  rudder_deg  pitch_port  pitch_stbd
+    [bow_thruster]  [wind_speed_mps]  [wind_from_deg]      (lat_deg, lon_deg instead of x/y)
+
+Required: time_s, heading_deg, rudder_deg, pitch_port, pitch_stbd, and u_mps + v_mps or
+x_m + y_m (or lat_deg + lon_deg).  The full contract, with every error and an example
+message, is docs/trial-log-format.md.  The reader validates the header in Python, parses the
+numbers with numpy in one go, checks the ranges vectorised, and only on an error walks the
+cells to name the first bad row and column.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .state import STATE_NAMES
+from .units import DEG
+
+# -- the contract -------------------------------------------------------------------------
+COLUMNS = ("time_s", "x_m", "y_m", "heading_deg", "u_mps", "v_mps", "r_degps", "rudder_deg",
+           "pitch_port", "pitch_stbd", "bow_thruster", "wind_speed_mps", "wind_from_deg")
+GEO_COLUMNS = ("lat_deg", "lon_deg")
+KNOWN_COLUMNS = COLUMNS + GEO_COLUMNS
+ALWAYS_REQUIRED = ("time_s", "heading_deg", "rudder_deg", "pitch_port", "pitch_stbd")
+SCHEDULE_REQUIRED = ("time_s", "rudder_deg", "pitch_port", "pitch_stbd")
+SCHEDULE_COLUMNS = SCHEDULE_REQUIRED + ("bow_thruster",)
+
+RUDDER_LIMIT_DEG = 45.0        # |rudder_deg| above this is an error (actuators stop at 30)
+UNIT_TOLERANCE = 1e-3          # pitch and bow thruster may exceed [-1, 1] by this much
+HEADING_RANGE_DEG = (-360.0, 720.0)
+EARTH_RADIUS_M = 6371008.8     # mean Earth radius (IUGG), for the equirectangular plane
+DEFAULT_MAX_ROWS = 2_000_000   # size guard: about 55 h at 10 Hz
+FORMAT_NAME = "acv-trial-log 1"
+
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class TrialLogError(ValueError):
+    """Bad trial log or schedule file.  ``row`` is the 1-based line number in the file
+    (None when no line applies), ``column`` the column name (None when none applies)."""
+
+    def __init__(self, message: str, row: int | None = None, column: str | None = None,
+                 name: str = "<upload>"):
+        self.row, self.column, self.name, self.reason = row, column, name, message
+        where = [name]
+        if row is not None:
+            where.append(f"line {row}")
+        if column is not None:
+            where.append(f"column {column!r}")
+        super().__init__(", ".join(where) + ": " + message)
+
+
+# -- the in-memory log --------------------------------------------------------------------
+@dataclass
+class TrialLog:
+    """A trial in SI: t [s]; x, y [m north, east] or None; psi [rad, from north clockwise,
+    continuous (unwrapped)]; u, v [m/s body] or None; r [rad/s] or None; rudder [rad];
+    pitch_p, pitch_s [-1..1]; bow [-1..1] (zeros when the file has none); wind_speed [m/s]
+    and wind_from [rad, direction it comes from] or None; meta (str keys); warnings."""
+
+    t: np.ndarray
+    psi: np.ndarray
+    rudder: np.ndarray
+    pitch_p: np.ndarray
+    pitch_s: np.ndarray
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
+    u: np.ndarray | None = None
+    v: np.ndarray | None = None
+    r: np.ndarray | None = None
+    bow: np.ndarray | None = None
+    wind_speed: np.ndarray | None = None
+    wind_from: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, dtype=float)
+        n = self.t.shape[0] if self.t.ndim == 1 else -1
+        if n < 0:
+            raise ValueError("TrialLog.t must be one-dimensional")
+        if self.bow is None:
+            self.bow = np.zeros(n)
+        for name in ("psi", "rudder", "pitch_p", "pitch_s", "x", "y", "u", "v", "r", "bow",
+                     "wind_speed", "wind_from"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            a = np.asarray(a, dtype=float)
+            if a.shape != (n,):
+                raise ValueError(f"TrialLog.{name} has shape {a.shape}, expected ({n},)")
+            setattr(self, name, a)
+        if (self.x is None) != (self.y is None):
+            raise ValueError("TrialLog needs both x and y or neither")
+        if (self.u is None) != (self.v is None):
+            raise ValueError("TrialLog needs both u and v or neither")
+        if (self.wind_speed is None) != (self.wind_from is None):
+            raise ValueError("TrialLog needs both wind_speed and wind_from or neither")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def channels(self) -> tuple:
+        """Names (sim.state.STATE_NAMES order) of the measured state channels present."""
+        return tuple(n for n in STATE_NAMES if getattr(self, n) is not None)
+
+    def controls(self) -> np.ndarray:
+        """(N, 4): rudder [rad], pitch_p, pitch_s, bow."""
+        return np.column_stack([self.rudder, self.pitch_p, self.pitch_s, self.bow])
+
+    def wind(self) -> np.ndarray:
+        """(N, 2): speed [m/s], from [rad]; zeros when the log has no wind."""
+        if self.wind_speed is None:
+            return np.zeros((len(self.t), 2))
+        return np.column_stack([self.wind_speed, self.wind_from])
+
+    def copy(self, **changes) -> "TrialLog":
+        """A deep copy (arrays, meta, warnings), with ``changes`` applied."""
+        kw = {k: (None if v is None else np.array(v)) for k, v in self.__dict__.items()
+              if isinstance(v, np.ndarray) or v is None}
+        kw.update(meta=dict(self.meta), warnings=list(self.warnings))
+        kw.update(changes)
+        return replace(self, **kw)
+
+    @classmethod
+    def from_trajectory(cls, traj, meta: dict | None = None) -> "TrialLog":
+        """A log of a ``sim.integrate.Trajectory``: the state, the *actual* (rate-limited)
+        controls and the wind; meta is the trajectory's meta updated with ``meta``."""
+        X, U, W = np.asarray(traj.x), np.asarray(traj.u), np.asarray(traj.wind)
+        return cls(t=np.array(traj.t, dtype=float), x=X[:, 0], y=X[:, 1], psi=X[:, 2],
+                   u=X[:, 3], v=X[:, 4], r=X[:, 5], rudder=U[:, 0], pitch_p=U[:, 1],
+                   pitch_s=U[:, 2], bow=U[:, 3], wind_speed=W[:, 0], wind_from=W[:, 1],
+                   meta={**dict(traj.meta or {}), **dict(meta or {})})
+
+
+# -- writing ------------------------------------------------------------------------------
+def _meta_text(v) -> str:
+    return " ".join(str(v).split())   # one line, no control characters
+
+
+def trial_log_to_csv(log: TrialLog) -> str:
+    """The log as CSV text: metadata lines, header, rows (degrees at the edge; heading and
+    wind direction wrapped to [0, 360); time with 10 significant digits, the rest 7)."""
+    cols: list[tuple[str, np.ndarray, str]] = [("time_s", log.t, "%.10g")]
+    if log.x is not None:
+        cols += [("x_m", log.x, "%.7g"), ("y_m", log.y, "%.7g")]
+    cols.append(("heading_deg", np.mod(log.psi / DEG, 360.0), "%.9g"))
+    if log.u is not None:
+        cols += [("u_mps", log.u, "%.7g"), ("v_mps", log.v, "%.7g")]
+    if log.r is not None:
+        cols.append(("r_degps", log.r / DEG, "%.7g"))
+    cols += [("rudder_deg", log.rudder / DEG, "%.7g"), ("pitch_port", log.pitch_p, "%.7g"),
+             ("pitch_stbd", log.pitch_s, "%.7g"), ("bow_thruster", log.bow, "%.7g")]
+    if log.wind_speed is not None:
+        cols += [("wind_speed_mps", log.wind_speed, "%.7g"),
+                 ("wind_from_deg", np.mod(log.wind_from / DEG, 360.0), "%.9g")]
+    meta = {"format": FORMAT_NAME, **{k: v for k, v in log.meta.items() if k != "format"}}
+    out = [f"# {_meta_text(k).replace(':', '_')}: {_meta_text(v)}" for k, v in meta.items()]
+    out.append(",".join(c[0] for c in cols))
+    fmt = ",".join(c[2] for c in cols)
+    data = np.column_stack([c[1] for c in cols])
+    data = np.where(data == 0.0, 0.0, data)            # no "-0" in the file
+    out += [fmt % tuple(row) for row in data.tolist()]
+    return "\n".join(out) + "\n"
+
+
+def write_trial_log(log: TrialLog, path) -> None:
+    Path(path).write_text(trial_log_to_csv(log), encoding="utf-8", newline="\n")
+
+
+# -- reading: text, header ----------------------------------------------------------------
+def _decode(data: bytes, name: str) -> str:
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise TrialLogError("the file is UTF-16 text; save it as UTF-8 CSV", row=1, name=name)
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise TrialLogError(f"binary data (a NUL byte at byte offset {nul}); a trial log "
+                            "is UTF-8 CSV text", row=data.count(b"\n", 0, nul) + 1, name=name)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise TrialLogError(f"not UTF-8 text (byte 0x{data[e.start]:02x} at byte offset "
+                            f"{e.start}); a trial log is UTF-8 CSV",
+                            row=data.count(b"\n", 0, e.start) + 1, name=name) from None
+
+
+def _source_text(source, name: str) -> tuple[str, str]:
+    """(text, name) from a path, CSV text or bytes."""
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return _decode(bytes(source), name), name
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source
+                                           and "," not in source):
+        path = Path(source)
+        if name == "<upload>":
+            name = str(path)
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise TrialLogError(f"cannot read the file ({e.strerror or e})", name=name) from None
+        return _decode(data, name), name
+    if isinstance(source, str):
+        return (source[1:] if source.startswith("\ufeff") else source), name
+    raise TypeError(f"read_trial_log needs a path, CSV text or bytes, not {type(source).__name__}")
+
+
+@dataclass
+class _Table:
+    name: str
+    meta: dict
+    header_row: int              # line number of the header
+    names: list                  # column names in file order
+    rows: np.ndarray             # (N,) line numbers of the data rows
+    data: np.ndarray             # (N, ncol) floats, all finite
+    warnings: list
+
+
+def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -> _Table:
+    lines = text.split("\n")
+    meta: dict = {}
+    k = 0
+    while k < len(lines):
+        s = lines[k].strip()
+        if s and not s.startswith("#"):
+            break
+        if s.startswith("#"):
+            body = s.lstrip("#").strip()
+            if ":" in body:
+                key, _, val = body.partition(":")
+                if key.strip():
+                    meta[key.strip()] = val.strip()
+        k += 1
+    if k == len(lines):
+        raise TrialLogError(f"empty {what}: no header row (the first line that is not blank "
+                            "and not a '#' metadata line)", row=max(1, len(lines) - (lines[-1] == "")),
+                            name=name)
+    header_row = k + 1
+    raw = lines[k].strip()
+    names = [c.strip().strip('"').strip() for c in raw.split(",")]
+    for c in names:
+        if not _NAME_RE.match(c):
+            sep = next((s for s in (";", "\t", "|") if s in raw), None)
+            if sep:
+                hint = f" (it looks separated by {sep!r}; use commas)"
+            elif _is_number(c):
+                hint = " (the first row looks like data: the file needs a header row)"
+            else:
+                hint = " (a column name is letters, digits and '_')"
+            raise TrialLogError(f"the header is not comma-separated CSV column names: {c!r}"
+                                f"{hint}", row=header_row, column=c[:40] or None, name=name)
+    seen = set()
+    for c in names:
+        if c in seen:
+            raise TrialLogError("duplicate column in the header", row=header_row, column=c,
+                                name=name)
+        seen.add(c)
+
+    # data rows: skip blank and '#' lines, keep their line numbers
+    body = [(i + 1, ln) for i, ln in enumerate(lines[k + 1:], start=k + 1)
+            if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(body) > max_rows:
+        raise TrialLogError(f"too many rows: more than the limit of {max_rows}",
+                            row=body[max_rows][0], name=name)
+    rows = np.array([i for i, _ in body], dtype=np.int64)
+    cells = [ln.rstrip("\r") for _, ln in body]
+    ncol = len(names)
+    counts = np.array([ln.count(",") for ln in cells], dtype=np.int64) + 1
+    bad = np.nonzero(counts != ncol)[0]
+    if bad.size:
+        j = int(bad[0])
+        got = int(counts[j])
+        col = names[got] if got < ncol else names[-1]
+        more = f"(missing from column {col!r} on)" if got < ncol else f"(extra after {col!r})"
+        raise TrialLogError(f"{got} cells, the header has {ncol} {more}", row=int(rows[j]),
+                            column=col, name=name)
+    if cells:
+        try:
+            data = np.array(",".join(cells).split(","), dtype=float).reshape(len(cells), ncol)
+        except ValueError:
+            _raise_unparsable(cells, rows, names, name)
+    else:
+        data = np.zeros((0, ncol))
+    if not np.all(np.isfinite(data)):
+        i, j = np.argwhere(~np.isfinite(data))[0]
+        raise TrialLogError(f"{data[i, j]!s} is not a finite number", row=int(rows[i]),
+                            column=names[j], name=name)
+    return _Table(name, meta, header_row, names, rows, data, [])
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _raise_unparsable(cells, rows, names, name):
+    for line, row in zip(cells, rows):
+        for c, col in zip(line.split(","), names):
+            try:
+                float(c)
+            except ValueError:
+                shown = c.strip()[:30]
+                msg = "empty cell" if not shown else f"{shown!r} is not a number"
+                raise TrialLogError(msg, row=int(row), column=col, name=name) from None
+    raise AssertionError("unparsable table without a bad cell")  # pragma: no cover
+
+
+def _check_range(tab: _Table, col: str, lo: float, hi: float, what: str):
+    j = tab.names.index(col)
+    a = tab.data[:, j]
+    bad = np.nonzero((a < lo) | (a > hi))[0]
+    if bad.size:
+        i = int(bad[0])
+        raise TrialLogError(f"{a[i]:g} is outside {what}", row=int(tab.rows[i]), column=col,
+                            name=tab.name)
+
+
+def _check_time(tab: _Table):
+    t = tab.data[:, tab.names.index("time_s")]
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise TrialLogError(f"time {t[i]:g} s is not after the previous row's {t[i - 1]:g} s "
+                            "(time_s must be strictly increasing)", row=int(tab.rows[i]),
+                            column="time_s", name=tab.name)
+
+
+def _check_controls(tab: _Table):
+    lim, tol = RUDDER_LIMIT_DEG, UNIT_TOLERANCE
+    _check_range(tab, "rudder_deg", -lim, lim, f"the rudder limit of +-{lim:g} deg")
+    for c in ("pitch_port", "pitch_stbd", "bow_thruster"):
+        if c in tab.names:
+            _check_range(tab, c, -1 - tol, 1 + tol, "[-1, 1]")
+
+
+def _col(tab: _Table, c: str) -> np.ndarray:
+    return tab.data[:, tab.names.index(c)]
+
+
+def _require_rows(tab: _Table, n_min: int, what: str):
+    n = len(tab.rows)
+    if n == 0:
+        raise TrialLogError(f"header only: the {what} has no data rows",
+                            row=tab.header_row + 1, name=tab.name)
+    if n < n_min:
+        raise TrialLogError(f"only {n} data row; a {what} needs at least {n_min}",
+                            row=int(tab.rows[-1]), name=tab.name)
+
+
+# -- reading: the trial log ---------------------------------------------------------------
+def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_ROWS) -> TrialLog:
+    """Read a trial log from a path (str or PathLike), CSV text (a str with a newline or a
+    comma) or bytes.  Raises ``TrialLogError`` naming the line and column of the first
+    problem; unknown columns are ignored with a message in ``.warnings``."""
+    text, name = _source_text(source, name)
+    tab = _parse_table(text, name, max_rows)
+    have = set(tab.names)
+    hr = tab.header_row
+
+    def missing(c, why=""):
+        raise TrialLogError(f"required column missing{why}; the header has "
+                            f"{', '.join(tab.names)}", row=hr, column=c, name=name)
+
+    for c in ALWAYS_REQUIRED:
+        if c not in have:
+            missing(c)
+    for a, b in (("x_m", "y_m"), ("y_m", "x_m"), ("u_mps", "v_mps"), ("v_mps", "u_mps"),
+                 ("lat_deg", "lon_deg"), ("lon_deg", "lat_deg"),
+                 ("wind_speed_mps", "wind_from_deg"), ("wind_from_deg", "wind_speed_mps")):
+        if a in have and b not in have:
+            missing(b, f" (it goes with {a!r})")
+    if not ({"u_mps", "x_m", "lat_deg"} & have):
+        missing("u_mps", " (a log needs u_mps and v_mps, or x_m and y_m, or lat_deg and "
+                "lon_deg)")
+    warnings = [f"{name}: column {c!r} is not part of the trial-log format; ignored"
+                for c in tab.names if c not in KNOWN_COLUMNS]
+    use_geo = "lat_deg" in have and "x_m" not in have
+    if "lat_deg" in have and not use_geo:
+        warnings.append(f"{name}: both x_m/y_m and lat_deg/lon_deg given; lat/lon ignored")
+
+    _require_rows(tab, 2, "trial log")
+    _check_time(tab)
+    _check_range(tab, "heading_deg", *HEADING_RANGE_DEG,
+                 f"the heading range [{HEADING_RANGE_DEG[0]:g}, {HEADING_RANGE_DEG[1]:g}] deg")
+    _check_controls(tab)
+    if "wind_speed_mps" in have:
+        _check_range(tab, "wind_speed_mps", 0.0, math.inf, "[0, inf) m/s")
+    meta = dict(tab.meta)
+    if use_geo:
+        _check_range(tab, "lat_deg", -90.0, 90.0, "[-90, 90] deg")
+        _check_range(tab, "lon_deg", -180.0, 360.0, "[-180, 360] deg")
+        x, y = latlon_to_local(_col(tab, "lat_deg"), _col(tab, "lon_deg"))
+        meta.setdefault("origin_lat_deg", f"{_col(tab, 'lat_deg')[0]:.9g}")
+        meta.setdefault("origin_lon_deg", f"{_col(tab, 'lon_deg')[0]:.9g}")
+        meta.setdefault("position_from", "lat_deg/lon_deg, equirectangular plane at the first fix")
+    elif "x_m" in have:
+        x, y = _col(tab, "x_m"), _col(tab, "y_m")
+    else:
+        x = y = None
+
+    def opt(c, scale=1.0):
+        return _col(tab, c) * scale if c in have else None
+
+    wf = opt("wind_from_deg", DEG)
+    return TrialLog(
+        t=_col(tab, "time_s").copy(), x=None if x is None else np.array(x),
+        y=None if y is None else np.array(y),
+        psi=np.unwrap(_col(tab, "heading_deg") * DEG), u=opt("u_mps"), v=opt("v_mps"),
+        r=opt("r_degps", DEG), rudder=_col(tab, "rudder_deg") * DEG,
+        pitch_p=np.clip(_col(tab, "pitch_port"), -1, 1),
+        pitch_s=np.clip(_col(tab, "pitch_stbd"), -1, 1),
+        bow=np.clip(_col(tab, "bow_thruster"), -1, 1) if "bow_thruster" in have else None,
+        wind_speed=opt("wind_speed_mps"), wind_from=None if wf is None else np.mod(wf, 2 * math.pi),
+        meta=meta, warnings=warnings)
+
+
+def latlon_to_local(lat_deg, lon_deg, lat0_deg: float | None = None,
+                    lon0_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Equirectangular local tangent plane at (lat0, lon0) (default: the first fix):
+    x = R dlat [m north], y = R cos(lat0) dlon [m east], R = 6371008.8 m, dlon wrapped
+    to (-180, 180].  Good to about 1e-3 relative within 10 km of the origin."""
+    lat = np.asarray(lat_deg, dtype=float)
+    lon = np.asarray(lon_deg, dtype=float)
+    lat0 = float(lat[0]) if lat0_deg is None else float(lat0_deg)
+    lon0 = float(lon[0]) if lon0_deg is None else float(lon0_deg)
+    dlon = np.mod(lon - lon0 + 180.0, 360.0) - 180.0
+    x = EARTH_RADIUS_M * (lat - lat0) * DEG
+    y = EARTH_RADIUS_M * math.cos(lat0 * DEG) * dlon * DEG
+    return x, y
+
+
+# -- reading: a command schedule ----------------------------------------------------------
+def read_schedule(source, name: str = "<schedule>", max_rows: int = DEFAULT_MAX_ROWS):
+    """A command schedule (time_s, rudder_deg, pitch_port, pitch_stbd, optional
+    bow_thruster; held between rows) as a ``sim.manoeuvres.Schedule`` in SI, and its
+    metadata and warnings: returns (schedule, meta, warnings)."""
+    from .manoeuvres import Schedule
+
+    text, name = _source_text(source, name)
+    tab = _parse_table(text, name, max_rows, what="schedule")
+    for c in SCHEDULE_REQUIRED:
+        if c not in tab.names:
+            raise TrialLogError(f"required column missing; a schedule has "
+                                f"{', '.join(SCHEDULE_COLUMNS[:-1])} and optional bow_thruster",
+                                row=tab.header_row, column=c, name=name)
+    warnings = [f"{name}: column {c!r} is not a schedule column; ignored"
+                for c in tab.names if c not in SCHEDULE_COLUMNS]
+    _require_rows(tab, 1, "schedule")
+    _check_time(tab)
+    _check_range(tab, "time_s", 0.0, math.inf, "[0, inf) s")
+    _check_controls(tab)
+    bow = np.clip(_col(tab, "bow_thruster"), -1, 1) if "bow_thruster" in tab.names \
+        else np.zeros(len(tab.rows))
+    cmd = np.column_stack([_col(tab, "rudder_deg") * DEG, np.clip(_col(tab, "pitch_port"), -1, 1),
+                           np.clip(_col(tab, "pitch_stbd"), -1, 1), bow])
+    return Schedule.from_arrays(_col(tab, "time_s"), cmd), tab.meta, warnings
