@@ -1,0 +1,364 @@
+"""What the data actually given can and cannot tell about the MMG coefficients.
+
+Output sensitivities.  Each trial is re-simulated with the model through its logged controls
+and wind (RK4; controls interpolated linearly between log samples, wind held over a step),
+for the model's coefficients and for each free coefficient perturbed by +-h (central finite
+differences of whole-trial simulations, all 2n+1 runs in one batch, so a trial costs one pass
+of ``regressor_batch`` over 2n+1 columns).  The measured channels' sensitivities are whitened
+by the measurement noise and scaled by each coefficient's prior standard deviation:
+
+    S_z[k, j] = d y_k / d theta_j * prior_std_j / sigma_k,
+
+so S_z^T S_z is the Fisher information in prior units and the posterior covariance (Gaussian,
+linearised) is  D (S_z^T S_z + I)^-1 D,  D = diag(prior_std).  A direction of coefficient space
+with singular value s is known to 1/sqrt(1 + s^2) of its prior: it is *resolved* if s >= s_min.
+
+Structural confounding is found scale-free: the sensitivity columns are normalised to unit
+length and the directions with singular value below ``collinear`` (1e-4: the outputs of the
+combination cancel to 0.01%) are *unresolved*.  Confounded groups are the connected components
+of the correlation-normalised projector onto that subspace (rotation-invariant, so degenerate
+null vectors do not mix groups); a group's identifiable combinations are the functionals
+c . theta orthogonal (in coefficient space) to its unresolved directions, e.g. X_Au + X_Hu.
+
+Status of a coefficient:
+- "identified": in no confounded group and posterior/prior std <= r_max (0.3 by default);
+- "combination": in a confounded group with an informed combination (posterior/prior <= r_max):
+  only the combination's estimate and standard deviation are reported;
+- "not identified": anything else: the data does not inform it (or only too weakly): no value.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.units import DEG
+
+CHANNELS = ("x", "y", "psi", "u", "v", "r")
+STATE_INDEX = {n: i for i, n in enumerate(CHANNELS)}
+# sim.noise.NoiseModel defaults: position 0.5 m, heading 0.2 deg, yaw rate 0.1 deg/s, velocity 0.05 m/s
+DEFAULT_NOISE_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
+AIR_WATER = {"ua": "u", "va": "v", "ava": "av"}
+
+
+class IdentifiabilityError(ValueError):
+    pass
+
+
+# ----------------------------------------------------------------------------------------
+# Batched re-simulation through a log
+# ----------------------------------------------------------------------------------------
+
+def deriv_theta(model, X, C, W, Theta):
+    """State derivative (6, M) for M columns, each with its own coefficients Theta (n, M)."""
+    Phi, F0 = model.regressor_batch(X, C, W)
+    F = np.einsum("enm,nm->em", Phi, Theta) + F0
+    Mx, My, Jz = model.mass_matrix_diag()
+    psi, u, v, r = X[2], X[3], X[4], X[5]
+    cp, sp = np.cos(psi), np.sin(psi)
+    return np.array([u * cp - v * sp, u * sp + v * cp, r,
+                     (F[0] + My * v * r) / Mx, (F[1] - Mx * u * r) / My, F[2] / Jz])
+
+
+def initial_state_of(log) -> np.ndarray:
+    x0 = []
+    for n in CHANNELS:
+        a = getattr(log, n, None)
+        if a is None:
+            if n in ("x", "y", "v", "r"):
+                x0.append(0.0)
+                continue
+            raise IdentifiabilityError(f"log {log.meta.get('manoeuvre', '?')!r} has no {n!r} channel: "
+                                       "cannot start a re-simulation")
+        x0.append(float(np.asarray(a)[0]))
+    return np.array(x0)
+
+
+def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 1, x0=None):
+    """Re-simulate ``log`` through its logged controls and wind with M coefficient columns.
+
+    Returns (t_out (K,), states (K, 6, M)) at the log samples t[::stride]."""
+    t = np.asarray(log.t, dtype=float)
+    if len(t) < 3:
+        raise IdentifiabilityError("log too short to re-simulate (fewer than 3 samples)")
+    Theta = model.theta[:, None] if Theta is None else np.asarray(Theta, dtype=float)
+    if Theta.ndim == 1:
+        Theta = Theta[:, None]
+    M = Theta.shape[1]
+    U = np.asarray(log.controls(), dtype=float)        # (N, 4)
+    Wn = np.asarray(log.wind(), dtype=float)           # (N, 2)
+    idx = np.arange(0, len(t), max(1, int(stride)))
+    xs = np.empty((len(idx), 6, M))
+    X = np.repeat((initial_state_of(log) if x0 is None else np.asarray(x0, float))[:, None], M, axis=1)
+    xs[0] = X
+
+    def ctrl(tt):
+        return np.array([np.interp(tt, t, U[:, i]) for i in range(4)])[:, None] * np.ones((1, M))
+
+    for k in range(1, len(idx)):
+        ta, tb = t[idx[k - 1]], t[idx[k]]
+        nsub = max(1, int(math.ceil((tb - ta) / max_step_s - 1e-9)))
+        h = (tb - ta) / nsub
+        Wk = Wn[idx[k - 1]][:, None] * np.ones((1, M))
+        for j in range(nsub):
+            t0 = ta + j * h
+            c0, c1, c2 = ctrl(t0), ctrl(t0 + 0.5 * h), ctrl(t0 + h)
+            k1 = deriv_theta(model, X, c0, Wk, Theta)
+            k2 = deriv_theta(model, X + 0.5 * h * k1, c1, Wk, Theta)
+            k3 = deriv_theta(model, X + 0.5 * h * k2, c1, Wk, Theta)
+            k4 = deriv_theta(model, X + h * k3, c2, Wk, Theta)
+            X = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if not np.all(np.isfinite(X)):
+            raise IdentifiabilityError(f"re-simulation diverged at t = {tb:.1f} s")
+        xs[k] = X
+    return t[idx], xs
+
+
+def measured_channels(log) -> list:
+    ch = getattr(log, "channels", None)
+    ch = list(ch) if ch is not None else [n for n in CHANNELS if getattr(log, n, None) is not None]
+    return [c for c in ch if c in STATE_INDEX]
+
+
+def sensitivity(model, log, free_idx, scale, noise_std=None, rel_step: float = 1e-4, stride: int = 1,
+                max_step_s: float = 0.1):
+    """Whitened, prior-scaled output sensitivity S_z (rows: channel x sample, cols: free) of one log.
+
+    Central differences with step rel_step * scale_j (the model is linear in theta, so the
+    error is second order in the state response only).  With stride > 1 only every stride-th
+    sample is used and the rows are weighted by sqrt(stride) (same information density)."""
+    noise = dict(DEFAULT_NOISE_STD, **(noise_std or {}))
+    n = len(free_idx)
+    th = model.theta
+    Theta = np.repeat(th[:, None], 2 * n + 1, axis=1)
+    for a, j in enumerate(free_idx):
+        Theta[j, 1 + 2 * a] += rel_step * scale[a]
+        Theta[j, 2 + 2 * a] -= rel_step * scale[a]
+    _, xs = simulate_log(model, log, Theta, max_step_s=max_step_s, stride=stride)
+    rows = []
+    for ch in measured_channels(log):
+        y = xs[:, STATE_INDEX[ch], :]                                  # (K, 2n+1)
+        d = (y[:, 1::2] - y[:, 2::2]) / (2.0 * rel_step)              # d y / d z_j  (z = theta/scale)
+        rows.append(d * math.sqrt(stride) / noise[ch])
+    return np.concatenate(rows, axis=0), xs[:, :, 0]
+
+
+# ----------------------------------------------------------------------------------------
+# Analysis
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class Identifiability:
+    names: list                    # free coefficient names
+    theta: np.ndarray              # estimate (or linearisation point) of the free coefficients
+    prior_std: np.ndarray
+    posterior_std: np.ndarray
+    cov: np.ndarray                # posterior covariance (linearised), SI
+    correlation: np.ndarray
+    ratio: np.ndarray              # posterior / prior std
+    singular_values: np.ndarray    # of S_z, descending
+    singular_vectors: np.ndarray   # right singular vectors (columns), over names (prior-scaled)
+    status: dict                   # name -> "identified" | "combination" | "not identified"
+    groups: list                   # confounded groups (dicts)
+    r_max: float
+    collinear: float
+    collinearity_values: np.ndarray   # singular values of the unit-column sensitivity
+    n_samples: int
+    channels: list
+    notes: list = field(default_factory=list)
+
+    def value(self, name):
+        """(estimate, std) if identified, else None (never a made-up value)."""
+        k = self.names.index(name)
+        return (float(self.theta[k]), float(self.posterior_std[k])) if self.status[name] == "identified" else None
+
+    def group_of(self, name):
+        for g in self.groups:
+            if name in g["members"]:
+                return g
+        return None
+
+    def to_dict(self) -> dict:
+        f = lambda a: np.asarray(a, dtype=float).tolist()   # noqa: E731
+        return {
+            "names": list(self.names), "estimate": f(self.theta), "prior_std": f(self.prior_std),
+            "posterior_std": f(self.posterior_std), "posterior_over_prior": f(self.ratio),
+            "status": dict(self.status), "groups": self.groups,
+            "singular_values": f(self.singular_values),
+            "singular_vectors": f(self.singular_vectors), "correlation": f(self.correlation),
+            "r_max": self.r_max,
+            "collinear_threshold": self.collinear, "collinearity_values": f(self.collinearity_values), "n_samples": self.n_samples, "channels": self.channels,
+            "notes": list(self.notes),
+        }
+
+
+def default_prior_std(model, names, rel: float = 0.2) -> np.ndarray:
+    """20% of each coefficient's size (the seed's initial guesses were off by up to 20%)."""
+    th = np.array([model.coefficients[n] for n in names])
+    return rel * np.abs(th)
+
+
+def _prior_array(model, names, prior_std) -> np.ndarray:
+    if prior_std is None:
+        p = default_prior_std(model, names)
+    elif isinstance(prior_std, dict):
+        missing = [n for n in names if n not in prior_std]
+        if missing:
+            raise IdentifiabilityError(f"prior_std has no value for {missing}")
+        p = np.array([float(prior_std[n]) for n in names])
+    else:
+        p = np.asarray(prior_std, dtype=float)
+        if p.shape != (len(names),):
+            raise IdentifiabilityError(f"prior_std needs {len(names)} values (one per free coefficient), "
+                                       f"got shape {p.shape}")
+    bad = [n for n, v in zip(names, p) if not (np.isfinite(v) and v > 0)]
+    if bad:
+        raise IdentifiabilityError(f"prior standard deviation must be positive and finite for {bad}")
+    return p
+
+
+def _twin_note(terms, members) -> str:
+    fac = {t.name: dict(t.factors) for t in terms}
+    eqs = {t.name: tuple(e for e, _ in t.eqs) for t in terms}
+    sig = lambda n, air: tuple(sorted((AIR_WATER.get(f, f) if air else f, p) for f, p in fac[n].items()))  # noqa: E731
+    if len({sig(n, False) for n in members}) == 1 and len({eqs[n] for n in members}) == 1:
+        return "identical regressors in the same equation: no trial can separate them"
+    if len({sig(n, True) for n in members}) == 1 and len({eqs[n] for n in members}) == 1:
+        return ("aerodynamic/hydrodynamic twins: the same monomial of the air- and water-relative "
+                "velocities, which coincide without wind")
+    return "their output sensitivities are (nearly) collinear in these trials"
+
+
+def _fmt_combo(names, c) -> str:
+    parts = []
+    for n, w in zip(names, c):
+        if abs(w) < 1e-9:
+            continue
+        sgn = "-" if w < 0 else "+"
+        mag = "" if abs(abs(w) - 1.0) < 5e-3 else f"{abs(w):.3g} "
+        parts.append(f"{sgn} {mag}{n}")
+    s = " ".join(parts)
+    return s[2:] if s.startswith("+ ") else s
+
+
+def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=None, r_max: float = 0.3,
+            collinear: float = 1e-4, stride: int = 1, max_step_s: float = 0.1,
+            link: float = 0.3) -> Identifiability:
+    """Identifiability of the free coefficients from ``trials`` (TrialLogs).
+
+    model: the MMG model to linearise about (``result.model`` if a result is given);
+    free: names estimated (default: result.free or all); prior_std: dict / array over free
+    (default: result.prior_std, else 20% of each coefficient); noise_std: per-channel measurement
+    noise (SI) overriding DEFAULT_NOISE_STD; r_max: largest posterior/prior std of an identified
+    coefficient or combination; collinear: singular value of the unit-column sensitivity below
+    which a direction is structurally unresolved; stride/max_step_s: re-simulation sampling."""
+    if result is not None:
+        model = result.model
+        free = list(result.free) if free is None else free
+        if prior_std is None and getattr(result, "prior_std", None) is not None:
+            ps = np.asarray(result.prior_std, dtype=float)
+            prior_std = ps if ps.shape == (len(free),) else ps[[list(result.names).index(n) for n in free]]
+    names_all = list(model.coefficient_names)
+    free = names_all if free is None else list(free)
+    unknown = [n for n in free if n not in names_all]
+    if unknown:
+        raise IdentifiabilityError(f"unknown coefficient(s) {unknown}")
+    if not trials:
+        raise IdentifiabilityError("no trials given")
+    fidx = [names_all.index(n) for n in free]
+    p = _prior_array(model, free, prior_std)
+    blocks, channels, nsamp = [], set(), 0
+    for lg in trials:
+        S, _ = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)
+        blocks.append(S)
+        channels.update(measured_channels(lg))
+        nsamp += len(lg.t)
+    Sz = np.concatenate(blocks, axis=0)
+    n = len(free)
+    _, s, Vt = np.linalg.svd(Sz, full_matrices=False)
+    V = Vt.T
+    s_full = np.zeros(n)
+    s_full[:len(s)] = s
+    post_z = (V / (1.0 + s_full ** 2)) @ V.T
+    cov = p[:, None] * post_z * p[None, :]
+    pstd = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(pstd, pstd)
+    ratio = pstd / p
+    # structural confounding: near-null directions of the unit-column sensitivity (scale-free)
+    cn = np.linalg.norm(Sz, axis=0)
+    cn_safe = np.where(cn > 0, cn, 1.0)
+    Sn = Sz / cn_safe
+    _, sn, Vnt = np.linalg.svd(Sn, full_matrices=False)
+    sn_full = np.zeros(n)
+    sn_full[:len(sn)] = sn
+    Vn = Vnt.T
+    V0 = Vn[:, sn_full < collinear]
+    P0 = V0 @ V0.T
+    in_null = (np.diag(P0) > 0.05) & (cn > 0)
+    d = np.sqrt(np.maximum(np.diag(P0), 1e-300))
+    Pn = np.abs(P0) / np.outer(d, d)
+    members = [j for j in range(n) if in_null[j]]
+    seen, comps = set(), []
+    for j in members:
+        if j in seen:
+            continue
+        stack, comp = [j], []
+        seen.add(j)
+        while stack:
+            a = stack.pop()
+            comp.append(a)
+            for b in members:
+                if b not in seen and Pn[a, b] > link:
+                    seen.add(b)
+                    stack.append(b)
+        comps.append(sorted(comp))
+    theta_free = (np.asarray(result.theta, dtype=float)[[list(result.names).index(nm) for nm in free]]
+                  if result is not None else model.theta[fidx].copy())
+    cov_est = cov
+    if result is not None and getattr(result, "cov", None) is not None:
+        rc = np.asarray(result.cov, dtype=float)
+        if rc.shape == (len(result.names), len(result.names)) and len(result.names) != n:
+            ri = [list(result.names).index(nm) for nm in free]
+            cov_est = rc[np.ix_(ri, ri)]
+        elif rc.shape == (n, n):
+            cov_est = rc
+    status = {nm: ("identified" if ratio[j] <= r_max else "not identified") for j, nm in enumerate(free)}
+    groups = []
+    terms = model.terms
+    for comp in comps:
+        gnames = [free[j] for j in comp]
+        if len(comp) == 1:
+            status[gnames[0]] = "not identified"     # no sensitivity of its own
+            continue
+        Nth = p[comp, None] * V0[comp, :] / cn_safe[comp, None]   # unresolved directions, theta coords
+        Uq, sq, _ = np.linalg.svd(Nth, full_matrices=True)
+        m = min(max(int(round(float(np.trace(P0[np.ix_(comp, comp)])))), 1), len(comp))
+        null_basis = Uq[:, :m]
+        comb_basis = Uq[:, m:]                       # orthogonal complement: identifiable functionals
+        combos = []
+        for c in comb_basis.T:
+            c = c / c[np.argmax(np.abs(c))]
+            c = np.where(np.abs(c) < 1e-6, 0.0, c)
+            est = float(c @ theta_free[comp])
+            sd = float(math.sqrt(max(c @ cov_est[np.ix_(comp, comp)] @ c, 0.0)))
+            sd_lin = float(math.sqrt(max(c @ cov[np.ix_(comp, comp)] @ c, 0.0)))
+            sd_prior = float(math.sqrt(np.sum((c * p[comp]) ** 2)))
+            combos.append({"weights": dict(zip(gnames, c.tolist())), "expression": _fmt_combo(gnames, c),
+                           "estimate": est, "std": sd, "posterior_over_prior": sd_lin / sd_prior,
+                           "informed": bool(sd_lin / sd_prior <= r_max)})
+        cols = Sn[:, comp]
+        G = np.abs(cols.T @ cols)
+        np.fill_diagonal(G, 0.0)
+        informed = any(c["informed"] for c in combos)
+        for nm in gnames:
+            status[nm] = "combination" if informed else "not identified"
+        groups.append({"members": gnames, "combinations": combos, "informed": informed,
+                       "unresolved_directions": [dict(zip(gnames, (v / v[np.argmax(np.abs(v))]).tolist()))
+                                                 for v in null_basis.T],
+                       "max_sensitivity_cosine": float(G.max()), "note": _twin_note(terms, gnames)})
+    notes = []
+    if nsamp < 50:
+        notes.append(f"only {nsamp} samples in all: the linearised statistics are rough")
+    return Identifiability(free, theta_free, p, pstd, cov, corr, ratio, s_full, V, status, groups,
+                           r_max, collinear, sn_full, nsamp, sorted(channels), notes)

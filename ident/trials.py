@@ -1,0 +1,109 @@
+"""The standard trial sets of the identification studies, from any model, with or without noise.
+
+- ``zigzag_set``: the seed's three calm zig-zags, 5/5, 15/15 and 25/25 at 30 kn (10 Hz logs).
+- ``fit_set``: those three plus a 25 deg turning circle in a steady wind (10 m/s from 45 deg),
+  which sweeps the apparent wind through every angle and so separates the aerodynamic terms
+  from their hydrodynamic twins (see ident.identifiability).
+- ``held_out_set``: 10/10 and 20/20 zig-zags and a 20 deg turning circle, calm, never fitted.
+
+Every trial is a ``sim.triallog.TrialLog`` whose ``meta`` says how to re-run it closed-loop
+(``manoeuvre``, ``rudder_deg``, ``switch_deg``, ``pitch``, ``speed_kn``, ``heading_deg``,
+``wind``: a WindScenario dict, ``dt``), so validation can fly the same manoeuvre again.
+"""
+from __future__ import annotations
+
+from sim.manoeuvres import turning_circle, zigzag
+try:
+    from sim.triallog import TrialLog
+except ImportError:          # helper A1's sim.triallog not landed yet: a minimal stand-in
+    from dataclasses import dataclass, field
+    import numpy as _np
+
+    @dataclass
+    class TrialLog:            # same fields as sim.triallog.TrialLog (common.md)
+        t: _np.ndarray
+        x: object
+        y: object
+        psi: _np.ndarray
+        u: object
+        v: object
+        r: object
+        rudder: _np.ndarray
+        pitch_p: _np.ndarray
+        pitch_s: _np.ndarray
+        bow: _np.ndarray
+        wind_speed: object = None
+        wind_from: object = None
+        meta: dict = field(default_factory=dict)
+        warnings: list = field(default_factory=list)
+
+        @property
+        def channels(self):
+            return [n for n in ("x", "y", "psi", "u", "v", "r") if getattr(self, n) is not None]
+
+        def controls(self):
+            return _np.column_stack([self.rudder, self.pitch_p, self.pitch_s, self.bow])
+
+        def wind(self):
+            if self.wind_speed is None:
+                return _np.zeros((len(self.t), 2))
+            return _np.column_stack([self.wind_speed, self.wind_from])
+
+        @classmethod
+        def from_trajectory(cls, traj, meta=None):
+            X, U = traj.x, traj.u
+            return cls(traj.t.copy(), X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy(), X[:, 3].copy(),
+                       X[:, 4].copy(), X[:, 5].copy(), U[:, 0].copy(), U[:, 1].copy(), U[:, 2].copy(),
+                       U[:, 3].copy(), traj.wind[:, 0].copy(), traj.wind[:, 1].copy(),
+                       dict(traj.meta, **(meta or {})))
+from sim.wind import CALM, WindScenario
+
+STEADY_WIND = WindScenario(speed_mps=10.0, from_deg=45.0)
+
+
+def _log(traj, wind: WindScenario, extra: dict) -> TrialLog:
+    meta = dict(traj.meta, wind=wind.to_dict(), **extra)
+    return TrialLog.from_trajectory(traj, meta=meta)
+
+
+def zigzag_trial(model, m_deg: float, n_deg: float | None = None, wind: WindScenario = CALM,
+                 speed_kn: float = 30.0, heading_deg: float = 0.0, log_dt: float = 0.1,
+                 duration_s: float | None = None) -> TrialLog:
+    n_deg = m_deg if n_deg is None else n_deg
+    tr = zigzag(model, m_deg, n_deg, speed_kn=speed_kn, heading_deg=heading_deg, wind=wind,
+                log_dt=log_dt, duration_s=duration_s)
+    return _log(tr, wind, {"kind": "zigzag", "rudder_deg": m_deg, "switch_deg": n_deg,
+                           "heading_deg": heading_deg, "start_s": 2.0})
+
+
+def turning_trial(model, rudder_deg: float, wind: WindScenario = CALM, speed_kn: float = 30.0,
+                  heading_deg: float = 0.0, log_dt: float = 0.1, duration_s: float | None = None) -> TrialLog:
+    tr = turning_circle(model, rudder_deg, speed_kn=speed_kn, heading_deg=heading_deg, wind=wind,
+                        log_dt=log_dt, duration_s=duration_s)
+    return _log(tr, wind, {"kind": "turning", "rudder_deg": rudder_deg, "heading_deg": heading_deg,
+                           "start_s": 2.0})
+
+
+def add_noise(logs, noise, seed: int = 0):
+    """Apply a ``sim.noise.NoiseModel`` (or None: unchanged) with seeds seed, seed+1, ..."""
+    if noise is None:
+        return list(logs)
+    from dataclasses import replace
+    return [replace(noise, seed=seed + k).apply(lg) for k, lg in enumerate(logs)]
+
+
+def zigzag_set(model, noise=None, seed: int = 0) -> list:
+    logs = [zigzag_trial(model, a) for a in (5.0, 15.0, 25.0)]
+    return add_noise(logs, noise, seed)
+
+
+def fit_set(model, noise=None, seed: int = 0, wind: WindScenario = STEADY_WIND,
+            turn_rudder_deg: float = 25.0) -> list:
+    logs = [zigzag_trial(model, a) for a in (5.0, 15.0, 25.0)]
+    logs.append(turning_trial(model, turn_rudder_deg, wind=wind))
+    return add_noise(logs, noise, seed)
+
+
+def held_out_set(model, noise=None, seed: int = 1000) -> list:
+    logs = [zigzag_trial(model, 10.0), zigzag_trial(model, 20.0), turning_trial(model, 20.0)]
+    return add_noise(logs, noise, seed)
