@@ -1,0 +1,59 @@
+"""``acv-server`` / ``python -m app``: run the service (HTTP + WebSocket + viser 3D view).
+
+    acv-server --host 127.0.0.1 --port 8000 --viser-port 8081 --data-dir ./data
+
+All options are optional (these are the defaults) and also read from ACV_* environment variables.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .settings import SettingsError, load_settings
+
+
+def parse_args(argv=None) -> dict:
+    p = argparse.ArgumentParser(prog="acv-server", description=__doc__.split("\n\n")[0])
+    p.add_argument("--host", help="HTTP address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="HTTP port (default 8000)")
+    p.add_argument("--viser-host", help="3D view address (default: --host)")
+    p.add_argument("--viser-port", type=int, help="3D view port (default 8081)")
+    p.add_argument("--no-viser", dest="viser", action="store_const", const=False, help="no 3D view")
+    p.add_argument("--data-dir", help="data directory (default ./data)")
+    p.add_argument("--physics-hz", type=float, help="physics rate (default 50)")
+    p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
+    p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 10)")
+    p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
+    p.add_argument("--public-url", help="base URL for the printed links")
+    p.add_argument("--log-level", default="warning", help="uvicorn log level (default warning)")
+    a = vars(p.parse_args(argv))
+    return a
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    log_level = args.pop("log_level")
+    try:
+        settings = load_settings(args)
+    except SettingsError as e:
+        print(f"acv-server: {e}", file=sys.stderr)
+        return 2
+    import uvicorn
+    from .main import create_app
+    app = create_app(settings)
+    # ws_max_size: frames above 64 KiB are refused by the protocol layer (1009) before they are
+    # read; the app itself closes anything above settings.ws_max_message_bytes (4 KiB) with 1009.
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
+                            ws_max_size=64 * 1024, ws_ping_interval=20, ws_ping_timeout=20,
+                            timeout_graceful_shutdown=3, lifespan="on")
+    server = uvicorn.Server(config)
+    try:
+        server.run()
+    except RuntimeError as e:          # e.g. the viser port was busy
+        print(f"acv-server: {e}", file=sys.stderr)
+        return 1
+    return 0 if server.started else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,26 @@
+"""GET /api/health: liveness, loop timing (ticks, overruns, lateness p50/p99), counts.  No auth."""
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Request
+
+from .protocol import PROTOCOL_VERSION
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/api/health")
+def health(request: Request) -> dict:
+    st = request.app.state
+    loop = st.loop
+    scene = st.scene
+    return {"status": "ok" if loop.running and loop.error is None else "degraded",
+            "version": request.app.version, "protocol": PROTOCOL_VERSION,
+            "uptime_s": round(time.time() - st.started, 3),
+            "sessions": len(st.sessions.sessions),
+            "watchers": sum(len(v) for v in st.hub.subscribers.values()),
+            "physics_hz": st.settings.physics_hz, "stream_hz": st.settings.stream_hz,
+            "loop": {**loop.stats.summary(), "running": loop.running,
+                     "error": repr(loop.error) if loop.error else None},
+            "viser": scene.info() if scene else None}

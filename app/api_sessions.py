@@ -1,0 +1,168 @@
+"""REST for simulation sessions and wind scenarios.
+
+POST /api/sessions (any role) -> 201 {id, control_token, ...}; GET /api/sessions;
+GET /api/sessions/{id}; DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and
+PUT /api/wind (all sessions) (instructor); POST /api/sessions/{id}/scenario and POST /api/scenario
+(timed events, instructor).  Accepted sessions and their wind are kept in the store.
+"""
+from __future__ import annotations
+
+import asyncio
+from typing import Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from sim.wind import WindEvent, WindScenario
+
+from .auth import Role, require_any, require_instructor
+from .protocol import state_dict
+from .sessions import Session
+
+router = APIRouter(prefix="/api", tags=["sessions"])
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SessionCreate(_Body):
+    model_id: str | None = Field(None, min_length=1, max_length=64, description="stored model id (default model if omitted)")
+    name: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[^\x00-\x1f<>]+$")
+    speed_kn: float = Field(30.0, ge=0.0, le=60.0, allow_inf_nan=False, description="initial speed [kn]")
+    heading_deg: float = Field(0.0, ge=0.0, le=360.0, allow_inf_nan=False, description="initial heading [deg from north]")
+
+
+class Wind(_Body):
+    speed_mps: float = Field(ge=0.0, le=40.0, allow_inf_nan=False, description="mean wind speed [m/s]")
+    from_deg: float = Field(ge=0.0, le=360.0, allow_inf_nan=False, description="direction it blows from [deg, from north, clockwise]")
+    gust_speed_mps: float = Field(0.0, ge=0.0, le=20.0, allow_inf_nan=False, description="gust speed bound +- [m/s]")
+    gust_dir_deg: float = Field(0.0, ge=0.0, le=90.0, allow_inf_nan=False, description="gust direction bound +- [deg]")
+    gust_tau_s: float = Field(5.0, gt=0.0, le=600.0, allow_inf_nan=False, description="gust filter time constant [s]")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+    def scenario(self, events: tuple = ()) -> WindScenario:
+        return WindScenario(self.speed_mps, self.from_deg, self.gust_speed_mps, self.gust_dir_deg,
+                            self.gust_tau_s, self.seed, events)
+
+
+class WindEventIn(_Body):
+    after_s: float = Field(ge=0.0, le=86400.0, allow_inf_nan=False, description="seconds after the scenario is applied")
+    kind: Literal["step", "ramp"] = "step"
+    ramp_s: float = Field(0.0, ge=0.0, le=3600.0, allow_inf_nan=False, description="ramp duration [s] (kind ramp)")
+    speed_mps: float = Field(ge=0.0, le=40.0, allow_inf_nan=False)
+    from_deg: float = Field(ge=0.0, le=360.0, allow_inf_nan=False)
+    gust_speed_mps: float | None = Field(None, ge=0.0, le=20.0, allow_inf_nan=False)
+    gust_dir_deg: float | None = Field(None, ge=0.0, le=90.0, allow_inf_nan=False)
+
+
+class Scenario(_Body):
+    wind: Wind | None = Field(None, description="wind from now on (default: the current mean wind)")
+    events: list[WindEventIn] = Field(default_factory=list, max_length=100)
+
+    def scenario_for(self, current: WindScenario, t_rel: float) -> WindScenario:
+        if self.wind is not None:
+            base = self.wind
+        else:
+            spd, frm, gs, gd = current.mean_at(t_rel)
+            import math
+            base = Wind(speed_mps=spd, from_deg=math.degrees(frm) % 360.0, gust_speed_mps=gs,
+                        gust_dir_deg=min(90.0, math.degrees(gd)), gust_tau_s=current.gust_tau_s,
+                        seed=current.seed)
+        ev = tuple(WindEvent(e.after_s, e.speed_mps, e.from_deg, e.kind, e.ramp_s, e.gust_speed_mps,
+                             e.gust_dir_deg) for e in self.events)
+        return base.scenario(ev)
+
+
+def session_out(s: Session, request: Request, role: Role | None, with_token: bool = False) -> dict:
+    hub = request.app.state.hub
+    out = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
+           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
+           "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(), "watchers": hub.watchers(s.id),
+           "diverged": s.diverged, "state": state_dict(s.snapshot()),
+           "ws_path": f"/ws/sessions/{s.id}"}
+    if with_token or role is Role.instructor:
+        out["control_token"] = s.control_token
+    return out
+
+
+def _session(request: Request, session_id: str) -> Session:
+    s = request.app.state.sessions.get(session_id)
+    if s is None:
+        raise HTTPException(404, f"no session with id {session_id!r}")
+    return s
+
+
+@router.post("/sessions", status_code=status.HTTP_201_CREATED)
+async def create_session(body: SessionCreate, request: Request, role: Role = Depends(require_any)) -> dict:
+    mgr = request.app.state.sessions
+    # Resolving a stored model and finding its trim may read files: keep it off the event loop.
+    s = await asyncio.to_thread(mgr.create, body.name, body.model_id, body.speed_kn, body.heading_deg)
+    try:
+        request.app.state.store.insert_session(
+            {"id": s.id, "name": s.name, "model_id": s.model_id, "control_token": s.control_token,
+             "speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "wind": s.wind.to_dict(),
+             "created_at": s.created_at})
+    except Exception:
+        mgr.remove(s.id)
+        raise
+    return session_out(s, request, role, with_token=True)
+
+
+@router.get("/sessions")
+def list_sessions(request: Request, role: Role = Depends(require_any)) -> list[dict]:
+    return [session_out(s, request, role) for s in request.app.state.sessions.list()]
+
+
+@router.get("/sessions/{session_id}")
+def get_session(session_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
+    return session_out(_session(request, session_id), request, role)
+
+
+@router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
+    s = request.app.state.sessions.remove(session_id)
+    if s is None:
+        raise HTTPException(404, f"no session with id {session_id!r}")
+    request.app.state.store.delete_session(session_id)
+    request.app.state.hub.end(session_id, "the session was deleted by the instructor")
+    return Response(status_code=204)
+
+
+def _apply(request: Request, sessions: list[Session], make) -> list[dict]:
+    store = request.app.state.store
+    out = []
+    with request.app.state.sessions.lock:
+        for s in sessions:
+            w = make(s)
+            s.set_wind(w)
+            out.append((s, w))
+    for s, w in out:
+        store.update_session_wind(s.id, w.to_dict())
+    return [{"id": s.id, "wind": w.to_dict(), "applied_at_t_s": round(s.wind_t0, 6)} for s, w in out]
+
+
+@router.put("/sessions/{session_id}/wind")
+def put_session_wind(session_id: str, body: Wind, request: Request,
+                     role: Role = Depends(require_instructor)) -> dict:
+    return _apply(request, [_session(request, session_id)], lambda s: body.scenario())[0]
+
+
+@router.put("/wind")
+def put_wind_all(body: Wind, request: Request, role: Role = Depends(require_instructor)) -> dict:
+    applied = _apply(request, request.app.state.sessions.list(), lambda s: body.scenario())
+    return {"sessions": len(applied), "wind": body.scenario().to_dict()}
+
+
+@router.post("/sessions/{session_id}/scenario")
+def post_session_scenario(session_id: str, body: Scenario, request: Request,
+                          role: Role = Depends(require_instructor)) -> dict:
+    s = _session(request, session_id)
+    return _apply(request, [s], lambda s: body.scenario_for(s.wind, s.t - s.wind_t0))[0]
+
+
+@router.post("/scenario")
+def post_scenario_all(body: Scenario, request: Request, role: Role = Depends(require_instructor)) -> dict:
+    applied = _apply(request, request.app.state.sessions.list(),
+                     lambda s: body.scenario_for(s.wind, s.t - s.wind_t0))
+    return {"sessions": len(applied), "applied": applied}

@@ -1,0 +1,146 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan opens the store, loads (or makes) the role tokens, restores the accepted sessions,
+starts the real-time loop and the viser 3D scene, prints the page links, and stops them all in
+reverse order.  Live objects are in ``app.state``: settings, store, tokens, sessions (the
+SessionManager), hub (StateHub), loop (RealtimeLoop), scene (Scene or None).
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from . import __doc__ as _pkg_doc  # noqa: F401
+from .auth import load_or_create_tokens
+from .realtime import RealtimeLoop
+from .sessions import SessionError, SessionManager, UnknownModel
+from .settings import Settings, load_settings
+from .store import Store
+from .streaming import StateHub
+
+log = logging.getLogger("acv")
+
+VERSION = "0.1.0"
+
+
+def page_links(settings: Settings, tokens, viser_port: int | None) -> dict:
+    base = settings.public_url or f"http://{_display_host(settings.host)}:{settings.port}"
+    links = {"trainee": f"{base}/trainee?token={tokens.trainee}",
+             "instructor": f"{base}/instructor?token={tokens.instructor}",
+             "api_docs": f"{base}/docs"}
+    if viser_port:
+        links["viewer"] = f"http://{_display_host(settings.viser_bind)}:{viser_port}/"
+    return links
+
+
+def _display_host(host: str) -> str:
+    return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+
+
+def restore_sessions(store: Store, manager: SessionManager) -> int:
+    """Recreate the sessions the store holds (fresh initial state; the live state is not kept)."""
+    from sim.wind import WindScenario
+    n = 0
+    for rec in store.list_sessions():
+        try:
+            manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
+                           WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
+                           control_token=rec["control_token"], created_at=rec["created_at"])
+            n += 1
+        except (SessionError, ValueError, TypeError) as e:
+            log.warning("session %s not restored: %s", rec["id"], e)
+    return n
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or load_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        store = Store(settings.db_path)
+        tokens = load_or_create_tokens(settings)
+        manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions)
+        hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
+        loop = RealtimeLoop(manager, settings.physics_hz, on_tick=hub.on_tick,
+                            max_catchup=settings.max_catchup_ticks,
+                            switch_interval_s=settings.switch_interval_s)
+        app.state.store, app.state.tokens, app.state.sessions = store, tokens, manager
+        app.state.hub, app.state.loop, app.state.started = hub, loop, time.time()
+        app.state.scene = None
+        restored = restore_sessions(store, manager)
+        scene = None
+        try:
+            if settings.viser:
+                from .scene import Scene
+                scene = Scene(manager, settings)
+                scene.start()
+                app.state.scene = scene
+            loop.start()
+            links = page_links(settings, tokens, scene.port if scene else None)
+            print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
+            for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
+                             ("viewer", "3D view        "), ("api_docs", "API docs       ")):
+                if k in links:
+                    print(f"  {label} {links[k]}", flush=True)
+            if tokens.source == "generated":
+                print(f"  (new tokens made and kept in {settings.data_dir / 'tokens.json'})", flush=True)
+            yield
+        finally:
+            loop.stop()
+            if scene is not None:
+                scene.stop()
+            store.close()
+
+    app = FastAPI(title="ACV trainer", version=VERSION, lifespan=lifespan,
+                  description="Real-time ACV training simulator: sessions, wind scenarios, live 3D "
+                              "view. Bearer tokens: trainee or instructor.")
+    app.state.settings = settings
+    install_error_handlers(app)
+    include_routers(app)
+    return app
+
+
+def include_routers(app: FastAPI) -> None:
+    """Every router of the service, in one place (C2: add trials, identifications, models)."""
+    from . import api_health, api_sessions, pages, ws
+    app.include_router(api_health.router)
+    app.include_router(api_sessions.router)
+    app.include_router(ws.router)
+    app.include_router(pages.router)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Bad input gets a 4xx that says what and where; never a 500."""
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        errors = []
+        for e in exc.errors():
+            errors.append({"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")})
+        where = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors)
+        return JSONResponse({"detail": f"invalid request: {where}", "errors": errors}, status_code=422)
+
+    @app.exception_handler(UnknownModel)
+    async def _unknown_model(request: Request, exc: UnknownModel):
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(SessionError)
+    async def _session_error(request: Request, exc: SessionError):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(ValueError)
+    async def _value_error(request: Request, exc: ValueError):
+        return JSONResponse({"detail": f"invalid value: {exc}"}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))

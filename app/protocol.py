@@ -1,0 +1,156 @@
+"""The WebSocket protocol of /ws/sessions/{id}: one pydantic model per message.
+
+Version ``PROTOCOL_VERSION``; documented in docs/protocol.md.  Degrees, knots and the pitch and
+thruster settings (-1..1) at this edge; SI inside.  Heading is 0-360 deg from north, clockwise.
+"""
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from sim.units import DEG, KNOT
+
+PROTOCOL_VERSION = 1
+
+Setting = Annotated[float, Field(ge=-1.0, le=1.0, strict=True, allow_inf_nan=False)]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# -- client -> server ---------------------------------------------------------------------
+class AuthMessage(_Msg):
+    """First message when the token is not in the URL (browsers cannot set WebSocket headers)."""
+    type: Literal["auth"]
+    token: str = Field(min_length=1, max_length=256)
+
+
+class ClientHello(_Msg):
+    """Optional: the client states the protocol version it speaks; a mismatch is an error."""
+    type: Literal["hello"]
+    protocol: int = Field(strict=True)
+
+
+class CommandMessage(_Msg):
+    """Any subset of the four controls; missing ones keep their current command.  Applied at
+    the next physics tick.  ``seq`` (optional) comes back as ``ack_seq`` in the states."""
+    type: Literal["command"]
+    seq: int | None = Field(None, ge=0, le=2**53, strict=True)
+    rudder_deg: float | None = Field(None, ge=-30.0, le=30.0, strict=True, allow_inf_nan=False,
+                                     description="rudder [deg], + turns to starboard")
+    pitch_port: Setting | None = None
+    pitch_stbd: Setting | None = None
+    bow_thruster: Setting | None = Field(None, description="+ pushes the bow to starboard")
+
+    def si_values(self) -> dict:
+        out = {}
+        if self.rudder_deg is not None:
+            out["rudder"] = self.rudder_deg * DEG
+        if self.pitch_port is not None:
+            out["pitch_port"] = self.pitch_port
+        if self.pitch_stbd is not None:
+            out["pitch_stbd"] = self.pitch_stbd
+        if self.bow_thruster is not None:
+            out["bow"] = self.bow_thruster
+        return out
+
+
+class PingMessage(_Msg):
+    type: Literal["ping"]
+    seq: int | None = Field(None, ge=0, le=2**53, strict=True)
+
+
+ClientMessage = Annotated[Union[AuthMessage, ClientHello, CommandMessage, PingMessage],
+                          Field(discriminator="type")]
+client_message = TypeAdapter(ClientMessage)
+CLIENT_TYPES = ("auth", "hello", "command", "ping")
+
+
+# -- server -> client ---------------------------------------------------------------------
+class ServerHello(_Msg):
+    type: Literal["hello"] = "hello"
+    protocol: int = PROTOCOL_VERSION
+    server: str = "acv-trainer"
+    session_id: str
+    name: str
+    role: Literal["control", "watch"]
+    physics_hz: float
+    stream_hz: float
+
+
+class StateMessage(_Msg):
+    type: Literal["state"] = "state"
+    session_id: str
+    tick: int
+    t_s: float
+    x_m: float = Field(description="north of the origin")
+    y_m: float = Field(description="east of the origin")
+    heading_deg: float = Field(ge=0.0, lt=360.0, description="from north, clockwise")
+    speed_kn: float
+    u_mps: float
+    v_mps: float
+    r_degps: float
+    drift_deg: float = Field(description="atan2(-v, u)")
+    rudder_deg: float = Field(description="actual rudder angle")
+    pitch_port: float
+    pitch_stbd: float
+    bow_thruster: float
+    rudder_cmd_deg: float
+    pitch_port_cmd: float
+    pitch_stbd_cmd: float
+    bow_thruster_cmd: float
+    wind_speed_mps: float
+    wind_from_deg: float = Field(ge=0.0, lt=360.0)
+    ack_seq: int | None = Field(description="seq of the last command applied")
+
+
+class ErrorMessage(_Msg):
+    type: Literal["error"] = "error"
+    detail: str
+    code: int = Field(400, description="HTTP-like: 400 bad message, 401, 403 read-only, 409 version")
+
+
+class PongMessage(_Msg):
+    type: Literal["pong"] = "pong"
+    seq: int | None = None
+
+
+class EndedMessage(_Msg):
+    type: Literal["ended"] = "ended"
+    detail: str
+
+
+# WebSocket close codes used by the server.
+CLOSE_NORMAL = 1000
+CLOSE_POLICY = 1008          # flooding
+CLOSE_TOO_BIG = 1009         # message over the size limit
+CLOSE_UNAUTHORIZED = 4401    # no or bad token (or no auth message in time)
+CLOSE_NOT_FOUND = 4404       # no such session
+CLOSE_ENDED = 4410           # the session was deleted
+
+
+def _deg360(a: float) -> float:
+    d = math.degrees(a) % 360.0
+    return 0.0 if d >= 360.0 else d
+
+
+def state_dict(snap: dict) -> dict:
+    """A StateMessage as a dict from a Session.snapshot() (SI -> edge units), rounded."""
+    act, cmd, (ws, wf) = snap["act"], snap["cmd"], snap["wind"]
+    r6 = lambda v: round(float(v), 6)  # noqa: E731
+    return {"type": "state", "session_id": snap["id"], "tick": snap["tick"], "t_s": r6(snap["t"]),
+            "x_m": r6(snap["x"]), "y_m": r6(snap["y"]), "heading_deg": r6(_deg360(snap["psi"])) % 360.0,
+            "speed_kn": r6(snap["speed"] / KNOT), "u_mps": r6(snap["u"]), "v_mps": r6(snap["v"]),
+            "r_degps": r6(math.degrees(snap["r"])), "drift_deg": r6(math.degrees(snap["drift"])),
+            "rudder_deg": r6(math.degrees(act[0])), "pitch_port": r6(act[1]), "pitch_stbd": r6(act[2]),
+            "bow_thruster": r6(act[3]), "rudder_cmd_deg": r6(math.degrees(cmd[0])),
+            "pitch_port_cmd": r6(cmd[1]), "pitch_stbd_cmd": r6(cmd[2]), "bow_thruster_cmd": r6(cmd[3]),
+            "wind_speed_mps": r6(ws), "wind_from_deg": r6(_deg360(wf)) % 360.0, "ack_seq": snap["ack_seq"]}
+
+
+def encode_state(snap: dict) -> str:
+    return json.dumps(state_dict(snap), separators=(",", ":"), allow_nan=False)

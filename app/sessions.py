@@ -1,0 +1,253 @@
+"""Simulation sessions and their stepping, without any wall clock.
+
+A ``Session`` is one craft: a model, a state (SI: x, y [m], psi [rad], u, v [m/s], r [rad/s]),
+the actual actuator positions and the commanded ones, a wind scenario, a name.  The
+``SessionManager`` holds them and advances all of them by one fixed step with ``step_all()``:
+sessions that share a model object with ``deriv_batch`` (every MMG session of the same
+coefficient set) are integrated together in one vectorised RK4 step; other models (the physics
+model) step one by one.  The real-time loop (app/realtime.py) only decides *when* to call it.
+
+Each tick k, for each session, in the order of ``sim.integrate.simulate``: the pending command
+(if any) becomes the command, the wind is evaluated at t = k dt, the actuators move toward the
+command through their limits and rates, and one RK4 step integrates the state with the actuators
+held.  So the same commands at the same ticks give the same trajectory; every applied command is
+logged with its tick (``Session.command_log``) so a run can be replayed.
+"""
+from __future__ import annotations
+
+import math
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+
+from sim.integrate import DEFAULT_ACTUATORS, Actuators, actuate, clip_command, rk4_step, rk4_step_batch
+from sim.manoeuvres import initial_state, trim_pitch
+from sim.units import DEG, KNOT
+from sim.wind import CALM, WindScenario
+
+DEFAULT_MODEL_ID = "default"
+
+CONTROL_FIELDS = ("rudder", "pitch_port", "pitch_stbd", "bow")   # index order of sim.state controls
+
+
+class SessionError(ValueError):
+    pass
+
+
+class UnknownModel(SessionError):
+    pass
+
+
+ModelResolver = Callable[[str | None], tuple[str, object]]
+"""model_id or None -> (model_id, model).  Raises UnknownModel for an id it does not know.
+The model object must be shared between calls for the same id (sessions batch by identity)."""
+
+
+def default_model_resolver() -> ModelResolver:
+    """A resolver that knows only the default model file (sim.modelfile.default_model())."""
+    from sim.modelfile import default_model
+    cache: dict[str, object] = {}
+    lock = threading.Lock()
+
+    def resolve(model_id: str | None):
+        mid = model_id or DEFAULT_MODEL_ID
+        if mid != DEFAULT_MODEL_ID:
+            raise UnknownModel(f"unknown model_id {model_id!r}")
+        with lock:
+            if mid not in cache:
+                cache[mid] = default_model()
+            return mid, cache[mid]
+
+    return resolve
+
+
+@dataclass
+class Session:
+    id: str
+    name: str
+    model_id: str
+    model: object
+    control_token: str
+    x: tuple                       # state, SI
+    act: tuple                     # actual controls (rudder rad, pitch p, pitch s, bow)
+    cmd: tuple                     # commanded controls
+    wind: WindScenario = CALM
+    wind_t0: float = 0.0           # session time at which the scenario's t = 0
+    speed_kn: float = 30.0         # initial conditions, for the record
+    heading_deg: float = 0.0
+    created_at: float = field(default_factory=time.time)
+    tick: int = 0
+    dt: float = 0.02
+    pending: tuple | None = None   # (command tuple, seq) taken at the next tick
+    ack_seq: int | None = None     # client sequence number of the last applied command
+    command_log: list = field(default_factory=list)   # (tick, cmd tuple, seq)
+    applied_at_last_tick: bool = False
+    w: tuple = (0.0, 0.0)          # wind used in the last step
+    diverged: str | None = None
+
+    @property
+    def t(self) -> float:
+        return self.tick * self.dt
+
+    def submit(self, values: dict, seq: int | None = None, actuators: Actuators = DEFAULT_ACTUATORS) -> tuple:
+        """Queue a command for the next tick.  ``values`` maps any subset of CONTROL_FIELDS to
+        SI values (rudder rad); missing fields keep the current command (or the pending one).
+        Returns the (clipped) command tuple that will be applied."""
+        base = self.pending[0] if self.pending is not None else self.cmd
+        new = list(base)
+        for k, v in values.items():
+            new[CONTROL_FIELDS.index(k)] = float(v)
+        cmd = clip_command(new, actuators)
+        self.pending = (cmd, seq)      # one tuple assignment: atomic for the stepping thread
+        return cmd
+
+    def set_wind(self, wind: WindScenario) -> None:
+        """From the next tick on, the wind follows ``wind`` with its t = 0 now."""
+        self.wind, self.wind_t0 = wind, self.t
+
+    def wind_now(self) -> tuple:
+        return self.wind.at(self.t - self.wind_t0)
+
+    # -- derived quantities (SI) ---------------------------------------------------------
+    def snapshot(self) -> dict:
+        x, y, psi, u, v, r = self.x
+        return {"id": self.id, "name": self.name, "tick": self.tick, "t": self.t, "x": x, "y": y,
+                "psi": psi, "u": u, "v": v, "r": r, "speed": math.hypot(u, v),
+                "drift": math.atan2(-v, u) if (u or v) else 0.0, "act": self.act, "cmd": self.cmd,
+                "wind": self.w, "ack_seq": self.ack_seq}
+
+
+def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, heading_deg: float = 0.0,
+                 wind: WindScenario = CALM, dt: float = 0.02, session_id: str | None = None,
+                 control_token: str | None = None, created_at: float | None = None) -> Session:
+    """A session at the origin with the given speed and heading, the trim pitch held, rudder 0."""
+    x0 = initial_state(speed_kn, heading_deg)
+    p = trim_pitch(model, x0[3])
+    c0 = clip_command((0.0, p, p, 0.0))
+    s = Session(id=session_id or secrets.token_hex(6), name=name, model_id=model_id, model=model,
+                control_token=control_token or secrets.token_urlsafe(18), x=tuple(map(float, x0)),
+                act=c0, cmd=c0, wind=wind, speed_kn=speed_kn, heading_deg=heading_deg, dt=dt,
+                created_at=created_at or time.time())
+    s.w = s.wind_now()
+    return s
+
+
+def _actuate_batch(A: np.ndarray, Cmd: np.ndarray, dt: float, act: Actuators) -> np.ndarray:
+    """Vectorised sim.integrate.actuate: A, Cmd (4, N).  Same float operations, same results."""
+    lim = np.array(act.limits())
+    step = np.array(act.rates())[:, None] * dt
+    c = np.minimum(lim[:, 1:2], np.maximum(lim[:, 0:1], Cmd))
+    return A + np.maximum(-step, np.minimum(step, c - A))
+
+
+class SessionManager:
+    """All live sessions; ``step_all()`` advances each by one tick (thread-safe with ``lock``)."""
+
+    def __init__(self, dt: float = 0.02, model_resolver: ModelResolver | None = None,
+                 actuators: Actuators = DEFAULT_ACTUATORS, max_sessions: int = 500, batch: bool = True):
+        self.dt = float(dt)
+        self.model_resolver = model_resolver or default_model_resolver()
+        self.actuators = actuators
+        self.max_sessions = max_sessions
+        self.batch = batch
+        self.lock = threading.RLock()
+        self.sessions: dict[str, Session] = {}
+
+    # -- membership -----------------------------------------------------------------------
+    def create(self, name: str | None = None, model_id: str | None = None, speed_kn: float = 30.0,
+               heading_deg: float = 0.0, wind: WindScenario = CALM, session_id: str | None = None,
+               control_token: str | None = None, created_at: float | None = None) -> Session:
+        mid, model = self.model_resolver(model_id)
+        with self.lock:
+            if len(self.sessions) >= self.max_sessions:
+                raise SessionError(f"too many sessions (at most {self.max_sessions})")
+        s = make_session(mid, model, name or "craft", speed_kn, heading_deg, wind, self.dt,
+                         session_id, control_token, created_at)
+        if not name:
+            s.name = f"craft {s.id[:4]}"
+        with self.lock:
+            self.sessions[s.id] = s
+        return s
+
+    def remove(self, session_id: str) -> Session | None:
+        with self.lock:
+            return self.sessions.pop(session_id, None)
+
+    def get(self, session_id: str) -> Session | None:
+        return self.sessions.get(session_id)
+
+    def list(self) -> list[Session]:
+        with self.lock:
+            return list(self.sessions.values())
+
+    # -- stepping -------------------------------------------------------------------------
+    def step_all(self) -> list[Session]:
+        """Advance every session by one tick; returns the sessions stepped."""
+        with self.lock:
+            sessions = list(self.sessions.values())
+            groups: dict[int, list[Session]] = {}
+            for s in sessions:
+                if s.diverged:
+                    continue
+                self._begin_tick(s)
+                key = id(s.model) if self.batch and hasattr(s.model, "deriv_batch") else id(s)
+                groups.setdefault(key, []).append(s)
+            for group in groups.values():
+                if len(group) == 1 or not (self.batch and hasattr(group[0].model, "deriv_batch")):
+                    for s in group:
+                        self._step_one(s)
+                else:
+                    self._step_group(group)
+            return sessions
+
+    def _begin_tick(self, s: Session) -> None:
+        p = s.pending
+        s.applied_at_last_tick = False
+        if p is not None:
+            s.pending = None
+            s.cmd, s.ack_seq = p
+            s.command_log.append((s.tick, p[0], p[1]))
+            s.applied_at_last_tick = True
+        s.w = s.wind_now()
+
+    def _finish(self, s: Session, x) -> None:
+        x = tuple(float(v) for v in x)
+        if not all(math.isfinite(v) for v in x):
+            s.diverged = f"simulation diverged at t={s.t:.2f} s"
+            return
+        s.x = x
+        s.tick += 1
+
+    def _step_one(self, s: Session) -> None:
+        s.act = actuate(s.act, s.cmd, self.dt, self.actuators)
+        self._finish(s, rk4_step(s.model.deriv, s.x, s.act, s.w, self.dt))
+
+    def _step_group(self, group: list[Session]) -> None:
+        X = np.array([s.x for s in group], dtype=float).T
+        A = _actuate_batch(np.array([s.act for s in group], dtype=float).T,
+                           np.array([s.cmd for s in group], dtype=float).T, self.dt, self.actuators)
+        W = np.array([s.w for s in group], dtype=float).T
+        Xn = rk4_step_batch(group[0].model.deriv_batch, X, A, W, self.dt)
+        for j, s in enumerate(group):
+            s.act = tuple(A[:, j].tolist())
+            self._finish(s, Xn[:, j])
+
+
+def run_commands(manager: SessionManager, session: Session, commands: Iterable[tuple[int, dict]],
+                 n_ticks: int) -> np.ndarray:
+    """Step ``manager`` n_ticks times, submitting ``commands`` ((tick, values)) before their tick;
+    returns the session's states (n_ticks + 1, 6).  For tests and replays."""
+    plan: dict[int, list[dict]] = {}
+    for k, v in commands:
+        plan.setdefault(int(k), []).append(v)
+    out = [session.x]
+    for k in range(n_ticks):
+        for v in plan.get(k, ()):
+            session.submit(v, actuators=manager.actuators)
+        manager.step_all()
+        out.append(session.x)
+    return np.array(out)

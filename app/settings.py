@@ -1,0 +1,92 @@
+"""Service settings: defaults, then environment variables (ACV_*), then command-line options.
+
+Every setting has an ``ACV_<NAME>`` environment variable (``ACV_PORT=9000``); the two role tokens
+are ``ACV_TRAINEE_TOKEN`` and ``ACV_INSTRUCTOR_TOKEN``.  Handlers get the settings through the
+``get_settings`` dependency (they live in ``app.state.settings``).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping
+
+from fastapi import Request
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+ENV_PREFIX = "ACV_"
+
+
+class SettingsError(ValueError):
+    """A setting from the environment or the command line is not valid."""
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    host: str = Field("127.0.0.1", description="address of the HTTP server (pages, REST, WebSocket)")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port")
+    viser_host: str | None = Field(None, description="address of the viser 3D view (default: host)")
+    viser_port: int = Field(8081, ge=0, le=65535, description="port of the viser 3D view")
+    viser: bool = Field(True, description="run the viser 3D view")
+    data_dir: Path = Field(Path("./data"), description="SQLite database, tokens, stored files")
+    physics_hz: float = Field(50.0, ge=1.0, le=1000.0, description="physics step rate [Hz]")
+    stream_hz: float = Field(20.0, ge=0.5, le=100.0, description="state stream rate [Hz]")
+    scene_hz: float = Field(10.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
+    max_catchup_ticks: int = Field(10, ge=1, le=1000,
+                                   description="late ticks run back to back before the loop skips ahead")
+    trainee_token: str | None = Field(None, min_length=8, description="trainee bearer token (ACV_TRAINEE_TOKEN)")
+    instructor_token: str | None = Field(None, min_length=8,
+                                         description="instructor bearer token (ACV_INSTRUCTOR_TOKEN)")
+    max_upload_bytes: int = Field(20 * 1024 * 1024, ge=1024, description="largest accepted upload [bytes]")
+    max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
+    ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
+                                      description="larger WebSocket messages close the connection (1009)")
+    ws_max_rate_hz: float = Field(100.0, ge=1.0, description="sustained message rate that closes (1008)")
+    ws_burst: int = Field(200, ge=1, description="messages allowed in a burst above the rate")
+    switch_interval_s: float = Field(0.001, gt=0.0, le=0.1,
+                                     description="Python thread switch interval (sys.setswitchinterval): "
+                                                 "bounds how long the physics thread waits for the GIL")
+    public_url: str | None = Field(None, description="base URL printed in the page links (default from host/port)")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.viser and self.viser_port != 0 and self.viser_port == self.port and self.port != 0:
+            raise ValueError("port and viser_port must differ")
+        if self.stream_hz > self.physics_hz:
+            raise ValueError("stream_hz cannot exceed physics_hz")
+        return self
+
+    @property
+    def viser_bind(self) -> str:
+        return self.viser_host or self.host
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "acv.sqlite"
+
+
+def _env_values(env: Mapping[str, str]) -> dict:
+    out = {}
+    for name in Settings.model_fields:
+        key = ENV_PREFIX + name.upper()
+        if key in env and env[key] != "":
+            out[name] = env[key]
+    if "viser" in out:
+        out["viser"] = str(out["viser"]).lower() not in ("0", "false", "no", "off")
+    return out
+
+
+def load_settings(overrides: Mapping | None = None, env: Mapping[str, str] | None = None) -> Settings:
+    """Defaults < environment (ACV_*) < overrides (command-line options; None values ignored)."""
+    values = _env_values(os.environ if env is None else env)
+    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    try:
+        return Settings(**values)
+    except ValidationError as e:
+        msgs = "; ".join(f"{'.'.join(map(str, err['loc'])) or 'settings'}: {err['msg']}" for err in e.errors())
+        raise SettingsError(f"invalid settings: {msgs}") from None
+
+
+def get_settings(request: Request) -> Settings:
+    """FastAPI dependency: the running app's settings."""
+    return request.app.state.settings

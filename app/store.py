@@ -1,0 +1,125 @@
+"""Persistent records: standard-library sqlite3 in WAL mode, in the data directory.
+
+The schema is versioned with ``PRAGMA user_version`` and a list of migrations applied in order,
+each in one transaction (``MIGRATIONS[i]`` brings the schema from version i to i + 1).  To change
+the schema, append a migration; never edit one that has shipped.
+
+One connection shared by the threads of the process, serialised by a lock; statements are short.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+MIGRATIONS: list[tuple[str, str]] = [
+    ("sessions", """
+        CREATE TABLE sessions (
+            id            TEXT PRIMARY KEY,
+            name          TEXT NOT NULL,
+            model_id      TEXT NOT NULL,
+            control_token TEXT NOT NULL,
+            speed_kn      REAL NOT NULL,
+            heading_deg   REAL NOT NULL,
+            wind_json     TEXT NOT NULL,
+            created_at    REAL NOT NULL
+        );
+    """),
+]
+"""(name, SQL) pairs; C2 appends trials, jobs, models."""
+
+
+class StoreError(RuntimeError):
+    pass
+
+
+class Store:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.execute("PRAGMA busy_timeout=5000")
+        self.migrate()
+
+    # -- schema ---------------------------------------------------------------------------
+    @property
+    def version(self) -> int:
+        return int(self._db.execute("PRAGMA user_version").fetchone()[0])
+
+    def migrate(self, migrations: list[tuple[str, str]] | None = None) -> int:
+        """Apply the migrations after the current version, in order; returns the new version."""
+        migrations = MIGRATIONS if migrations is None else migrations
+        with self._lock:
+            v = self.version
+            if v > len(migrations):
+                raise StoreError(f"{self.path}: schema version {v} is newer than this program "
+                                 f"({len(migrations)}); upgrade the program")
+            for i in range(v, len(migrations)):
+                name, sql = migrations[i]
+                try:
+                    self._db.executescript(f"BEGIN IMMEDIATE;\n{sql}\nPRAGMA user_version={i + 1};\nCOMMIT;")
+                except sqlite3.Error as e:
+                    if self._db.in_transaction:
+                        self._db.execute("ROLLBACK")
+                    raise StoreError(f"migration {i + 1} ({name}) failed: {e}") from e
+            return self.version
+
+    # -- generic access -------------------------------------------------------------------
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """``with store.transaction() as db: db.execute(...)``: all or nothing."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            else:
+                self._db.execute("COMMIT")
+
+    def execute(self, sql: str, params: tuple | dict = ()) -> int:
+        """Run one statement (autocommit); returns the number of rows changed."""
+        with self._lock:
+            return self._db.execute(sql, params).rowcount
+
+    def query(self, sql: str, params: tuple | dict = ()) -> list[dict]:
+        with self._lock:
+            return [dict(r) for r in self._db.execute(sql, params).fetchall()]
+
+    def one(self, sql: str, params: tuple | dict = ()) -> dict | None:
+        rows = self.query(sql, params)
+        return rows[0] if rows else None
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- session records ------------------------------------------------------------------
+    def insert_session(self, rec: dict[str, Any]) -> None:
+        r = dict(rec)
+        r["wind_json"] = json.dumps(r.pop("wind"))
+        r.setdefault("created_at", time.time())
+        self.execute("INSERT INTO sessions (id, name, model_id, control_token, speed_kn, heading_deg, "
+                     "wind_json, created_at) VALUES (:id, :name, :model_id, :control_token, :speed_kn, "
+                     ":heading_deg, :wind_json, :created_at)", r)
+
+    def update_session_wind(self, session_id: str, wind: dict) -> None:
+        self.execute("UPDATE sessions SET wind_json = ? WHERE id = ?", (json.dumps(wind), session_id))
+
+    def delete_session(self, session_id: str) -> bool:
+        return self.execute("DELETE FROM sessions WHERE id = ?", (session_id,)) > 0
+
+    def list_sessions(self) -> list[dict]:
+        rows = self.query("SELECT * FROM sessions ORDER BY created_at, id")
+        for r in rows:
+            r["wind"] = json.loads(r.pop("wind_json"))
+        return rows

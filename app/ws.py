@@ -1,0 +1,209 @@
+"""WebSocket /ws/sessions/{id}: steer a session and receive its state (protocol in docs/protocol.md).
+
+Auth: ``?token=`` in the URL, or a first message ``{"type": "auth", "token": ...}`` within
+AUTH_TIMEOUT_S.  The session's control token or the instructor token may steer; the trainee token
+may watch (read-only: commands get an error with code 403).  Any other token closes with 4401.
+Bad messages get ``{"type": "error", ...}`` and the connection stays open; a message over the
+size limit closes with 1009, a client over the sustained rate closes with 1008.  The session
+lives on without clients: a reconnecting client continues it.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from .auth import Role
+from .protocol import (CLIENT_TYPES, CLOSE_ENDED, CLOSE_NOT_FOUND, CLOSE_POLICY, CLOSE_TOO_BIG,
+                       CLOSE_UNAUTHORIZED, PROTOCOL_VERSION, AuthMessage, ClientHello, CommandMessage,
+                       EndedMessage, ErrorMessage, PingMessage, PongMessage, ServerHello, client_message,
+                       encode_state)
+
+router = APIRouter()
+
+AUTH_TIMEOUT_S = 10.0
+
+
+class TokenBucket:
+    """``rate`` messages per second sustained, ``burst`` at once."""
+
+    def __init__(self, rate: float, burst: int, clock=time.monotonic):
+        self.rate, self.burst, self.clock = rate, float(burst), clock
+        self.level, self.t = float(burst), clock()
+
+    def take(self) -> bool:
+        now = self.clock()
+        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level < 1.0:
+            return False
+        self.level -= 1.0
+        return True
+
+
+class _Close(Exception):
+    def __init__(self, code: int, reason: str):
+        self.code, self.reason = code, reason
+
+
+def _error(detail: str, code: int = 400) -> str:
+    return ErrorMessage(detail=detail, code=code).model_dump_json()
+
+
+def _validation_detail(e: ValidationError) -> str:
+    parts = []
+    for err in e.errors():
+        loc = ".".join(str(x) for x in err.get("loc", ()) if not (isinstance(x, str) and x in CLIENT_TYPES))
+        parts.append(f"{loc or 'message'}: {err.get('msg')}")
+    return "invalid message: " + "; ".join(parts)
+
+
+class Connection:
+    def __init__(self, ws: WebSocket, app_state, session_id: str):
+        self.ws, self.st, self.session_id = ws, app_state, session_id
+        s = app_state.settings
+        self.max_bytes = s.ws_max_message_bytes
+        self.bucket = TokenBucket(s.ws_max_rate_hz, s.ws_burst)
+        self.send_lock = asyncio.Lock()
+        self.role: str | None = None
+
+    async def send(self, text: str) -> None:
+        async with self.send_lock:
+            await self.ws.send_text(text)
+
+    async def receive_text(self, timeout: float | None = None) -> str:
+        """The next text message, with the size and rate limits; raises _Close or WebSocketDisconnect."""
+        msg = await (asyncio.wait_for(self.ws.receive(), timeout) if timeout else self.ws.receive())
+        if msg["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(msg.get("code", 1000))
+        data = msg.get("text")
+        if data is None:
+            data = msg.get("bytes") or b""
+            size = len(data)
+        else:
+            size = len(data.encode("utf-8")) if len(data) * 4 > self.max_bytes else len(data)
+        if size > self.max_bytes:
+            raise _Close(CLOSE_TOO_BIG, f"message of {size} bytes over the limit of {self.max_bytes}")
+        if not self.bucket.take():
+            raise _Close(CLOSE_POLICY, f"more than {self.st.settings.ws_max_rate_hz:g} messages/s")
+        if isinstance(data, bytes):
+            return ""       # parsed as an error below: binary messages are not part of the protocol
+        return data
+
+    def parse(self, text: str):
+        """A client message model, or a str (the error detail)."""
+        if text == "":
+            return "binary or empty messages are not part of the protocol: send JSON text"
+        try:
+            raw = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as e:
+            return f"malformed JSON: {e}"
+        if not isinstance(raw, dict):
+            return "a message must be a JSON object with a 'type'"
+        t = raw.get("type")
+        if t not in CLIENT_TYPES:
+            return f"unknown message type {t!r}; expected one of {', '.join(CLIENT_TYPES)}"
+        try:
+            return client_message.validate_python(raw)
+        except ValidationError as e:
+            return _validation_detail(e)
+
+    def authorise(self, token: str | None, session) -> str | None:
+        if token and session is not None and token == session.control_token:
+            return "control"
+        role = self.st.tokens.role_of(token)
+        if role is Role.instructor:
+            return "control"
+        if role is Role.trainee:
+            return "watch"
+        return None
+
+    async def run(self, query_token: str | None) -> None:
+        ws, st = self.ws, self.st
+        await ws.accept()
+        try:
+            session = st.sessions.get(self.session_id)
+            if session is None:
+                raise _Close(CLOSE_NOT_FOUND, f"no session with id {self.session_id!r}")
+            token = query_token
+            if token is None:
+                try:
+                    m = self.parse(await self.receive_text(AUTH_TIMEOUT_S))
+                except asyncio.TimeoutError:
+                    raise _Close(CLOSE_UNAUTHORIZED, "no auth message in time") from None
+                if not isinstance(m, AuthMessage):
+                    raise _Close(CLOSE_UNAUTHORIZED, "the first message must be {\"type\": \"auth\", \"token\": ...}")
+                token = m.token
+            self.role = self.authorise(token, session)
+            if self.role is None:
+                raise _Close(CLOSE_UNAUTHORIZED, "invalid token for this session")
+            await self.send(ServerHello(session_id=session.id, name=session.name, role=self.role,
+                                        physics_hz=st.settings.physics_hz,
+                                        stream_hz=st.settings.stream_hz).model_dump_json())
+            await self.send(encode_state(session.snapshot()))
+            sub = st.hub.subscribe(session.id)
+            sender = asyncio.create_task(self._sender(sub))
+            try:
+                await self._receiver(session, sender)
+            finally:
+                st.hub.unsubscribe(session.id, sub)
+                sender.cancel()
+        except _Close as c:
+            await self._close(c.code, c.reason)
+        except (WebSocketDisconnect, RuntimeError):
+            pass        # the client went away (RuntimeError: send after close)
+
+    async def _close(self, code: int, reason: str) -> None:
+        try:
+            async with self.send_lock:
+                await self.ws.close(code, reason[:120])
+        except (RuntimeError, WebSocketDisconnect):
+            pass
+
+    async def _sender(self, sub) -> None:
+        try:
+            while True:
+                msg = await sub.next()
+                if msg is None:
+                    await self.send(EndedMessage(detail=sub.ended).model_dump_json())
+                    await self._close(CLOSE_ENDED, "session ended")
+                    return
+                await self.send(msg)
+        except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
+            return
+        except Exception:      # e.g. the connection closed under us
+            return
+
+    async def _receiver(self, session, sender: asyncio.Task) -> None:
+        while True:
+            recv = asyncio.ensure_future(self.receive_text())
+            done, _ = await asyncio.wait({recv, sender}, return_when=asyncio.FIRST_COMPLETED)
+            if sender in done:          # the session ended and the sender closed the connection
+                recv.cancel()
+                return
+            text = recv.result()        # may raise _Close / WebSocketDisconnect
+            m = self.parse(text)
+            if isinstance(m, str):
+                await self.send(_error(m))
+            elif isinstance(m, CommandMessage):
+                if self.role != "control":
+                    await self.send(_error("read-only connection: steering needs the session's "
+                                           "control token or the instructor token", 403))
+                else:
+                    session.submit(m.si_values(), m.seq, self.st.sessions.actuators)
+            elif isinstance(m, PingMessage):
+                await self.send(PongMessage(seq=m.seq).model_dump_json())
+            elif isinstance(m, ClientHello):
+                if m.protocol != PROTOCOL_VERSION:
+                    await self.send(_error(f"protocol {m.protocol} not supported; this server speaks "
+                                           f"{PROTOCOL_VERSION}", 409))
+            elif isinstance(m, AuthMessage):
+                await self.send(_error("already authenticated", 400))
+
+
+@router.websocket("/ws/sessions/{session_id}")
+async def session_socket(websocket: WebSocket, session_id: str, token: str | None = None):
+    await Connection(websocket, websocket.app.state, session_id).run(token)
