@@ -198,8 +198,8 @@ def _source_text(source, name: str) -> tuple[str, str]:
     """(text, name) from a path, CSV text or bytes."""
     if isinstance(source, (bytes, bytearray, memoryview)):
         return _decode(bytes(source), name), name
-    if isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source
-                                           and "," not in source):
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and source.strip()
+                                           and "\n" not in source and "," not in source):
         path = Path(source)
         if name == "<upload>":
             name = str(path)
@@ -308,11 +308,14 @@ def _raise_unparsable(cells, rows, names, name):
     for line, row in zip(cells, rows):
         for c, col in zip(line.split(","), names):
             try:
-                float(c)
+                v = float(c)
             except ValueError:
                 shown = c.strip()[:30]
                 msg = "empty cell" if not shown else f"{shown!r} is not a number"
                 raise TrialLogError(msg, row=int(row), column=col, name=name) from None
+            if not math.isfinite(v):       # a NaN before the unparsable cell comes first
+                raise TrialLogError(f"{v!s} is not a finite number", row=int(row), column=col,
+                                    name=name)
     raise AssertionError("unparsable table without a bad cell")  # pragma: no cover
 
 
