@@ -82,7 +82,10 @@ def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 
     t = np.asarray(log.t, dtype=float)
     if len(t) < 3:
         raise IdentifiabilityError("log too short to re-simulate (fewer than 3 samples)")
-    Theta = model.theta[:, None] if Theta is None else np.asarray(Theta, dtype=float)
+    if Theta is None:
+        tt, xs = simulate_log_scalar(model, log, max_step_s, x0)
+        return tt[::max(1, int(stride))], xs[::max(1, int(stride)), :, None]
+    Theta = np.asarray(Theta, dtype=float)
     if Theta.ndim == 1:
         Theta = Theta[:, None]
     M = Theta.shape[1]
@@ -113,6 +116,39 @@ def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 
             raise IdentifiabilityError(f"re-simulation diverged at t = {tb:.1f} s")
         xs[k] = X
     return t[idx], xs
+
+
+def simulate_log_scalar(model, log, max_step_s: float = 0.02, x0=None):
+    """One run of any model with ``deriv(x, c, w)`` through the log's controls and wind (same
+    scheme as ``simulate_log``, scalar code): (t (N,), states (N, 6))."""
+    t = np.asarray(log.t, dtype=float)
+    U = np.asarray(log.controls(), dtype=float)
+    Wn = np.asarray(log.wind(), dtype=float)
+    f = model.deriv
+    x = tuple(float(a) for a in (initial_state_of(log) if x0 is None else x0))
+    out = np.empty((len(t), 6))
+    out[0] = x
+    for k in range(1, len(t)):
+        ta, tb = t[k - 1], t[k]
+        ua, ub = U[k - 1], U[k]
+        w = (float(Wn[k - 1, 0]), float(Wn[k - 1, 1]))
+        nsub = max(1, int(math.ceil((tb - ta) / max_step_s - 1e-9)))
+        h = (tb - ta) / nsub
+        for j in range(nsub):
+            a0, a1 = j / nsub, (j + 0.5) / nsub
+            a2 = (j + 1.0) / nsub
+            c0 = tuple((1 - a0) * ua + a0 * ub)
+            c1 = tuple((1 - a1) * ua + a1 * ub)
+            c2 = tuple((1 - a2) * ua + a2 * ub)
+            k1 = f(x, c0, w)
+            k2 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k1)], c1, w)
+            k3 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k2)], c1, w)
+            k4 = f([xi + h * ki for xi, ki in zip(x, k3)], c2, w)
+            x = tuple(xi + h / 6.0 * (p + 2.0 * q + 2.0 * rr + s_) for xi, p, q, rr, s_ in zip(x, k1, k2, k3, k4))
+        if not all(math.isfinite(v) for v in x):
+            raise IdentifiabilityError(f"re-simulation diverged at t = {tb:.1f} s")
+        out[k] = x
+    return t, out
 
 
 def measured_channels(log) -> list:

@@ -13,49 +13,7 @@ Every trial is a ``sim.triallog.TrialLog`` whose ``meta`` says how to re-run it 
 from __future__ import annotations
 
 from sim.manoeuvres import turning_circle, zigzag
-try:
-    from sim.triallog import TrialLog
-except ImportError:          # helper A1's sim.triallog not landed yet: a minimal stand-in
-    from dataclasses import dataclass, field
-    import numpy as _np
-
-    @dataclass
-    class TrialLog:            # same fields as sim.triallog.TrialLog (common.md)
-        t: _np.ndarray
-        x: object
-        y: object
-        psi: _np.ndarray
-        u: object
-        v: object
-        r: object
-        rudder: _np.ndarray
-        pitch_p: _np.ndarray
-        pitch_s: _np.ndarray
-        bow: _np.ndarray
-        wind_speed: object = None
-        wind_from: object = None
-        meta: dict = field(default_factory=dict)
-        warnings: list = field(default_factory=list)
-
-        @property
-        def channels(self):
-            return [n for n in ("x", "y", "psi", "u", "v", "r") if getattr(self, n) is not None]
-
-        def controls(self):
-            return _np.column_stack([self.rudder, self.pitch_p, self.pitch_s, self.bow])
-
-        def wind(self):
-            if self.wind_speed is None:
-                return _np.zeros((len(self.t), 2))
-            return _np.column_stack([self.wind_speed, self.wind_from])
-
-        @classmethod
-        def from_trajectory(cls, traj, meta=None):
-            X, U = traj.x, traj.u
-            return cls(traj.t.copy(), X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy(), X[:, 3].copy(),
-                       X[:, 4].copy(), X[:, 5].copy(), U[:, 0].copy(), U[:, 1].copy(), U[:, 2].copy(),
-                       U[:, 3].copy(), traj.wind[:, 0].copy(), traj.wind[:, 1].copy(),
-                       dict(traj.meta, **(meta or {})))
+from sim.triallog import TrialLog
 from sim.wind import CALM, WindScenario
 
 STEADY_WIND = WindScenario(speed_mps=10.0, from_deg=45.0)
