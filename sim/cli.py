@@ -24,7 +24,7 @@ from .integrate import DEFAULT_ACTUATORS
 from .modelfile import ModelFileError, load_named
 from .noise import NoiseModel
 from .triallog import TrialLog, TrialLogError, read_schedule, write_trial_log
-from .units import DEG, KNOT
+from .units import DEG
 from .wind import WindScenario, parse_wind
 
 RUDDER_MAX_DEG = DEFAULT_ACTUATORS.rudder_max / DEG

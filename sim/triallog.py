@@ -246,7 +246,10 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
     header_row = k + 1
     raw = lines[k].strip()
     names = [c.strip().strip('"').strip() for c in raw.split(",")]
-    for c in names:
+    for pos, c in enumerate(names, start=1):
+        if not c:
+            raise TrialLogError(f"empty column name at position {pos} of the header (a stray "
+                                "or trailing comma?)", row=header_row, name=name)
         if not _NAME_RE.match(c):
             sep = next((s for s in (";", "\t", "|") if s in raw), None)
             if sep:

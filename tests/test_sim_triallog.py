@@ -164,6 +164,11 @@ def test_header_that_is_not_csv(header, column, words):
     raises(f"# craft: x\n{header}\n1,2,3,4\n2,3,4,5\n", 2, column, "not comma-separated", *words)
 
 
+def test_empty_column_name():
+    raises(good_text().replace("wind_from_deg\n", "wind_from_deg,\n"), 3, None,
+           "empty column name at position 14", "trailing comma")
+
+
 def test_size_guard():
     raises(good_text(20), 4 + 10, None, "too many rows", "10", max_rows=10)
     assert len(read_trial_log(good_text(10), max_rows=10)) == 10
