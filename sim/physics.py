@@ -35,17 +35,24 @@ class PhysicsParams:
     C_D_air: float = 0.5           # frontal drag coefficient at beta_a = 0; Cummings 1975
     C_Y_air: float = 0.624         # side-force coefficient, * sin(beta_a) on S_c; Cummings 1975
     C_N_air: float = 0.1           # yaw-moment coefficient, * sin(2 beta_a) on S_c L_hull; Cummings 1975 (sign E: weathercock-stable)
-    C_w_max: float = 1.25          # peak wave-making drag coefficient; E (Yun & Bliault: 1-1.5)
+    S_duct: float = 30.0           # m^2, side area of the two propeller ducts and fins; E
+    C_Y_duct: float = 0.8          # side-force coefficient of the ducts, * sin(beta_a); E
+    C_w_max: float = 0.9           # peak wave-making drag coefficient; E, calibrated (lcac.md check used 1-1.5)
     Fr_hump: float = 0.56          # Froude number of the main hump; Yun & Bliault
-    hump_width: float = 0.435      # width of the hump in ln(Fr); E
+    hump_width: float = 0.435      # width of the hump in ln(Fr) below the peak; E
+    hump_width_hi: float = 0.2     # width of the hump in ln(Fr) above the peak (steep post-hump fall); E, calibrated
     C_w2_ratio: float = 0.3        # secondary hump (Fr 0.33) relative to the main; E
     Fr_hump2: float = 0.33         # Froude number of the secondary hump; Yun & Bliault
-    skirt_Xu: float = 2000.0       # N s/m, skirt surge drag, linear; E
-    skirt_Xuu: float = 25.0        # N s^2/m^2, skirt surge drag, quadratic; E
-    skirt_Yv: float = 8000.0       # N s/m, skirt sway drag, linear; E
+    skirt_Xu: float = 750.0        # N s/m, skirt surge drag, linear; E, calibrated
+    skirt_Xuu: float = 89.4        # N s^2/m^2, skirt surge drag, quadratic; E, calibrated (41 kn at full pitch)
+    skirt_Yv: float = 10000.0      # N s/m, skirt sway drag, linear; E, calibrated
     skirt_Yvv: float = 450.0       # N s^2/m^2, skirt sway drag, quadratic; E
-    skirt_x_cp: float = 2.0        # m, centre of the skirt side force forward of the CG; E
+    skirt_x_cp: float = 1.0        # m, centre of the skirt side force forward of the CG; E, calibrated
     N_r: float = 3.76e6            # N m s, yaw damping; Cummings 1975
+    rudder_C_L: float = 3.04       # 1/rad, rudder lift slope (0.053 per deg); Cummings 1975
+    rudder_C_D0: float = 0.02      # rudder drag at zero angle; E
+    rudder_C_Dd: float = 1.385     # 1/rad^2, rudder drag growth (0.422e-3 per deg^2); Cummings 1975
+    rudder_stall: float = 0.5236   # rad, rudder angle beyond which the lift no longer grows (30 deg); E
     propulsion: Propulsion = field(default_factory=Propulsion)
     rho_a: float = RHO_AIR
     rho_w: float = RHO_WATER
@@ -91,7 +98,10 @@ class PhysicsModel:
         # hull aerodynamics (Cummings 1975)
         Xa = -qa * p.S_f * p.C_D_air * math.cos(ba)
         Ya = -qa * p.S_c * p.C_Y_air * math.sin(ba)
-        Na = qa * p.S_c * p.L_hull * p.C_N_air * math.sin(2.0 * ba)
+        # propeller ducts and fins aft of the CG: side force at the rudders (weathercock)
+        Yd = -qa * p.S_duct * p.C_Y_duct * math.sin(ba)
+        Na = qa * p.S_c * p.L_hull * p.C_N_air * math.sin(2.0 * ba) + pr.x_R * Yd
+        Ya += Yd
         # cushion momentum drag
         Xm = -p.rho_a * p.Q * ua
         Ym = -p.rho_a * p.Q * va
@@ -103,9 +113,10 @@ class PhysicsModel:
             l_eff = p.L_c * cb + p.B_c * sb
             b_eff = p.B_c * cb + p.L_c * sb
             Fr = V / math.sqrt(G * l_eff)
-            lf = math.log(Fr)
-            Cw = p.C_w_max * (math.exp(-0.5 * ((lf - math.log(p.Fr_hump)) / p.hump_width) ** 2)
-                              + p.C_w2_ratio * math.exp(-0.5 * ((lf - math.log(p.Fr_hump2)) / (0.5 * p.hump_width)) ** 2))
+            z = math.log(Fr / p.Fr_hump)
+            z /= p.hump_width if z < 0.0 else p.hump_width_hi
+            z2 = math.log(Fr / p.Fr_hump2) / (0.5 * p.hump_width)
+            Cw = p.C_w_max * (math.exp(-0.5 * z * z) + p.C_w2_ratio * math.exp(-0.5 * z2 * z2))
             Rw = Cw * p.p_c ** 2 * b_eff / (p.rho_w * G)
             Xw, Yw = -Rw * u / V, -Rw * v / V
         # skirt drag
@@ -116,10 +127,9 @@ class PhysicsModel:
         kT = 1.0 - ua / pr.V0
         Tp, Ts = tau_p * pr.T_max * kT, tau_s * pr.T_max * kT
         Pd = pr.S_r * 0.5 * pr.rho_a * (2.0 * ua * ua + (abs(Tp) + abs(Ts)) / (pr.rho_a * pr.A_d))
-        C_L, C_D0, C_Dd = 3.04, 0.02, 1.385      # per rad, -, per rad^2 (Cummings 1975; C_D0 E)
-        d = max(-0.52, min(0.52, delta))          # lift saturates beyond 30 deg (E)
-        Xr = -(C_D0 + C_Dd * delta * delta) * Pd
-        Yr = -C_L * d * Pd
+        d = max(-p.rudder_stall, min(p.rudder_stall, delta))
+        Xr = -(p.rudder_C_D0 + p.rudder_C_Dd * delta * delta) * Pd
+        Yr = -p.rudder_C_L * d * Pd
         Nr = pr.x_R * Yr
         X0 = Tp + Ts
         Y0 = pr.F_B * bow
