@@ -229,6 +229,15 @@ class Identifiability:
         }
 
 
+def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: int = 1,
+                       max_step_s: float = 0.1) -> list:
+    """S_z of each trial (see ``sensitivity``), for reuse across analyses of trial subsets."""
+    names_all = list(model.coefficient_names)
+    fidx = [names_all.index(n) for n in free]
+    p = _prior_array(model, list(free), prior_std)
+    return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0] for lg in trials]
+
+
 def default_prior_std(model, names, rel: float = 0.2) -> np.ndarray:
     """20% of each coefficient's size (the seed's initial guesses were off by up to 20%)."""
     th = np.array([model.coefficients[n] for n in names])
@@ -280,7 +289,7 @@ def _fmt_combo(names, c) -> str:
 
 def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=None, r_max: float = 0.3,
             collinear: float = 1e-4, stride: int = 1, max_step_s: float = 0.1,
-            link: float = 0.3) -> Identifiability:
+            link: float = 0.3, blocks: list | None = None) -> Identifiability:
     """Identifiability of the free coefficients from ``trials`` (TrialLogs).
 
     model: the MMG model to linearise about (``result.model`` if a result is given);
@@ -288,7 +297,8 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     (default: result.prior_std, else 20% of each coefficient); noise_std: per-channel measurement
     noise (SI) overriding DEFAULT_NOISE_STD; r_max: largest posterior/prior std of an identified
     coefficient or combination; collinear: singular value of the unit-column sensitivity below
-    which a direction is structurally unresolved; stride/max_step_s: re-simulation sampling."""
+    which a direction is structurally unresolved; stride/max_step_s: re-simulation sampling;
+    blocks: the trials' sensitivities from ``sensitivity_blocks`` (same free and prior), if known."""
     if result is not None:
         model = result.model
         free = list(result.free) if free is None else free
@@ -304,12 +314,12 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
         raise IdentifiabilityError("no trials given")
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, free, prior_std)
-    blocks, channels, nsamp = [], set(), 0
-    for lg in trials:
-        S, _ = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)
-        blocks.append(S)
-        channels.update(measured_channels(lg))
-        nsamp += len(lg.t)
+    if blocks is None:
+        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s)
+    elif len(blocks) != len(trials):
+        raise IdentifiabilityError("need one sensitivity block per trial")
+    channels = sorted({c for lg in trials for c in measured_channels(lg)})
+    nsamp = sum(len(lg.t) for lg in trials)
     Sz = np.concatenate(blocks, axis=0)
     n = len(free)
     _, s, Vt = np.linalg.svd(Sz, full_matrices=False)
@@ -397,4 +407,4 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     if nsamp < 50:
         notes.append(f"only {nsamp} samples in all: the linearised statistics are rough")
     return Identifiability(free, theta_free, p, pstd, cov, corr, ratio, s_full, V, status, groups,
-                           r_max, collinear, sn_full, nsamp, sorted(channels), notes)
+                           r_max, collinear, sn_full, nsamp, channels, notes)

@@ -1,0 +1,109 @@
+"""Experiment advice: which extra trial would separate what the given trials leave confounded.
+
+Each candidate trial is flown with the model (the current estimate), its output sensitivity
+computed like the given trials' (ident.identifiability), and judged by what adding it changes:
+the information it adds along the given data's unresolved directions (singular value in prior
+units: the direction is then known to 1/sqrt(1 + s^2) of its prior) and the statuses after
+re-analysis of the trials plus the candidate.  The best candidate is demonstrated: the status
+of every coefficient before and after adding it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim.manoeuvres import identification_input, run_schedule
+from sim.triallog import TrialLog
+from sim.wind import WindScenario
+
+from .identifiability import _prior_array, analyse, sensitivity_blocks
+from .trials import turning_trial, zigzag_trial
+
+RANK = {"not identified": 0, "combination": 1, "identified": 2}
+
+
+def candidate_trials(model, wind_speed_mps: float = 10.0) -> list:
+    """(name, TrialLog) of the candidate extra trials."""
+    out = []
+    for d in (0.0, 90.0, 180.0):
+        w = WindScenario(speed_mps=wind_speed_mps, from_deg=d)
+        out.append((f"turning circle 25 deg in a steady {wind_speed_mps:g} m/s wind from {d:g} deg",
+                    turning_trial(model, 25.0, wind=w)))
+    out.append(("turning circle 25 deg, calm", turning_trial(model, 25.0)))
+    w = WindScenario(speed_mps=wind_speed_mps, from_deg=90.0)
+    out.append((f"zig-zag 15/15 in a {wind_speed_mps:g} m/s crosswind (from 90 deg)", zigzag_trial(model, 15.0, wind=w)))
+    for wname, w in (("calm", WindScenario()), (f"{wind_speed_mps:g} m/s wind from 45 deg",
+                                                WindScenario(speed_mps=wind_speed_mps, from_deg=45.0))):
+        sch = identification_input(duration_s=240.0, seed=3, rudder_max_deg=25.0, pitch_range=(0.3, 1.0))
+        tr = run_schedule(model, sch, duration_s=240.0, wind=w)
+        out.append((f"identification input with pitch changes (240 s), {wname}",
+                    TrialLog.from_trajectory(tr, meta={"manoeuvre": "identification input", "wind": w.to_dict()})))
+    return out
+
+
+def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=None, stride: int = 2,
+           max_step_s: float = 0.2, blocks=None) -> dict:
+    """Evaluate ``candidates`` ((name, TrialLog) list; default ``candidate_trials(model)``) as extra
+    trials; returns {"summary", "candidates": [...], "demonstration": {...}} (JSON-able)."""
+    names = list(model.coefficient_names)
+    free = names if free is None else list(free)
+    p = _prior_array(model, free, prior_std)
+    if blocks is None:
+        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s)
+    base = analyse(model, trials, free, p, noise_std=noise_std, blocks=blocks)
+    todo = [n for n in free if base.status[n] != "identified"]
+    # the base's unresolved directions (theta coordinates -> prior units)
+    dirs = []
+    for g in base.groups:
+        for d in g["unresolved_directions"]:
+            v = np.zeros(len(free))
+            for n, w in d.items():
+                v[free.index(n)] = w
+            dirs.append((g["members"], v / p))
+    for n in free:
+        if base.status[n] == "not identified" and base.group_of(n) is None:
+            v = np.zeros(len(free))
+            v[free.index(n)] = 1.0
+            dirs.append(([n], v))
+    dirs = [(m, v / np.linalg.norm(v)) for m, v in dirs]
+    cands = candidate_trials(model) if candidates is None else candidates
+    rows, analyses = [], []
+    for name, log in cands:
+        cb = sensitivity_blocks(model, [log], free, p, noise_std, stride, max_step_s)[0]
+        gains = [float(np.linalg.norm(cb @ v)) for _, v in dirs]
+        after = analyse(model, list(trials) + [log], free, p, noise_std=noise_std, blocks=list(blocks) + [cb])
+        improved = sum(RANK[after.status[n]] > RANK[base.status[n]] for n in free)
+        worse = sum(RANK[after.status[n]] < RANK[base.status[n]] for n in free)
+        s_res = math.sqrt(1.0 / base.r_max ** 2 - 1.0)
+        rows.append({"name": name, "unresolved": len(dirs), "resolved": int(sum(g >= s_res for g in gains)),
+                     "min_gain": min(gains) if gains else 0.0, "changed": improved - worse,
+                     "improved": improved, "duration_s": float(log.t[-1] - log.t[0]),
+                     "gains": [{"members": m, "gain": g} for (m, _), g in zip(dirs, gains)]})
+        analyses.append(after)
+    order = sorted(range(len(rows)), key=lambda k: (-rows[k]["changed"], -rows[k]["resolved"], rows[k]["duration_s"]))
+    rows = [rows[k] for k in order]
+    analyses = [analyses[k] for k in order]
+    demo = None
+    if rows:
+        a = analyses[0]
+        demo = {"trial": rows[0]["name"],
+                "rows": [{"name": n, "before": base.status[n], "after": a.status[n],
+                          "ratio_before": float(base.ratio[k]), "ratio_after": float(a.ratio[k]),
+                          "show": n in todo} for k, n in enumerate(free)],
+                "groups_before": [g["members"] for g in base.groups],
+                "groups_after": [g["members"] for g in a.groups],
+                "counts_before": _counts(base), "counts_after": _counts(a)}
+    left = [(g["members"], g["note"]) for g in (analyses[0].groups if rows else base.groups)]
+    summary = (f"The given trials leave {len(todo)} of {len(free)} coefficients not identified on their own "
+               f"({len(base.groups)} confounded groups). "
+               + (f"The most informative extra trial is: {rows[0]['name']} "
+                  f"({rows[0]['improved']} statuses improved; {rows[0]['resolved']} of {rows[0]['unresolved']} "
+                  f"unresolved directions resolved)." if rows else "No candidate given.")
+               + (" Still confounded after it: " + "; ".join(f"{', '.join(m)} ({note})" for m, note in left) + "."
+                  if left else ""))
+    return {"summary": summary, "candidates": rows, "demonstration": demo}
+
+
+def _counts(a) -> dict:
+    return {s: sum(v == s for v in a.status.values()) for s in RANK}

@@ -1,0 +1,324 @@
+"""The identification report: markdown (and JSON, and PNG figures) from a result.
+
+``write_report(result, out_md, out_json=None, figures_dir=None, validation=None)`` is a pure
+function of its inputs: it computes nothing about the data, it formats what the result
+(``result.identifiability``: ident.identifiability.Identifiability.to_dict()), the validation
+(ident.validate.validate) and, optionally, the advice (ident.advice) and the truth say.
+
+Coefficient table shaped like the seed's Table 1: coefficient, estimate, std, 95% interval,
+posterior/prior std, status and, where the truth is known, the truth and the relative error.
+A coefficient that is only determined in combination shows no value of its own (its
+combination is in the next table); a coefficient the data does not inform shows no value.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+Z95 = 1.959963984540054
+
+
+def _num(v, fmt="{:.5g}"):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return fmt.format(v)
+
+
+def _truth_dict(truth) -> dict | None:
+    if truth is None:
+        return None
+    if isinstance(truth, dict):
+        return {k: float(v) for k, v in truth.items()}
+    return dict(truth.coefficients)
+
+
+def coefficient_rows(result, truth=None) -> list:
+    """One dict per free coefficient: name, status, estimate/std/ci95 (None unless identified),
+    posterior_over_prior, truth, rel_error."""
+    ident = getattr(result, "identifiability", None) or {}
+    status = ident.get("status", {})
+    ratio = dict(zip(ident.get("names", []), ident.get("posterior_over_prior", [])))
+    names = list(result.names)
+    theta = np.asarray(result.theta, dtype=float)
+    std = None if getattr(result, "std", None) is None else np.asarray(result.std, dtype=float)
+    tr = _truth_dict(truth)
+    units = {}
+    try:
+        from sim.mmg import coefficient_units
+        units = coefficient_units(result.model.structure)
+    except (AttributeError, KeyError, ImportError):
+        pass
+    free = list(getattr(result, "free", names))
+    rows = []
+    for nm in free:
+        k = names.index(nm)
+        st = status.get(nm, "identified" if ident == {} else "not identified")
+        row = {"name": nm, "unit": units.get(nm, ""), "status": st,
+               "posterior_over_prior": None if nm not in ratio else float(ratio[nm]),
+               "estimate": None, "std": None, "ci95": None, "truth": None, "rel_error": None}
+        if st == "identified":
+            e = float(theta[k])
+            s = None if std is None else float(std[k])
+            row.update(estimate=e, std=s, ci95=None if s is None else [e - Z95 * s, e + Z95 * s])
+            if tr is not None and nm in tr:
+                row["truth"] = tr[nm]
+                row["rel_error"] = (e - tr[nm]) / tr[nm] if tr[nm] != 0 else None
+        elif tr is not None and nm in tr:
+            row["truth"] = tr[nm]
+        rows.append(row)
+    return rows
+
+
+def combination_rows(result, truth=None) -> list:
+    ident = getattr(result, "identifiability", None) or {}
+    tr = _truth_dict(truth)
+    out = []
+    for g in ident.get("groups", []):
+        for c in g.get("combinations", []):
+            row = {"members": g["members"], "expression": c["expression"], "weights": c["weights"],
+                   "informed": c.get("informed", True), "posterior_over_prior": c.get("posterior_over_prior"),
+                   "note": g.get("note", ""), "estimate": None, "std": None, "ci95": None,
+                   "truth": None, "rel_error": None}
+            if row["informed"]:
+                e, s = c["estimate"], c["std"]
+                row.update(estimate=e, std=s, ci95=[e - Z95 * s, e + Z95 * s])
+            if tr is not None and all(n in tr for n in c["weights"]):
+                t = sum(w * tr[n] for n, w in c["weights"].items())
+                row["truth"] = t
+                if row["estimate"] is not None and t != 0:
+                    row["rel_error"] = (row["estimate"] - t) / t
+            out.append(row)
+    return out
+
+
+def _coef_table(rows, with_truth) -> list:
+    head = "| coefficient | unit | estimate | std | 95% interval | post./prior std | status |"
+    sep = "|---|---|---:|---:|---|---:|---|"
+    if with_truth:
+        head += " truth | rel. error |"
+        sep += "---:|---:|"
+    lines = [head, sep]
+    for r in rows:
+        if r["status"] == "identified":
+            est, sd = _num(r["estimate"]), _num(r["std"], "{:.3g}")
+            ci = "—" if r["ci95"] is None else f"[{r['ci95'][0]:.5g}, {r['ci95'][1]:.5g}]"
+        elif r["status"] == "combination":
+            est, sd, ci = "in combination", "—", "—"
+        else:
+            est, sd, ci = "not identified", "—", "—"
+        line = (f"| {r['name']} | {r['unit']} | {est} | {sd} | {ci} | {_num(r['posterior_over_prior'], '{:.3f}')} "
+                f"| {r['status']} |")
+        if with_truth:
+            rel = "—" if r["rel_error"] is None else f"{100 * r['rel_error']:+.3f}%"
+            line += f" {_num(r['truth'])} | {rel} |"
+        lines.append(line)
+    return lines
+
+
+def _combo_table(rows, with_truth) -> list:
+    if not rows:
+        return ["No structurally confounded group: every coefficient is judged on its own."]
+    head = "| identifiable combination | estimate | std | 95% interval | post./prior std | why confounded |"
+    sep = "|---|---:|---:|---|---:|---|"
+    if with_truth:
+        head += " truth | rel. error |"
+        sep += "---:|---:|"
+    lines = [head, sep]
+    for r in rows:
+        if r["estimate"] is None:
+            est, sd, ci = "not informed", "—", "—"
+        else:
+            est, sd = _num(r["estimate"]), _num(r["std"], "{:.3g}")
+            ci = f"[{r['ci95'][0]:.5g}, {r['ci95'][1]:.5g}]"
+        line = (f"| {r['expression']} | {est} | {sd} | {ci} | {_num(r['posterior_over_prior'], '{:.3f}')} "
+                f"| {r['note']} |")
+        if with_truth:
+            rel = "—" if r["rel_error"] is None else f"{100 * r['rel_error']:+.3f}%"
+            line += f" {_num(r['truth'])} | {rel} |"
+        lines.append(line)
+    return lines
+
+
+def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    ref_name = "truth" if validation.get("reference") == "truth" else "measured"
+    for k, tr in enumerate(validation.get("trials", [])):
+        s = tr.get("series")
+        if not s:
+            continue
+        t = np.asarray(s["t"])
+        ref = s.get("truth") or s["log"]
+        idl = s.get("closed_loop")
+        fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+        a = ax[0, 0]
+        a.plot(t, np.degrees(ref["psi"]), "k-", lw=1.5, label=ref_name)
+        if idl is not None:
+            a.plot(t, np.degrees(idl["psi"]), "r--", lw=1.2, label="identified (closed loop)")
+        a.plot(t, np.degrees(s["open_loop"]["psi"]), "b:", lw=1.2, label="identified (logged controls)")
+        a.plot(t, np.degrees(s["rudder_log"]), color="0.6", lw=0.8, label="rudder (log) [deg]")
+        a.set_xlabel("t [s]"); a.set_ylabel("heading [deg]"); a.legend(fontsize=7); a.grid(alpha=0.3)
+        a = ax[0, 1]
+        if ref.get("x") is not None:
+            a.plot(ref["y"], ref["x"], "k-", lw=1.5, label=ref_name)
+        if idl is not None:
+            a.plot(idl["y"], idl["x"], "r--", lw=1.2, label="identified (closed loop)")
+        a.plot(s["open_loop"]["y"], s["open_loop"]["x"], "b:", lw=1.2, label="identified (logged controls)")
+        a.set_xlabel("east [m]"); a.set_ylabel("north [m]"); a.set_aspect("equal", "datalim")
+        a.legend(fontsize=7); a.grid(alpha=0.3)
+        a = ax[1, 0]
+        if ref.get("u") is not None:
+            a.plot(t, np.hypot(ref["u"], ref["v"]) / 0.514444, "k-", lw=1.5, label=ref_name)
+        if idl is not None:
+            a.plot(t, np.hypot(idl["u"], idl["v"]) / 0.514444, "r--", lw=1.2, label="identified (closed loop)")
+        a.set_xlabel("t [s]"); a.set_ylabel("speed [kn]"); a.legend(fontsize=7); a.grid(alpha=0.3)
+        a = ax[1, 1]
+        if ref.get("r") is not None:
+            a.plot(t, np.degrees(ref["r"]), "k-", lw=1.5, label=ref_name)
+        if idl is not None:
+            a.plot(t, np.degrees(idl["r"]), "r--", lw=1.2, label="identified (closed loop)")
+        a.set_xlabel("t [s]"); a.set_ylabel("yaw rate [deg/s]"); a.legend(fontsize=7); a.grid(alpha=0.3)
+        fig.suptitle(f"held-out {tr['name']}: identified model against {ref_name}")
+        fig.tight_layout()
+        fn = figures_dir / f"validation_{k + 1}_{''.join(c if c.isalnum() else '_' for c in tr['name'])}.png"
+        fig.savefig(fn, dpi=90)
+        plt.close(fig)
+        try:
+            rel = fn.relative_to(md_dir)
+        except ValueError:
+            rel = fn
+        out.append((tr["name"], str(rel)))
+    return out
+
+
+def _validation_md(validation, figs) -> list:
+    ref = validation.get("reference", "log")
+    lines = [f"Reference: {'the truth model flown the same way' if ref == 'truth' else 'the measured logs'}. "
+             "Closed loop: the manoeuvre flown again by the identified model (the zig-zag reverses on its "
+             "own heading); open loop: the identified model through the logged controls.", "",
+             "| held-out trial | run | heading rms / max [deg] | speed rms / max [m/s] | track rms / max [m] |",
+             "|---|---|---|---|---|"]
+    for tr in validation.get("trials", []):
+        for run in ("closed_loop", "open_loop"):
+            e = tr.get(run)
+            if not e:
+                continue
+            lines.append(f"| {tr['name']} | {run.replace('_', ' ')} | {_num(e.get('heading_rms_deg'), '{:.3f}')} / "
+                         f"{_num(e.get('heading_max_deg'), '{:.3f}')} | {_num(e.get('speed_rms_mps'), '{:.3f}')} / "
+                         f"{_num(e.get('speed_max_mps'), '{:.3f}')} | {_num(e.get('track_rms_m'), '{:.2f}')} / "
+                         f"{_num(e.get('track_max_m'), '{:.2f}')} |")
+    lines += ["", "| held-out trial | metric | identified | reference | difference | relative |",
+              "|---|---|---:|---:|---:|---:|"]
+    for tr in validation.get("trials", []):
+        for k, c in ((tr.get("metrics") or {}).get("compare") or {}).items():
+            rel = "—" if c.get("relative") is None else f"{100 * c['relative']:+.2f}%"
+            lines.append(f"| {tr['name']} | {k} | {c['identified']:.4g} | {c['reference']:.4g} | "
+                         f"{c['difference']:+.4g} | {rel} |")
+    for name, path in figs:
+        lines += ["", f"![{name}]({path})"]
+    return lines
+
+
+def _advice_md(advice) -> list:
+    if not advice:
+        return []
+    lines = ["## Experiment advice", "", advice.get("summary", ""), ""]
+    cands = advice.get("candidates", [])
+    if cands:
+        lines += ["| candidate trial | unresolved directions resolved | min. gain on them | statuses changed |",
+                  "|---|---:|---:|---:|"]
+        for c in cands:
+            lines.append(f"| {c['name']} | {c['resolved']} / {c['unresolved']} | {c['min_gain']:.3g} | "
+                         f"{c.get('changed', '—')} |")
+    demo = advice.get("demonstration")
+    if demo:
+        lines += ["", f"Demonstration: adding **{demo['trial']}** to the trials.", "",
+                  "| coefficient | status before | status after | post./prior before | after |",
+                  "|---|---|---|---:|---:|"]
+        for r in demo["rows"]:
+            if r["before"] != r["after"] or r.get("show"):
+                lines.append(f"| {r['name']} | {r['before']} | {r['after']} | {r['ratio_before']:.3f} | "
+                             f"{r['ratio_after']:.3f} |")
+    return lines + [""]
+
+
+def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
+                 advice=None, title: str = "Identification report", notes: list | None = None) -> dict:
+    """Write the report (markdown; JSON and figures when asked); returns the JSON-able dict."""
+    out_md = Path(out_md)
+    rows = coefficient_rows(result, truth)
+    combos = combination_rows(result, truth)
+    ident = getattr(result, "identifiability", None) or {}
+    with_truth = truth is not None
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("identified", "combination", "not identified")}
+    md = [f"# {title}", "",
+          f"Method: **{getattr(result, 'method', '?')}**; model structure `{result.model.structure}`; "
+          f"{len(rows)} free coefficients: {counts['identified']} identified, {counts['combination']} only "
+          f"in combination, {counts['not identified']} not identified.", ""]
+    for w in list(getattr(result, "warnings", []) or []) + list(ident.get("notes", [])):
+        md.append(f"- warning: {w}")
+    for n in notes or []:
+        md.append(f"- {n}")
+    md += ["", "## Coefficients (shaped like the seed's Table 1)", "",
+           "Estimate and standard deviation from the method; the 95% interval is estimate ± 1.96 std; "
+           "post./prior std is the linearised posterior over prior standard deviation from the trials' "
+           "Fisher information (about 1: the data does not inform the coefficient).", ""]
+    md += _coef_table(rows, with_truth)
+    md += ["", "## Identifiable combinations of confounded coefficients", ""]
+    md += _combo_table(combos, with_truth)
+    if ident:
+        sv = ident.get("singular_values", [])
+        cv = ident.get("collinearity_values", [])
+        md += ["", "## Identifiability", "",
+               f"Channels used: {', '.join(ident.get('channels', []))}; {ident.get('n_samples', '?')} samples. "
+               f"A coefficient or combination counts as identified when its posterior/prior std is at most "
+               f"{ident.get('r_max', '?')}; a direction is structurally unresolved when the unit-column "
+               f"sensitivity's singular value is below {ident.get('collinear_threshold', '?')}.", "",
+               "Singular values of the whitened, prior-scaled sensitivity (information in prior units): "
+               + ", ".join(f"{v:.3g}" for v in sv), "",
+               "Singular values of the unit-column sensitivity (collinearity): " + ", ".join(f"{v:.3g}" for v in cv),
+               ""]
+        for g in ident.get("groups", []):
+            ex = "; ".join(c["expression"] for c in g.get("combinations", [])) or "none"
+            md.append(f"- confounded: {', '.join(g['members'])}: {g.get('note', '')}; identifiable: {ex}"
+                      + ("" if g.get("informed", True) else " (but not informed by these trials)"))
+    md += [""] + _advice_md(advice)
+    figs = []
+    if validation:
+        if figures_dir is not None:
+            figs = _figures(validation, Path(figures_dir), out_md.parent)
+        md += ["## Validation on held-out manoeuvres", ""] + _validation_md(validation, figs) + [""]
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    out_md.write_text("\n".join(md) + "\n")
+    from .validate import strip_series
+    doc = {"title": title, "method": getattr(result, "method", None), "structure": result.model.structure,
+           "coefficients": rows, "combinations": combos, "counts": counts,
+           "warnings": list(getattr(result, "warnings", []) or []),
+           "identifiability": {k: v for k, v in ident.items() if k not in ("singular_vectors", "correlation")},
+           "advice": advice, "validation": strip_series(validation) if validation else None,
+           "figures": [p for _, p in figs]}
+    doc = _jsonable(doc)
+    if out_json is not None:
+        Path(out_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(out_json).write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return doc
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

@@ -1,0 +1,109 @@
+"""ident.identifiability: structural confounding and information of the standard trials."""
+import math
+
+import numpy as np
+import pytest
+
+from ident.identifiability import IdentifiabilityError, analyse, simulate_log
+from ident.trials import fit_set, zigzag_set
+from sim.modelfile import default_model
+
+FAST = {"stride": 2, "max_step_s": 0.2}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return default_model()
+
+
+@pytest.fixture(scope="module")
+def calm(model):
+    return analyse(model, zigzag_set(model), **FAST)
+
+
+@pytest.fixture(scope="module")
+def windy(model):
+    return analyse(model, fit_set(model), **FAST)
+
+
+def _combo(a, *members):
+    g = a.group_of(members[0])
+    assert g is not None, f"{members[0]} is in no confounded group"
+    assert sorted(g["members"]) == sorted(members)
+    assert len(g["combinations"]) == 1
+    return g["combinations"][0]
+
+
+def test_calm_water_aero_hydro_twin_is_a_combination(calm):
+    assert calm.status["X_Au"] == "combination" and calm.status["X_Hu"] == "combination"
+    c = _combo(calm, "X_Au", "X_Hu")
+    assert c["weights"]["X_Au"] == pytest.approx(1.0, abs=1e-3)
+    assert c["weights"]["X_Hu"] == pytest.approx(1.0, abs=1e-3)
+    assert c["informed"] and c["posterior_over_prior"] < 0.05
+    assert c["estimate"] == pytest.approx(calm.theta[calm.names.index("X_Au")] + calm.theta[calm.names.index("X_Hu")])
+    assert calm.value("X_Au") is None and calm.value("X_Hu") is None
+    # the aerodynamic twin does not move (about 1), the hydrodynamic one absorbs the correction
+    assert calm.ratio[calm.names.index("X_Au")] > 0.95
+    assert calm.ratio[calm.names.index("X_Hu")] < 0.1
+
+
+def test_N_Ar_N_Hr_confounded_even_in_wind(calm, windy):
+    for a in (calm, windy):
+        c = _combo(a, "N_Ar", "N_Hr")
+        assert c["expression"] == "N_Ar + N_Hr"
+        assert a.status["N_Ar"] == "combination"
+        # equal priors: only the sum moves, each std falls to 1/sqrt(2) of its prior
+        assert a.ratio[a.names.index("N_Ar")] == pytest.approx(1 / math.sqrt(2), abs=0.01)
+        assert "identical regressors" in a.group_of("N_Ar")["note"]
+
+
+def test_turning_circle_in_wind_separates_the_X_and_Y_twins(calm, windy):
+    xy = [n for n in calm.names if n[0] in "XY"]
+    assert all(calm.group_of(n) is not None for n in xy)
+    assert all(windy.group_of(n) is None for n in xy)
+    assert windy.status["X_Au"] == "identified" and windy.status["Y_Av"] == "identified"
+
+
+def test_well_excited_coefficient_is_identified(calm, windy):
+    for a in (calm, windy):
+        assert a.status["C_R4"] == "identified"
+        est, std = a.value("C_R4")
+        assert std < 0.01 * abs(est)
+
+
+def test_unexcited_coefficients_are_not_identified(calm, windy):
+    # the v r^2 and v^2 r yaw terms: not informed by these trials
+    for a in (calm, windy):
+        for n in ("N_Hvvr", "N_Avrr", "N_Hvrr"):
+            assert a.status[n] == "not identified", (n, a.status[n])
+            assert a.value(n) is None
+    assert windy.ratio[windy.names.index("N_Hvvr")] > 0.95
+
+
+def test_coefficient_with_no_sensitivity_is_not_identified(model):
+    # C_R2 multiplies |delta| * Pd: a straight run (rudder at zero) carries no information on it
+    from sim.manoeuvres import straight_run
+    from sim.triallog import TrialLog
+    log = TrialLog.from_trajectory(straight_run(model, speed_kn=10, pitch=0.8, duration_s=60.0))
+    a = analyse(model, [log], free=["C_R2", "X_Hu"], **FAST)
+    assert a.status["C_R2"] == "not identified"
+    assert a.ratio[0] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_batched_resimulation_matches_scalar(model):
+    log = zigzag_set(model)[1]
+    t, xs = simulate_log(model, log, np.repeat(model.theta[:, None], 2, axis=1), max_step_s=0.1)
+    t1, x1 = simulate_log(model, log, max_step_s=0.1)
+    assert np.max(np.abs(xs[:, :, 0] - x1[:, :, 0])) < 1e-8
+    # and follows the simulator's own run closely (controls interpolated between samples)
+    assert np.max(np.abs(np.degrees(x1[:, 2, 0] - log.psi))) < 0.1
+
+
+def test_bad_input_is_a_clear_error(model):
+    logs = zigzag_set(model)[:1]
+    with pytest.raises(IdentifiabilityError, match="positive"):
+        analyse(model, logs, free=["X_Hu"], prior_std=[-1.0])
+    with pytest.raises(IdentifiabilityError, match="unknown"):
+        analyse(model, logs, free=["X_Nope"])
+    with pytest.raises(IdentifiabilityError, match="no trials"):
+        analyse(model, [], free=["X_Hu"])
