@@ -28,6 +28,7 @@ from .units import DEG
 from .wind import WindScenario, parse_wind
 
 RUDDER_MAX_DEG = DEFAULT_ACTUATORS.rudder_max / DEG
+MAX_SPEED_KN = 100.0       # a sanity bound on --speed-kn (the LCAC does 40-45 kn)
 
 
 # -- argument types -----------------------------------------------------------------------
@@ -151,6 +152,13 @@ def _load_model(p, a):
     if "propulsion" in over and not isinstance(over["propulsion"], dict):
         p.error(f"--params {a.params}: 'propulsion' must be an object")
     base = model.params.to_dict()
+    unknown = sorted(set(over.get("propulsion", {})) - set(base["propulsion"]))
+    if unknown:
+        p.error(f"--params {a.params}: unknown propulsion parameter(s) {unknown}; known: "
+                f"{', '.join(base['propulsion'])}")
+    for k in ("mass", "Iz"):
+        if k in flat and flat[k] <= 0:
+            p.error(f"--params {a.params}: {k!r} must be > 0, got {flat[k]!r}")
     merged = {**base, **flat, "propulsion": {**base["propulsion"], **over.get("propulsion", {})}}
     try:
         params = physics.PhysicsParams.from_dict(merged)
@@ -257,13 +265,17 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(a.out)
         if out.is_dir() or not out.parent.exists():
             sp.error(f"--out {a.out}: not a file in an existing folder")
+    if a.speed_kn > MAX_SPEED_KN:
+        sp.error(f"--speed-kn {a.speed_kn:g}: at most {MAX_SPEED_KN:g} kn")
+    if abs(a.heading_deg) > 360:
+        sp.error(f"--heading-deg {a.heading_deg:g}: within [-360, 360] deg")
     log_dt = _log_dt(sp, a)
     model = _load_model(sp, a)
     wind = _wind_scenario(a)
     try:
         traj = _simulate(sp, a, model, wind, log_dt)
-    except FloatingPointError as e:
-        print(f"acv-sim: error: {e}", file=sys.stderr)
+    except (ArithmeticError, ValueError) as e:     # diverged, or a parameter set that breaks the model
+        print(f"acv-sim: error: the simulation failed: {e}", file=sys.stderr)
         return 1
     noise = NoiseModel.none() if a.noise == "none" else NoiseModel(seed=a.seed)
     meta = {"craft": model.name, "model": a.model, "params": a.params or "",

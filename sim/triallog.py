@@ -225,6 +225,8 @@ class _Table:
 
 
 def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -> _Table:
+    if "\r" in text:                      # CRLF, or old Mac CR-only line ends
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
     meta: dict = {}
     k = 0
@@ -274,7 +276,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
         raise TrialLogError(f"too many rows: more than the limit of {max_rows}",
                             row=body[max_rows][0], name=name)
     rows = np.array([i for i, _ in body], dtype=np.int64)
-    cells = [ln.rstrip("\r") for _, ln in body]
+    cells = [ln for _, ln in body]
     ncol = len(names)
     counts = np.array([ln.count(",") for ln in cells], dtype=np.int64) + 1
     bad = np.nonzero(counts != ncol)[0]
@@ -289,7 +291,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
         try:
             data = np.array(",".join(cells).split(","), dtype=float).reshape(len(cells), ncol)
         except ValueError:
-            _raise_unparsable(cells, rows, names, name)
+            data = _parse_cells(cells, rows, names, name)
     else:
         data = np.zeros((0, ncol))
     if not np.all(np.isfinite(data)):
@@ -307,9 +309,11 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _raise_unparsable(cells, rows, names, name):
-    for line, row in zip(cells, rows):
-        for c, col in zip(line.split(","), names):
+def _parse_cells(cells, rows, names, name) -> np.ndarray:
+    """The slow path: parse cell by cell and raise on the first bad cell in file order."""
+    out = np.empty((len(cells), len(names)))
+    for i, (line, row) in enumerate(zip(cells, rows)):
+        for j, (c, col) in enumerate(zip(line.split(","), names)):
             try:
                 v = float(c)
             except ValueError:
@@ -319,7 +323,8 @@ def _raise_unparsable(cells, rows, names, name):
             if not math.isfinite(v):       # a NaN before the unparsable cell comes first
                 raise TrialLogError(f"{v!s} is not a finite number", row=int(row), column=col,
                                     name=name)
-    raise AssertionError("unparsable table without a bad cell")  # pragma: no cover
+            out[i, j] = v
+    return out
 
 
 def _check_range(tab: _Table, col: str, lo: float, hi: float, what: str):

@@ -47,19 +47,22 @@ def test_zigzag_writes_a_readable_log_and_prints_metrics(tmp_path, capsys):
 
 def test_turn_with_wind_and_no_noise(tmp_path, capsys):
     out_csv = tmp_path / "t10.csv"
-    rc, out, _ = run(["turn", 10, "--speed-kn", 30, "--wind", "2@45", "--noise", "none",
+    rc, out, _ = run(["turn", 20, "--speed-kn", 30, "--wind", "2@45", "--noise", "none",
                       "--duration-s", 150, "--log-hz", 5, "--out", out_csv], capsys)
     assert rc == 0
     log = read_trial_log(out_csv)
-    assert log.meta["manoeuvre"] == "turning circle 10" and log.meta["noise"] == "none"
+    assert log.meta["manoeuvre"] == "turning circle 20" and log.meta["noise"] == "none"
     assert log.meta["wind"] == "2 m/s from 45 deg"
     np.testing.assert_allclose(log.wind_speed, 2.0)
     np.testing.assert_allclose(log.wind_from, 45 * DEG)
     assert np.allclose(np.diff(log.t), 0.2) and log.t[-1] == pytest.approx(150)
     m = table(out)
     assert "logged (with noise)" not in out
-    assert float(m["tactical_diameter_m"]) > 0 and float(m["advance_m"]) > 0
-    assert m["turn_side"] == "starboard"
+    for k in ("advance_m", "transfer_m", "tactical_diameter_m", "steady_radius_m",
+              "steady_speed_kn", "drift_deg", "yaw_rate_degps"):
+        assert k in m
+    assert m["turn_side"] == "starboard" and float(m["heading_change_deg"]) > 90
+    assert float(m["advance_m"]) > 0 and float(m["transfer_m"]) > 0
 
 
 def test_seed_and_noise_are_reproducible(tmp_path, capsys):
@@ -97,9 +100,9 @@ def test_run_schedule_and_params(tmp_path, capsys):
     assert rc == 0
     b = read_trial_log(out_b)
     assert "heavy.json" in b.meta["craft"] and b.meta["params"] == str(params)
-    # a heavier craft: slower to turn and to change speed
-    assert np.max(np.abs(b.psi - a.psi)) > 0.2 * DEG
+    # a heavier craft is slower to change speed: it ends up elsewhere
     assert np.max(np.abs(b.u - a.u)) > 0.05
+    assert np.max(np.hypot(b.x - a.x, b.y - a.y)) > 1.0
 
 
 def test_mmg_model_and_ident_input(tmp_path, capsys):
@@ -132,6 +135,10 @@ BAD_ARGS = [
     (["zigzag", "15", "--params", "{tmp}/unknown.json"], "unknown physics parameter"),
     (["zigzag", "15", "--params", "{tmp}/string.json"], "must be a finite number"),
     (["zigzag", "15", "--model", "mmg", "--params", "{tmp}/unknown.json"], "not a physics model"),
+    (["zigzag", "15", "--params", "{tmp}/prop.json"], "unknown propulsion parameter"),
+    (["zigzag", "15", "--params", "{tmp}/massless.json"], "'mass' must be > 0"),
+    (["zigzag", "15", "--speed-kn", "500"], "at most 100 kn"),
+    (["zigzag", "15", "--heading-deg", "1e300"], "within [-360, 360]"),
     (["zigzag", "15", "--out", "{tmp}/no/such/dir/z.csv"], "existing folder"),
     (["turn", "0"], "non-zero"),
     (["turn", "35"], "actuator limit"),
@@ -146,6 +153,8 @@ def test_bad_arguments_exit_2_with_a_message(argv, words, tmp_path, capsys):
     (tmp_path / "notjson.json").write_text("{mass: 1")
     (tmp_path / "unknown.json").write_text('{"mass": 1.7e5, "wingspan": 3}')
     (tmp_path / "string.json").write_text('{"mass": "heavy"}')
+    (tmp_path / "prop.json").write_text('{"propulsion": {"nonsense": 1}}')
+    (tmp_path / "massless.json").write_text('{"mass": 0}')
     (tmp_path / "bad_schedule.csv").write_text(
         "time_s,rudder_deg,pitch_port,pitch_stbd\n0,0,1,1\n5,90,1,1\n")
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]

@@ -196,6 +196,40 @@ def test_crlf_bom_blank_lines_and_sources(tmp_path):
     assert str(ei.value).startswith("up.csv, line 5")    # BOM line counts as line 1
 
 
+def test_cr_only_line_ends():
+    log = read_trial_log(good_text().replace("\n", "\r"))
+    np.testing.assert_array_equal(log.t, read_trial_log(good_text()).t)
+
+
+def test_mutated_files_give_a_trial_log_error_or_a_log():
+    """Random byte edits of a good file: the reader never fails with anything else."""
+    rng = np.random.default_rng(11)
+    base = good_text(8).encode()
+    alphabet = b"0123456789.,-+e\n\r#: nafx\xff\x00\xc3"
+    kinds = set()
+    for _ in range(400):
+        data = bytearray(base)
+        for _ in range(int(rng.integers(1, 4))):
+            k = int(rng.integers(0, len(data)))
+            op = rng.integers(0, 3)
+            ch = alphabet[int(rng.integers(0, len(alphabet)))]
+            if op == 0:
+                data[k] = ch
+            elif op == 1:
+                data.insert(k, ch)
+            else:
+                del data[k]
+        try:
+            log = read_trial_log(bytes(data))
+            assert len(log) >= 2 and np.all(np.diff(log.t) > 0)
+            kinds.add("ok")
+        except TrialLogError as e:
+            n_lines = bytes(data).replace(b"\r\n", b"\n").replace(b"\r", b"\n").count(b"\n") + 1
+            assert e.row is None or 1 <= e.row <= n_lines + 1, str(e)
+            kinds.add(type(e).__name__)
+    assert kinds == {"ok", "TrialLogError"}
+
+
 def test_units_and_defaults():
     log = read_trial_log(good_text())
     assert log.psi[1] == pytest.approx(11 * DEG)
