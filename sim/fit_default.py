@@ -3,9 +3,11 @@ model's forces over the operating envelope.
 
     python -m sim.fit_default [--out sim/data/default_mmg.json] [--samples 20000] [--seed 0]
 
-The envelope: surge 2-24 m/s, drift within +-40 deg, yaw rate within +-5 deg/s, wind
+The envelope: speed 2-24 m/s, drift within +-40 deg, yaw rate within +-5 deg/s, wind
 0-12 m/s from any direction, rudder within +-30 deg, pitch 0-1 (with differential) and
-bow thruster within +-1.  The propulsion forces are known to both models and are taken out
+bow thruster within +-1; 80 % of the samples in the operating region (11-22 m/s, drift
+mostly within +-15 deg, yaw rate within +-2 deg/s, rudder within +-15 deg), where the
+polynomial MMG terms cannot follow the whole hump curve anyway.  The propulsion forces are known to both models and are taken out
 before the fit; each equation's rows are scaled by its force scale.
 """
 from __future__ import annotations
@@ -21,17 +23,22 @@ from .modelfile import DEFAULT_MODEL_PATH, save_model
 from .physics import PhysicsModel
 
 
-def envelope_samples(n: int, seed: int = 0):
+def envelope_samples(n: int, seed: int = 0, operating: float = 0.8):
+    """n states, controls and winds over the envelope; a fraction ``operating`` of them in the
+    operating region (speed 11-22 m/s, drift mostly within +-15 deg, yaw rate within +-2 deg/s,
+    moderate rudder), the rest over the whole envelope (2-24 m/s, drift +-40 deg, +-5 deg/s)."""
     rng = np.random.default_rng(seed)
-    V = rng.uniform(2.0, 24.0, n)
-    beta = np.radians(rng.uniform(-40, 40, n))
+    op = rng.random(n) < operating
+    V = np.where(op, rng.uniform(11.0, 22.0, n), rng.uniform(2.0, 24.0, n))
+    beta = np.radians(np.where(op, np.clip(rng.normal(0, 8, n), -25, 25), rng.uniform(-40, 40, n)))
     u, v = V * np.cos(beta), -V * np.sin(beta)
-    r = np.radians(rng.uniform(-5, 5, n))
+    r = np.radians(np.where(op, rng.uniform(-2, 2, n), rng.uniform(-5, 5, n)))
     psi = rng.uniform(-math.pi, math.pi, n)
     X = np.array([np.zeros(n), np.zeros(n), psi, u, v, r])
-    p = rng.uniform(0, 1, n)
+    p = np.where(op, rng.uniform(0.4, 1.0, n), rng.uniform(0, 1, n))
     dp = rng.uniform(-0.2, 0.2, n)
-    C = np.array([np.radians(rng.uniform(-30, 30, n)), np.clip(p + dp, -1, 1), np.clip(p - dp, -1, 1),
+    delta = np.radians(np.where(op, rng.uniform(-15, 15, n), rng.uniform(-30, 30, n)))
+    C = np.array([delta, np.clip(p + dp, -1, 1), np.clip(p - dp, -1, 1),
                   rng.uniform(-1, 1, n) * (rng.random(n) < 0.3)])
     Wd = np.array([rng.uniform(0, 12, n) * (rng.random(n) < 0.7), rng.uniform(0, 2 * math.pi, n)])
     return X, C, Wd
@@ -54,8 +61,15 @@ def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = N
     theta = theta / col
     res = y - np.einsum("enk,n->ek", Phi, theta)
     rms = np.sqrt(np.mean(res ** 2, axis=1))
-    return MMGModel(theta, const, name="default-mmg"), {"rms_residual_N": rms.tolist(),
-                                                         "force_scale_N": scale.tolist()}
+    V = np.hypot(X[3], X[4])
+    op = (V >= 11.0) & (V <= 22.0) & (np.abs(np.arctan2(-X[4], X[3])) <= math.radians(15))
+    rms_op = np.sqrt(np.mean(res[:, op] ** 2, axis=1))
+    scale_op = np.sqrt(np.mean(y[:, op] ** 2, axis=1))
+    return MMGModel(theta, const, name="default-mmg"), {
+        "rms_residual_N": rms.tolist(), "force_scale_N": scale.tolist(),
+        "relative_rms": (rms / scale).tolist(),
+        "relative_rms_operating": (rms_op / scale_op).tolist(),
+        "note": "X, Y in N, N in N m; operating: 11-22 m/s, |drift| <= 15 deg"}
 
 
 def main(argv=None):
@@ -71,7 +85,9 @@ def main(argv=None):
             "date": _dt.date.today().isoformat()}
     save_model(model, a.out, prov)
     print(f"wrote {a.out}; rms residual X, Y, N = " + ", ".join(f"{v:.4g}" for v in stats["rms_residual_N"])
-          + " (force scale " + ", ".join(f"{v:.4g}" for v in stats["force_scale_N"]) + ")")
+          + " (force scale " + ", ".join(f"{v:.4g}" for v in stats["force_scale_N"]) + "); relative "
+          + ", ".join(f"{v:.3f}" for v in stats["relative_rms"]) + "; in the operating region "
+          + ", ".join(f"{v:.3f}" for v in stats["relative_rms_operating"]))
 
 
 if __name__ == "__main__":
