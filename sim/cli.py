@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import sys
 from dataclasses import replace
@@ -294,10 +295,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"acv-sim: error: cannot write {a.out}: {e.strerror or e}", file=sys.stderr)
             return 1
     T = float(truth.t[-1] - truth.t[0])
-    print(f"{meta['manoeuvre']}: {meta['craft']}, {a.speed_kn:g} kn, wind {meta['wind']}, "
-          f"noise {'none' if noise.is_none else 'default'}, {T:g} s, {len(truth)} rows")
-    print(metrics_table(truth, None if noise.is_none else logged))
-    print(f"wrote {a.out}" if a.out is not None else "(no --out: log not written)")
+    text = "\n".join([
+        f"{meta['manoeuvre']}: {meta['craft']}, {a.speed_kn:g} kn, wind {meta['wind']}, "
+        f"noise {'none' if noise.is_none else 'default'}, {T:g} s, {len(truth)} rows",
+        metrics_table(truth, None if noise.is_none else logged),
+        f"wrote {a.out}" if a.out is not None else "(no --out: log not written)"])
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:          # acv-sim ... | head
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 

@@ -229,9 +229,9 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
     meta: dict = {}
-    k = 0
-    while k < len(lines):
-        s = lines[k].strip()
+    h = 0                                 # index of the header line
+    while h < len(lines):
+        s = lines[h].strip()
         if s and not s.startswith("#"):
             break
         if s.startswith("#"):
@@ -240,13 +240,13 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
                 key, _, val = body.partition(":")
                 if key.strip():
                     meta[key.strip()] = val.strip()
-        k += 1
-    if k == len(lines):
+        h += 1
+    if h == len(lines):
         raise TrialLogError(f"empty {what}: no header row (the first line that is not blank "
                             "and not a '#' metadata line)", row=max(1, len(lines) - (lines[-1] == "")),
                             name=name)
-    header_row = k + 1
-    raw = lines[k].strip()
+    header_row = h + 1
+    raw = lines[h].strip()
     names = [c.strip().strip('"').strip() for c in raw.split(",")]
     for pos, c in enumerate(names, start=1):
         if not c:
@@ -270,7 +270,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
         seen.add(c)
 
     # data rows: skip blank and '#' lines, keep their line numbers
-    body = [(i + 1, ln) for i, ln in enumerate(lines[k + 1:], start=k + 1)
+    body = [(i + 1, ln) for i, ln in enumerate(lines[h + 1:], start=h + 1)
             if ln.strip() and not ln.lstrip().startswith("#")]
     if len(body) > max_rows:
         raise TrialLogError(f"too many rows: more than the limit of {max_rows}",
