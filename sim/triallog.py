@@ -40,6 +40,8 @@ HEADING_RANGE_DEG = (-360.0, 720.0)
 EARTH_RADIUS_M = 6371008.8     # mean Earth radius (IUGG), for the equirectangular plane
 DEFAULT_MAX_ROWS = 2_000_000   # size guard: about 55 h at 10 Hz
 FORMAT_NAME = "acv-trial-log 1"
+GEO_EXTENT_WARN_M = 20e3       # warn when a lat/lon track goes further than this from the origin
+HEADING_JUMP_WARN_DEG = 90.0   # warn when the heading jumps more than this between rows
 
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -415,10 +417,23 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
         meta.setdefault("origin_lat_deg", f"{_col(tab, 'lat_deg')[0]:.9g}")
         meta.setdefault("origin_lon_deg", f"{_col(tab, 'lon_deg')[0]:.9g}")
         meta.setdefault("position_from", "lat_deg/lon_deg, equirectangular plane at the first fix")
+        extent = float(np.max(np.hypot(x, y)))
+        if extent > GEO_EXTENT_WARN_M:
+            warnings.append(f"{name}: the track reaches {extent / 1000:.0f} km from the first "
+                            "fix; the equirectangular plane loses accuracy beyond about "
+                            f"{GEO_EXTENT_WARN_M / 1000:.0f} km")
     elif "x_m" in have:
         x, y = _col(tab, "x_m"), _col(tab, "y_m")
     else:
         x = y = None
+
+    heading = _col(tab, "heading_deg")
+    jump = np.abs(np.mod(np.diff(heading) + 180.0, 360.0) - 180.0)
+    if jump.size and jump.max() > HEADING_JUMP_WARN_DEG:
+        i = int(np.argmax(jump)) + 1
+        warnings.append(f"{name}: line {int(tab.rows[i])}: the heading changes by "
+                        f"{jump[i - 1]:.0f} deg from the previous row; the reader unwraps it "
+                        "assuming less than 180 deg between rows (log faster?)")
 
     def opt(c, scale=1.0):
         return _col(tab, c) * scale if c in have else None
@@ -427,7 +442,7 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
     return TrialLog(
         t=_col(tab, "time_s").copy(), x=None if x is None else np.array(x),
         y=None if y is None else np.array(y),
-        psi=np.unwrap(_col(tab, "heading_deg") * DEG), u=opt("u_mps"), v=opt("v_mps"),
+        psi=np.unwrap(heading * DEG), u=opt("u_mps"), v=opt("v_mps"),
         r=opt("r_degps", DEG), rudder=_col(tab, "rudder_deg") * DEG,
         pitch_p=np.clip(_col(tab, "pitch_port"), -1, 1),
         pitch_s=np.clip(_col(tab, "pitch_stbd"), -1, 1),

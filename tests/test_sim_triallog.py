@@ -251,6 +251,12 @@ def test_heading_is_unwrapped_across_north():
     np.testing.assert_allclose(log.psi / DEG, [358, 359.5, 360.5, 362, 361, 359])
 
 
+def test_heading_jump_warns():
+    rows = [f"{k},0,0,{h},15,0,0,0,0.5,0.5,0,0,0" for k, h in enumerate([10.0, 12.0, 140.0, 141.0])]
+    log = read_trial_log(HEADER + "\n" + "\n".join(rows))
+    assert len(log.warnings) == 1 and "line 4" in log.warnings[0] and "128 deg" in log.warnings[0]
+
+
 def test_unknown_columns_are_ignored_with_a_warning():
     text = good_text().replace("wind_from_deg\n", "wind_from_deg,gps_quality\n")
     text = "\n".join(ln + ",4" if ln and ln[0].isdigit() else ln for ln in text.split("\n"))
@@ -282,6 +288,10 @@ def test_latlon_columns_replace_xy():
     np.testing.assert_allclose(log.x, 1111.95 * np.arange(5), atol=0.05)
     np.testing.assert_allclose(log.y, 0.0, atol=1e-9)
     assert log.meta["origin_lat_deg"] == "60" and log.meta["origin_lon_deg"] == "5"
+    assert log.warnings == []
+    far = "\n".join(lines).replace(",60.04,", ",60.4,")
+    w = read_trial_log(far).warnings
+    assert len(w) == 1 and "44 km" in w[0]
     lines[6] = lines[6].replace(",60.03,", ",95,")
     bad = "\n".join(lines)
     raises(bad, 7, "lat_deg", "[-90, 90]")
