@@ -38,6 +38,11 @@ class Settings(BaseModel):
     instructor_token: str | None = Field(None, min_length=8,
                                          description="instructor bearer token (ACV_INSTRUCTOR_TOKEN)")
     max_upload_bytes: int = Field(20 * 1024 * 1024, ge=1024, description="largest accepted upload [bytes]")
+    ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (worker processes)")
+    ident_queue_size: int = Field(8, ge=1, le=1000,
+                                  description="identification jobs waiting to run; more get 429")
+    ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
+                                description="identification entry point (module:function) the workers call")
     max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
     ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
                                       description="larger WebSocket messages close the connection (1009)")

@@ -29,8 +29,52 @@ MIGRATIONS: list[tuple[str, str]] = [
             created_at    REAL NOT NULL
         );
     """),
+    # C2 (identification service): trials, identification jobs, stored models (app/trials.py,
+    # app/jobs.py, app/models_store.py hold the statements that use them).
+    ("trials", """
+        CREATE TABLE trials (
+            id            TEXT PRIMARY KEY,      -- first 16 hex digits of sha256
+            sha256        TEXT NOT NULL UNIQUE,  -- the file is <data_dir>/trials/<sha256>.csv
+            filename      TEXT NOT NULL,         -- as uploaded; display only, never a path
+            size_bytes    INTEGER NOT NULL,
+            rows          INTEGER NOT NULL,
+            duration_s    REAL NOT NULL,
+            channels_json TEXT NOT NULL,
+            warnings_json TEXT NOT NULL,
+            meta_json     TEXT NOT NULL,
+            created_at    REAL NOT NULL
+        );
+    """),
+    ("jobs", """
+        CREATE TABLE jobs (
+            id             TEXT PRIMARY KEY,
+            status         TEXT NOT NULL,        -- queued | running | done | failed | cancelled
+            method         TEXT NOT NULL,
+            options_json   TEXT NOT NULL,
+            trial_ids_json TEXT NOT NULL,
+            progress       REAL NOT NULL DEFAULT 0,
+            message        TEXT,
+            model_id       TEXT,
+            error          TEXT,
+            created_at     REAL NOT NULL,
+            started_at     REAL,
+            finished_at    REAL
+        );
+        CREATE INDEX jobs_status ON jobs (status, created_at);
+    """),
+    ("models", """
+        CREATE TABLE models (
+            id           TEXT PRIMARY KEY,       -- files in <data_dir>/models/<id>/
+            name         TEXT NOT NULL,
+            job_id       TEXT,
+            method       TEXT,
+            trial_ids_json TEXT NOT NULL,
+            summary_json TEXT NOT NULL,
+            created_at   REAL NOT NULL
+        );
+    """),
 ]
-"""(name, SQL) pairs; C2 appends trials, jobs, models."""
+"""(name, SQL) pairs; C2 appended trials, jobs, models."""
 
 
 class StoreError(RuntimeError):
