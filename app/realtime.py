@@ -47,6 +47,17 @@ class LoopStats:
                 "tick_duration_ms": {"p50": pct(dur, 50), "p99": pct(dur, 99)}}
 
 
+def schedule(now: float, t0: float, k: int, dt: float, max_catchup: int) -> tuple[int, float, int]:
+    """Which tick to run at ``now``: (k, lateness [s], ticks skipped).  Tick k is due at
+    t0 + k dt; when more than max_catchup ticks behind, skip ahead to the latest due tick."""
+    late = now - (t0 + k * dt)
+    behind = int(late / dt) if late > 0 else 0
+    if behind > max_catchup:
+        k += behind
+        return k, now - (t0 + k * dt), behind
+    return k, late, 0
+
+
 class RealtimeLoop:
     def __init__(self, manager: SessionManager, hz: float = 50.0,
                  on_tick: Callable[[int, list], None] | None = None, max_catchup: int = 10,
@@ -96,13 +107,9 @@ class RealtimeLoop:
                 while clock() < deadline:
                     pass
                 now = clock()
-            late = now - deadline
-            behind = int(late / dt)
-            if behind > self.max_catchup:          # too far behind: skip ahead, do not burst
-                k += behind
-                st.skipped += behind
-                deadline = t0 + k * dt
-                late = now - deadline
+            k, late, skipped = schedule(now, t0, k, dt, self.max_catchup)
+            st.skipped += skipped
+            deadline = t0 + k * dt
             try:
                 sessions = self.manager.step_all()
                 if self.on_tick is not None:

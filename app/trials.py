@@ -1,0 +1,193 @@
+"""The trial store: uploaded trial logs, kept by content hash, validated with ``sim.triallog``.
+
+A trial's file is ``<data_dir>/trials/<sha256>.csv`` (the original bytes); the uploaded file
+name is kept in the database for display only and never used as a path.  An upload is written
+to a temporary file in the same directory while it is counted and hashed, validated, fsynced,
+renamed into place, and its row inserted; an upload that fails at any step leaves nothing
+behind.  A crash between the rename and the insert leaves a file without a row, which
+``cleanup()`` (run at start) removes together with stale temporary files.
+
+Ids are the first 16 hex digits of the sha256: uploading the same bytes twice gives the same
+trial (``put`` returns the stored record with ``duplicate`` true).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import secrets
+import time
+from pathlib import Path
+
+from sim.triallog import TrialLog, TrialLogError, read_trial_log
+
+from .store import Store
+
+ID_RE = re.compile(r"^[0-9a-f]{16}$")
+TMP_PREFIX = ".upload-"
+
+
+class TrialTooLarge(ValueError):
+    def __init__(self, limit: int):
+        super().__init__(f"the file is larger than the upload limit of {limit} bytes")
+        self.limit = limit
+
+
+def summary(log: TrialLog) -> dict:
+    """rows, duration_s, channels, warnings, meta of a parsed log (JSON-able)."""
+    t = log.t
+    return {"rows": int(len(t)), "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+            "channels": list(log.channels), "warnings": [str(w) for w in log.warnings],
+            "meta": {str(k): (v if isinstance(v, (str, int, float, bool)) or v is None else str(v))
+                     for k, v in (log.meta or {}).items()}}
+
+
+def error_detail(e: TrialLogError) -> dict:
+    """The 422 body of a file the reader refused: what, and the line and column where."""
+    return {"detail": str(e), "reason": getattr(e, "reason", str(e)), "row": e.row, "column": e.column}
+
+
+def display_name(name: str | None) -> str:
+    """A safe display form of an uploaded file name (no directories, no control characters)."""
+    base = (name or "upload.csv").replace("\\", "/").rsplit("/", 1)[-1]
+    base = "".join(ch for ch in base if ch.isprintable() and ch not in "<>\"'`")[:100].strip()
+    return base or "upload.csv"
+
+
+class TrialUpload:
+    """A temporary file being written: ``write(chunk)`` counts against ``limit`` and hashes."""
+
+    def __init__(self, directory: Path, limit: int):
+        self.dir, self.limit = directory, int(limit)
+        self.path = directory / f"{TMP_PREFIX}{secrets.token_hex(8)}"
+        self._f = open(self.path, "xb")
+        self.size = 0
+        self._h = hashlib.sha256()
+
+    def write(self, chunk: bytes) -> None:
+        self.size += len(chunk)
+        if self.size > self.limit:
+            raise TrialTooLarge(self.limit)
+        self._h.update(chunk)
+        self._f.write(chunk)
+
+    @property
+    def sha256(self) -> str:
+        return self._h.hexdigest()
+
+    def finish(self) -> None:
+        """Flush and fsync (the bytes are on disk before the rename)."""
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+    def discard(self) -> None:
+        try:
+            self._f.close()
+        except OSError:
+            pass
+        self.path.unlink(missing_ok=True)
+
+
+class TrialStore:
+    def __init__(self, store: Store, data_dir: Path):
+        self.store = store
+        self.dir = Path(data_dir) / "trials"
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    # -- files ----------------------------------------------------------------------------
+    def file_path(self, rec: dict) -> Path:
+        return self.dir / f"{rec['sha256']}.csv"
+
+    def new_upload(self, limit: int) -> TrialUpload:
+        return TrialUpload(self.dir, limit)
+
+    def cleanup(self) -> int:
+        """Remove temporary uploads and files without a database row; returns how many."""
+        known = {r["sha256"] for r in self.store.query("SELECT sha256 FROM trials")}
+        n = 0
+        for p in self.dir.iterdir():
+            stale = p.name.startswith(TMP_PREFIX) or (p.suffix == ".csv" and p.stem not in known)
+            if stale and p.is_file():
+                p.unlink(missing_ok=True)
+                n += 1
+        return n
+
+    # -- records --------------------------------------------------------------------------
+    @staticmethod
+    def _out(r: dict) -> dict:
+        return {"id": r["id"], "filename": r["filename"], "size_bytes": r["size_bytes"], "rows": r["rows"],
+                "duration_s": r["duration_s"], "channels": json.loads(r["channels_json"]),
+                "warnings": json.loads(r["warnings_json"]), "meta": json.loads(r["meta_json"]),
+                "sha256": r["sha256"], "created_at": r["created_at"]}
+
+    def get(self, trial_id: str) -> dict | None:
+        if not ID_RE.match(trial_id or ""):
+            return None
+        r = self.store.one("SELECT * FROM trials WHERE id = ?", (trial_id,))
+        return self._out(r) if r else None
+
+    def list(self) -> list[dict]:
+        return [self._out(r) for r in self.store.query("SELECT * FROM trials ORDER BY created_at, id")]
+
+    def validate(self, upload: TrialUpload, filename: str) -> TrialLog:
+        """Parse the uploaded bytes (blocking: call it in a thread).  Raises TrialLogError."""
+        data = upload.path.read_bytes()
+        return read_trial_log(data, name=filename)
+
+    def commit(self, upload: TrialUpload, filename: str, log: TrialLog) -> dict:
+        """Move a validated upload into place and insert its row (blocking: call it in a thread).
+        Returns the record, with ``duplicate`` true when the same bytes were stored before."""
+        upload.finish()
+        sha = upload.sha256
+        tid = sha[:16]
+        existing = self.get(tid)
+        if existing is not None and existing["sha256"] == sha and self.file_path(existing).exists():
+            upload.discard()
+            return {**existing, "duplicate": True}
+        s = summary(log)
+        final = self.dir / f"{sha}.csv"
+        try:
+            with self.store.transaction() as db:
+                db.execute("DELETE FROM trials WHERE id = ?", (tid,))   # a row whose file was lost
+                db.execute("INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, "
+                           "channels_json, warnings_json, meta_json, created_at) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                           (tid, sha, filename, upload.size, s["rows"], s["duration_s"],
+                            json.dumps(s["channels"]), json.dumps(s["warnings"]), json.dumps(s["meta"]),
+                            time.time()))
+                os.replace(upload.path, final)       # inside the transaction: no row without its file
+                _fsync_dir(self.dir)
+        except BaseException:
+            upload.discard()
+            raise
+        return {**self.get(tid), "duplicate": False}
+
+    def delete(self, trial_id: str) -> bool:
+        rec = self.get(trial_id)
+        if rec is None:
+            return False
+        with self.store.transaction() as db:
+            db.execute("DELETE FROM trials WHERE id = ?", (trial_id,))
+            self.file_path(rec).unlink(missing_ok=True)
+        return True
+
+    def load(self, trial_id: str) -> TrialLog:
+        """The parsed log of a stored trial (blocking)."""
+        rec = self.get(trial_id)
+        if rec is None:
+            raise KeyError(trial_id)
+        return read_trial_log(self.file_path(rec).read_bytes(), name=rec["filename"])
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
