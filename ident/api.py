@@ -1,0 +1,393 @@
+"""``identify``: the one entry point of the identification package.
+
+    identify(trials, method="ekf" | "ls" | "oe", options=None, progress=None, cancel=None,
+             base_model=None) -> IdentificationResult
+
+trials: TrialLogs (sim.triallog) or Trajectories, of any lengths and sample rates.
+options: a dict (or IdentifyOptions) -- see IdentifyOptions for every key and its default.
+progress(fraction 0..1, message) is called at least every 0.5 % of the work and finally with
+1.0; cancel (anything with ``is_set()``, e.g. threading.Event) is checked at the same points
+and stops the run with ident.errors.Cancelled.  base_model: the MMGModel that gives the
+structure, the constants, the initial guess and the values of the coefficients not freed
+(default: sim's default model file).
+
+EKF schedule (method "ekf"): with ``staged`` (default) and at least two trials, stage 1
+estimates the linear coefficients (terms of degree one in the motion variables, no |.|) from
+the mildest excited trial (smallest rudder), stage 2 all free coefficients from the other
+trials, the linear ones starting from the stage-1 posterior (mean and covariance) -- the
+seed's batch scheme (section 3.2).  Without staging (or with one trial) one joint stage runs
+over all trials.  Each stage makes ``passes`` passes over its trials; between passes the
+estimate is carried and the coefficient covariance is re-inflated to the stage's prior
+(``between_passes="reinflate"``, default: the last pass sees every sample once, so its
+covariance is not over-confident) or carried (``"carry"``: counts the data again each pass).
+With ``smoother`` the last pass is followed by a Rauch-Tung-Striebel smoother of the states.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.mmg import MMGModel
+
+from . import lsq, output_error
+from .data import CHANNELS, TrialData, prepare_trials
+from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, AugmentedEKF, FilterSettings
+from .errors import Cancelled, IdentificationError
+from .result import IdentificationResult
+
+METHODS = ("ekf", "ls", "oe")
+NONLINEAR_FACTORS = {"av", "ava", "adelta", "beta_sq"}
+
+
+@dataclass
+class IdentifyOptions:
+    """Options of ``identify`` (SI units; every field has a documented default).
+
+    free: names of the coefficients to estimate (None: all of the structure); the others keep
+        the base model's values.
+    prior_fraction: prior std of a free coefficient as a fraction of |initial guess| (0.5).
+    prior_std: absolute prior std per coefficient name, overriding prior_fraction (needed for
+        a coefficient whose initial guess is 0).
+    initial: "base" (the base model's values, default) or "ls" (the least-squares estimate)
+        as the initial guess of the EKF; the prior mean stays the base value for ls and oe.
+    passes: passes over the data per EKF stage (2).
+    between_passes: "reinflate" (default) or "carry" (see the module docstring).
+    staged: EKF staging, linear coefficients from the mildest trial first (True).
+    smoother: Rauch-Tung-Striebel smoothing of the states on the last pass (False).
+    meas_std: measurement noise std per channel (u, v [m/s], r [rad/s], psi [rad], x, y [m]);
+        missing ones default to sim.noise.NoiseModel's defaults.
+    state_q: continuous process noise std per state (per sqrt s), defaults ident.ekf.DEFAULT_STATE_Q.
+    theta_q: random walk of the scaled coefficients (per sqrt s; 0: constant, seed eq. 18).
+    max_substep: longest propagation sub-step [s] (0.1).
+    hold: "linear" (controls and wind interpolated between samples, default) or "zoh".
+    covariance: "block" (default) or "dense" covariance prediction.
+    nis_factor, nis_steps: divergence when the NIS exceeds nis_factor times its 99.9 % chi-square
+        quantile for nis_steps updates in a row (1000, 50).
+    ls_window_s: Savitzky-Golay window of the least-squares accelerations [s] (1.0).
+    ls_prior: append the Gaussian prior to the least-squares rows (True).
+    oe_start: "ekf" (default) or "ls": where the output-error refinement starts.
+    oe_max_nfev: evaluations allowed to scipy.optimize.least_squares (30).
+    identifiability: call ident.identifiability.analyse on the result (True).
+    """
+
+    free: list | None = None
+    prior_fraction: float = 0.5
+    prior_std: dict = field(default_factory=dict)
+    initial: str = "base"
+    passes: int = 2
+    between_passes: str = "reinflate"
+    staged: bool = True
+    smoother: bool = False
+    meas_std: dict = field(default_factory=dict)
+    state_q: dict = field(default_factory=dict)
+    theta_q: float = 0.0
+    max_substep: float = 0.1
+    hold: str = "linear"
+    covariance: str = "block"
+    nis_factor: float = 1000.0
+    nis_steps: int = 50
+    ls_window_s: float = 1.0
+    ls_prior: bool = True
+    oe_start: str = "ekf"
+    oe_max_nfev: int = 30
+    identifiability: bool = True
+
+    @classmethod
+    def from_any(cls, options) -> "IdentifyOptions":
+        if options is None:
+            return cls()
+        if isinstance(options, cls):
+            return options
+        if not isinstance(options, dict):
+            raise IdentificationError(f"options must be a dict, got {type(options).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise IdentificationError(f"unknown option(s) {unknown}; known: {sorted(known)}")
+        o = cls(**options)
+        o.validate()
+        return o
+
+    def validate(self):
+        def bad(msg):
+            raise IdentificationError(f"option {msg}")
+        if not (isinstance(self.passes, int) and 1 <= self.passes <= 50):
+            bad(f"passes must be an integer 1..50, got {self.passes!r}")
+        for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
+                              ("hold", ("linear", "zoh")), ("covariance", ("block", "dense")),
+                              ("oe_start", ("ekf", "ls"))):
+            if getattr(self, name) not in allowed:
+                bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                bad(f"{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.theta_q, (int, float)) and math.isfinite(self.theta_q) and self.theta_q >= 0):
+            bad(f"theta_q must be >= 0, got {self.theta_q!r}")
+        if not (isinstance(self.nis_steps, int) and self.nis_steps >= 1):
+            bad(f"nis_steps must be a positive integer, got {self.nis_steps!r}")
+        if not (isinstance(self.oe_max_nfev, int) and self.oe_max_nfev >= 1):
+            bad(f"oe_max_nfev must be a positive integer, got {self.oe_max_nfev!r}")
+        for name in ("meas_std", "state_q"):
+            d = getattr(self, name)
+            if not isinstance(d, dict):
+                bad(f"{name} must be a dict channel -> std")
+            for k, v in d.items():
+                if k not in CHANNELS:
+                    bad(f"{name} has unknown channel {k!r}; channels: {list(CHANNELS)}")
+                if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                    bad(f"{name}[{k!r}] must be a number >= 0, got {v!r}")
+        if not isinstance(self.prior_std, dict):
+            bad("prior_std must be a dict name -> std")
+        for k, v in self.prior_std.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                bad(f"prior_std[{k!r}] must be a positive number, got {v!r}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def filter_settings(self) -> FilterSettings:
+        return FilterSettings(meas_std={**DEFAULT_MEAS_STD, **self.meas_std},
+                              state_q={**DEFAULT_STATE_Q, **self.state_q}, theta_q=float(self.theta_q),
+                              max_substep=float(self.max_substep), hold=self.hold,
+                              covariance=self.covariance, nis_factor=float(self.nis_factor),
+                              nis_steps=int(self.nis_steps))
+
+
+def is_linear(term) -> bool:
+    """A term of degree at most one in the motion variables (u, v, r, beta, delta and the
+    air-relative ua, va), with no absolute value; Pd (known dynamic pressure) counts 0."""
+    degree = 0
+    for f, p in term.factors:
+        if f in ("av", "ava", "adelta"):
+            return False
+        if f != "Pd":
+            degree += p
+    return degree <= 1
+
+
+class _Progress:
+    """Monotone progress in 0..1 over ``total`` units of work; checks cancel on every call."""
+
+    def __init__(self, progress, cancel, total: float):
+        self.cb, self.cancel, self.total, self.done, self.last = progress, cancel, max(total, 1.0), 0.0, -1.0
+
+    def check(self):
+        if self.cancel is not None and self.cancel.is_set():
+            raise Cancelled("identification cancelled")
+
+    def report(self, done: float, message: str):
+        self.check()
+        self.done = max(self.done, min(done, self.total))
+        f = self.done / self.total
+        if self.cb is not None and f > self.last:
+            self.last = f
+            self.cb(float(min(f, 1.0)), message)
+
+    def finish(self, message="done"):
+        if self.cb is not None:
+            self.cb(1.0, message)
+
+
+# ----------------------------------------------------------------------------------------
+
+def identify(trials, method: str = "ekf", options=None, progress=None, cancel=None,
+             base_model=None) -> IdentificationResult:
+    t_start = time.perf_counter()
+    if method not in METHODS:
+        raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
+    opts = IdentifyOptions.from_any(options)
+    opts.validate()
+    if base_model is None:
+        from sim.modelfile import default_model
+        base_model = default_model()
+    if not isinstance(base_model, MMGModel):
+        raise IdentificationError(f"base_model must be an MMGModel (sim.mmg), got {type(base_model).__name__}")
+    logs = list(trials) if isinstance(trials, (list, tuple)) else [trials]
+    data = prepare_trials(logs)
+    names = tuple(base_model.coefficient_names)
+    free_names = tuple(names if opts.free is None else opts.free)
+    unknown = [n for n in free_names if n not in names]
+    if unknown:
+        raise IdentificationError(f"unknown coefficient(s) in 'free': {unknown}; the structure "
+                                  f"{base_model.structure} has {list(names)}")
+    if not free_names:
+        raise IdentificationError("no free coefficients: 'free' is empty")
+    if len(set(free_names)) != len(free_names):
+        raise IdentificationError("'free' lists a coefficient twice")
+    free = np.array([names.index(n) for n in free_names])
+    base = base_model.theta.copy()
+    prior_std = np.array([float(opts.prior_std[n]) if n in opts.prior_std else opts.prior_fraction * abs(base[i])
+                          for n, i in zip(free_names, free)])
+    zero = [n for n, s in zip(free_names, prior_std) if not s > 0]
+    if zero:
+        raise IdentificationError(f"coefficient(s) {zero} have an initial guess of 0, so prior_fraction gives "
+                                  "no prior std: set options['prior_std'] for them")
+    warnings = [w for tr in data for w in tr.warnings]
+    excited = [tr for tr in data if tr.excited]
+    lateral = [n for n, i in zip(free_names, free) if np.any(base_model.W[1:, i] != 0)]
+    if not excited and lateral:
+        raise IdentificationError("no trial has excitation (rudder and yaw rate nearly constant in every "
+                                  f"trial), so the sway and yaw coefficients {lateral[:4]}"
+                                  f"{'...' if len(lateral) > 4 else ''} cannot be identified; add a zig-zag "
+                                  "or a turning circle, or free only surge (X) terms")
+    samples = sum(len(tr) for tr in data)
+    ekf_work = samples * opts.passes if method == "ekf" or (method == "oe" and opts.oe_start == "ekf") else 0
+    use_ls = method == "ls" or (method == "oe" and opts.oe_start == "ls") or opts.initial == "ls"
+    work = ekf_work + (samples * 0.1 if use_ls else 0.0) + (samples * 3.0 if method == "oe" else 0.0)
+    prog = _Progress(progress, cancel, work)
+    prog.report(0.0, f"{method}: {len(data)} trial(s), {samples} samples, {len(free)} free coefficients")
+
+    extra, history = {}, []
+    cov_f = None
+    if use_ls:
+        r = lsq.fit_trials(base_model, data, free, base[free] if opts.ls_prior else None,
+                           prior_std if opts.ls_prior else None, opts.ls_window_s)
+        theta, cov_f = r.theta, r.cov
+        extra["ls"] = {"cond": r.cond, "sigma_XYN": r.sigma.tolist(), "rows": r.n_rows, "rank": r.rank}
+        if r.rank < len(free):
+            warnings.append(f"least squares: the design matrix has rank {r.rank} < {len(free)} free "
+                            f"coefficients (condition number {r.cond:.3g}): some are confounded and keep "
+                            "their prior split")
+        prog.report(prog.done + samples * 0.1, "least squares done")
+    else:
+        theta = base.copy()
+    if method == "ekf" or (method == "oe" and opts.oe_start == "ekf"):
+        theta, cov_f, history, smoothed = _run_ekf(base_model, data, free, theta, prior_std, opts, prog,
+                                                   warnings)
+        if smoothed:
+            extra["smoothed"] = smoothed
+    if method == "oe":
+        done0 = prog.done
+
+        def oe_prog(f, msg):
+            prog.report(done0 + f * samples * 3.0, msg)
+
+        theta, cov_f, info = output_error.fit(base_model.with_coefficients(theta), data, free, theta,
+                                              base[free], prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std},
+                                              opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel)
+        extra["oe"] = info
+        if info["status"] == 0:
+            warnings.append(f"output error stopped at the evaluation limit ({opts.oe_max_nfev}); raise "
+                            "oe_max_nfev for a converged fit")
+    n = len(names)
+    cov = np.zeros((n, n))
+    cov[np.ix_(free, free)] = 0.5 * (cov_f + cov_f.T)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    ps_full = np.zeros(n)
+    ps_full[free] = prior_std
+    for n_, i in zip(free_names, free):
+        if std[i] > 0.9 * ps_full[i]:
+            warnings.append(f"{n_}: not informed by these trials (posterior std {std[i] / ps_full[i]:.2f} of the "
+                            "prior); its value stays near the initial guess")
+    model = base_model.with_coefficients(theta, name=f"{base_model.name}-{method}")
+    trials_info = [{"name": tr.name, "hash": tr.digest, "samples": len(tr), "duration_s": tr.duration,
+                    "channels": list(tr.channels), "max_rudder_deg": math.degrees(tr.max_rudder),
+                    "excited": tr.excited} for tr in data]
+    result = IdentificationResult(model=model, names=names, theta=theta, std=std, cov=cov,
+                                  prior_std=ps_full, free=free_names, method=method, warnings=warnings,
+                                  history=history, options=opts.to_dict(), trials=trials_info, extra=extra,
+                                  base_theta=base)
+    if opts.identifiability:
+        result.identifiability = _identifiability(model, logs, free_names, prior_std, result, opts, warnings)
+    prog.check()
+    result.elapsed_s = time.perf_counter() - t_start
+    prog.finish(f"{method}: done in {result.elapsed_s:.1f} s")
+    return result
+
+
+def _identifiability(model, logs, free_names, prior_std, result, opts, warnings):
+    try:
+        from . import identifiability
+    except ImportError:
+        return None
+    try:
+        noise = {**DEFAULT_MEAS_STD, **opts.meas_std}
+        out = identifiability.analyse(model, logs, list(free_names), prior_std, result, noise_std=noise)
+        return out.to_dict() if hasattr(out, "to_dict") else out
+    except Cancelled:
+        raise
+    except Exception as e:  # noqa: BLE001 - the estimate stands; say why the analysis is missing
+        warnings.append(f"identifiability analysis failed: {type(e).__name__}: {e}")
+        return None
+
+
+def _stages(model, data, free, opts, warnings):
+    if not opts.staged or len(data) < 2:
+        return [("joint", free, data)]
+    lin = np.array([i for i in free if is_linear(model.terms[i])], dtype=int)
+    excited = [tr for tr in data if tr.excited]
+    if len(lin) == 0 or len(lin) == len(free) or not excited:
+        return [("joint", free, data)]
+    mild = min(excited, key=lambda tr: tr.max_rudder)
+    rest = [tr for tr in data if tr is not mild]
+    return [("linear", lin, [mild]), ("all", free, rest)]
+
+
+def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
+    settings = opts.filter_settings()
+    stages = _stages(model, data, free, opts, warnings)
+    names = model.coefficient_names
+    total_done = prog.done
+    history, smoothed = [], {}
+    post = {}                          # coefficient index -> (position in the last stage, cov source)
+    cov_prev, idx_prev = None, None
+    for si, (stage, sfree, strials) in enumerate(stages):
+        pos = {int(i): j for j, i in enumerate(free)}
+        scale = prior_std[[pos[int(i)] for i in sfree]]
+        ekf = AugmentedEKF(model, sfree, theta, scale, settings)
+        Pzz0 = np.eye(len(sfree))
+        if cov_prev is not None:         # coefficients estimated before: their posterior as prior
+            where = {int(i): j for j, i in enumerate(idx_prev)}
+            common = [(a, where[int(i)]) for a, i in enumerate(sfree) if int(i) in where]
+            for a, pa in common:
+                for b, pb in common:
+                    Pzz0[a, b] = cov_prev[pa, pb] / (scale[a] * scale[b])
+        ekf.Pzz = Pzz0.copy()
+        n_samples = sum(len(tr) for tr in strials)
+        for p in range(opts.passes):
+            if p > 0 and opts.between_passes == "reinflate":
+                ekf.Pzz = Pzz0.copy()
+            last = si == len(stages) - 1 and p == opts.passes - 1
+            rec = {"stage": stage, "pass": p + 1, "trials": []}
+            for tr in strials:
+                base_done = total_done
+                every = max(1, int(prog.total / 200))
+                msg = f"EKF {stage} stage, pass {p + 1}/{opts.passes}, {tr.name}"
+
+                def tick(k, base_done=base_done, msg=msg):
+                    prog.report(base_done + k, msg)
+
+                run = ekf.run_trial(tr, tick=tick, tick_every=every, smoother=last and opts.smoother,
+                                    hist_every=max(1, len(tr) // 100))
+                total_done += len(tr)
+                prog.report(total_done, msg)
+                rec["trials"].append({
+                    "name": tr.name, "nis_mean": run.nis_mean, "channels": list(tr.channels),
+                    "t": run.t_hist.tolist(),
+                    "theta": {names[i]: (theta[i] + scale[j] * run.z_hist[:, j]).tolist()
+                              for j, i in enumerate(sfree)}})
+                if run.smoothed is not None:
+                    smoothed[tr.name] = {"t": tr.t.tolist(),
+                                         **{c: run.smoothed[:, k].tolist() for k, c in enumerate(CHANNELS[:run.smoothed.shape[1]])},
+                                         **{c + "_std": run.smoothed_std[:, k].tolist()
+                                            for k, c in enumerate(CHANNELS[:run.smoothed.shape[1]])}}
+            th = ekf.theta
+            sd = ekf.theta_std
+            rec["theta"] = {names[i]: float(th[i]) for i in sfree}
+            rec["std"] = {names[i]: float(sd[j]) for j, i in enumerate(sfree)}
+            history.append(rec)
+        # passes of this stage over fewer samples than planned: keep the progress honest
+        total_done = max(total_done, prog.done)
+        theta = ekf.theta
+        cov_prev, idx_prev = ekf.theta_cov, np.asarray(sfree)
+    # the last stage holds every free coefficient (joint, or stage 2 = all free)
+    if not np.array_equal(np.sort(idx_prev), np.sort(free)):
+        raise AssertionError("internal: the last EKF stage must hold every free coefficient")
+    order = [list(idx_prev).index(i) for i in free]
+    cov = cov_prev[np.ix_(order, order)]
+    return theta, cov, history, smoothed

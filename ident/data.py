@@ -1,0 +1,197 @@
+"""Trial logs turned into the arrays the estimators use, and validation of the input.
+
+Every estimator works on ``TrialData``: the measured channels present in the log, in the
+filter's order (u, v, r, psi, x, y), the actual controls and the wind, with the log's own
+time base (trials may differ in length and sample rate; steps may even vary inside a trial).
+Bad input raises ``IdentificationError`` naming the trial and the time; doubtful input
+(constant channels, no excitation, gaps) is returned as warnings that end in the result.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.triallog import TrialLog
+from sim.units import DEG
+
+from .errors import IdentificationError
+
+# Filter order of the measured channels and their index in the filter's dynamic state.
+CHANNELS = ("u", "v", "r", "psi", "x", "y")
+STATE_INDEX = {name: i for i, name in enumerate(CHANNELS)}
+
+MIN_SAMPLES = 20          # fewer samples than this: IdentificationError
+MIN_DURATION_S = 10.0     # shorter than this: IdentificationError
+# A trial is "not excited" when both of these peak-to-peak ranges are below their limits.
+EXCITATION_RUDDER_RAD = 0.5 * DEG
+EXCITATION_YAW_RATE = 0.05 * DEG
+# A measured channel whose peak-to-peak range is below this (in its SI unit) is constant.
+CONSTANT_RANGE = {"u": 1e-6, "v": 1e-9, "r": 1e-9, "psi": 1e-9, "x": 1e-6, "y": 1e-6}
+
+
+@dataclass
+class TrialData:
+    """One trial as arrays: t (N,) s; meas (N, m) the measured channels ``channels`` (SI, in
+    CHANNELS order, psi unwrapped); controls (N, 4); wind (N, 2)."""
+
+    name: str
+    t: np.ndarray
+    channels: tuple
+    meas: np.ndarray
+    controls: np.ndarray
+    wind: np.ndarray
+    meta: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    digest: str = ""
+    excited: bool = True
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def has_positions(self) -> bool:
+        return "x" in self.channels
+
+    def channel(self, name: str) -> np.ndarray | None:
+        return self.meas[:, self.channels.index(name)] if name in self.channels else None
+
+    @property
+    def max_rudder(self) -> float:
+        return float(np.max(np.abs(self.controls[:, 0])))
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+
+def as_trial_log(obj, k: int = 0) -> TrialLog:
+    """A TrialLog from a TrialLog or a ``sim.integrate.Trajectory`` (anything with t, x (N,6),
+    u (N,4), wind (N,2))."""
+    if isinstance(obj, TrialLog):
+        return obj
+    if hasattr(obj, "x") and np.ndim(getattr(obj, "x")) == 2 and hasattr(obj, "wind"):
+        return TrialLog.from_trajectory(obj)
+    raise IdentificationError(f"trial {k}: expected a TrialLog (sim.triallog) or a Trajectory, "
+                              f"got {type(obj).__name__}")
+
+
+def trial_name(log: TrialLog, k: int) -> str:
+    meta = log.meta or {}
+    for key in ("name", "file", "source", "manoeuvre"):
+        if meta.get(key):
+            return f"{k}:{meta[key]}"
+    return f"trial{k}"
+
+
+def _digest(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()[:16]
+
+
+def prepare_trial(obj, k: int = 0) -> TrialData:
+    """Validate one trial and turn it into ``TrialData`` (raises IdentificationError)."""
+    log = as_trial_log(obj, k)
+    name = trial_name(log, k)
+    t = np.asarray(log.t, dtype=float)
+    n = len(t)
+    if n < MIN_SAMPLES or (n and t[-1] - t[0] < MIN_DURATION_S):
+        dur = float(t[-1] - t[0]) if n else 0.0
+        raise IdentificationError(f"the log is too short: {n} samples over {dur:.1f} s; the minimum "
+                                  f"is {MIN_SAMPLES} samples and {MIN_DURATION_S:g} s", trial=name)
+    if not np.all(np.isfinite(t)):
+        i = int(np.argmin(np.isfinite(t)))
+        raise IdentificationError(f"time is not finite at sample {i}", trial=name)
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0))
+        raise IdentificationError(f"time is not strictly increasing at sample {i + 1}", trial=name,
+                                  time_s=float(t[i + 1]))
+    channels = tuple(c for c in CHANNELS if getattr(log, c, None) is not None)
+    if not channels:
+        raise IdentificationError("the log has no measured channel (u, v, r, heading, x, y)", trial=name)
+    meas = np.column_stack([np.asarray(getattr(log, c), dtype=float) for c in channels])
+    controls = np.asarray(log.controls(), dtype=float)
+    wind = np.asarray(log.wind(), dtype=float)
+    labels = [*channels, "rudder", "pitch_p", "pitch_s", "bow", "wind_speed", "wind_from"]
+    allv = np.column_stack([meas, controls, wind])
+    bad = ~np.isfinite(allv)
+    if bad.any():
+        i, j = map(int, np.argwhere(bad)[0])
+        raise IdentificationError(f"channel {labels[j]!r} is not a finite number (NaN or inf) at sample "
+                                  f"{i}", trial=name, time_s=float(t[i]))
+    if "psi" in channels:
+        j = channels.index("psi")
+        meas[:, j] = np.unwrap(meas[:, j])
+    warnings = []
+    for j, c in enumerate(channels):
+        if np.ptp(meas[:, j]) < CONSTANT_RANGE[c]:
+            warnings.append(f"trial {name!r}: channel {c!r} is constant ({meas[0, j]:.6g}); it carries "
+                            "no information about the motion")
+    if "u" not in channels and "x" not in channels:
+        warnings.append(f"trial {name!r}: neither velocities (u, v) nor positions (x, y) are measured; "
+                        "the surge and sway terms are informed only through the heading")
+    med = float(np.median(dt))
+    if dt.max() > 5.0 * med:
+        i = int(np.argmax(dt))
+        warnings.append(f"trial {name!r}: a gap of {dt[i]:.2f} s at t={t[i]:.2f} s (median step "
+                        f"{med:.3f} s)")
+    r = meas[:, channels.index("r")] if "r" in channels else None
+    if r is None and "psi" in channels:
+        r = np.gradient(meas[:, channels.index("psi")], t)
+    excited = not (np.ptp(controls[:, 0]) < EXCITATION_RUDDER_RAD
+                   and (r is None or np.ptp(r) < EXCITATION_YAW_RATE))
+    if not excited:
+        warnings.append(f"trial {name!r} has no excitation (rudder and yaw rate nearly constant, e.g. a "
+                        "straight run): it informs the surge (X) terms at most")
+    return TrialData(name=name, t=t, channels=channels, meas=meas, controls=controls, wind=wind,
+                     meta=dict(log.meta or {}), warnings=warnings + list(log.warnings or []),
+                     digest=_digest(t, meas, controls, wind), excited=excited)
+
+
+def prepare_trials(trials) -> list[TrialData]:
+    """Validate a list of trials (TrialLog or Trajectory); raises IdentificationError."""
+    if isinstance(trials, (TrialLog, TrialData)) or hasattr(trials, "wind"):
+        trials = [trials]
+    try:
+        trials = list(trials)
+    except TypeError:
+        raise IdentificationError(f"trials must be a list of TrialLog, got {type(trials).__name__}") from None
+    if not trials:
+        raise IdentificationError("no trials given")
+    out = [t if isinstance(t, TrialData) else prepare_trial(t, k) for k, t in enumerate(trials)]
+    return out
+
+
+def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
+    """First estimate of the filter's dynamic state (u, v, r, psi[, x, y]) and its variance
+    from the first samples: measured values where present, otherwise finite differences of
+    the positions / heading (velocities), or zero with a wide variance."""
+    t, m = trial.t, trial.meas
+    k = min(len(t) - 1, 5)
+    h = t[k] - t[0]
+    x0 = [0.0] * nd
+    var = [0.0] * nd
+    wide = (10.0 ** 2, 5.0 ** 2, (5.0 * DEG) ** 2, (math.pi) ** 2, 1e4, 1e4)
+    for c in CHANNELS[:nd]:
+        i = STATE_INDEX[c]
+        col = trial.channel(c)
+        if col is not None:
+            x0[i], var[i] = float(col[0]), None
+        else:
+            var[i] = wide[i]
+    if trial.channel("u") is None and trial.channel("x") is not None:
+        psi = x0[3]
+        xd = (trial.channel("x")[k] - trial.channel("x")[0]) / h
+        yd = (trial.channel("y")[k] - trial.channel("y")[0]) / h
+        x0[0] = xd * math.cos(psi) + yd * math.sin(psi)
+        x0[1] = -xd * math.sin(psi) + yd * math.cos(psi)
+        var[0] = var[1] = 1.0
+    if trial.channel("r") is None and trial.channel("psi") is not None:
+        x0[2] = float((trial.channel("psi")[k] - trial.channel("psi")[0]) / h)
+        var[2] = (1.0 * DEG) ** 2
+    return x0, var

@@ -1,0 +1,571 @@
+"""Augmented-state extended Kalman filter for the MMG coefficients (seed eq. 10-16, 18).
+
+Names follow the seed: Phi the discrete transition (eq. 16), K the gain, P the covariance,
+R and Q the measurement and process noise covariances, C the measurement matrix (eq. 15).
+
+Augmented state (eq. 10, 18): the dynamic part s = (u, v, r, psi) -- plus (x, y) when the
+trial measures positions -- and the free coefficients, scaled to order one:
+
+    theta_k = theta0_k + scale_k * z_k,        z' = 0 (+ optional random walk)
+
+``scale_k`` is the prior standard deviation of coefficient k, so z starts at 0 with unit
+covariance.  Equations of motion (seed eq. 17/18, sim.mmg):
+
+    u' = (X + My v r)/Mx,  v' = (Y - Mx u r)/My,  r' = N/Jz,  psi' = r,
+    x' = u cos psi - v sin psi,  y' = u sin psi + v cos psi,
+    (X, Y, N) = W @ (theta * phi(s, c, w)) + F0(s, c, w).
+
+Discretisation (consistent with the simulator, ``sim.integrate``): the state is propagated
+by classical RK4 over each sample interval (split into sub-steps no longer than
+``max_substep``), with the controls and the wind between two log samples either linearly
+interpolated (default: the logged controls are the actual, rate-limited actuator positions,
+which move linearly between samples) or held (zero-order hold), as the simulator holds them
+over its own step.  The covariance uses the analytic Jacobian A = d f / d s and
+B = d f / d z at the start of each sub-step (regressor_grad of the model):
+
+    d f_e / d z_j = W[e, k_j] * phi_kj * scale_j / (Mx, My, Jz)_e
+    d f / d s     = (W theta) @ d phi / d s + Coriolis + d F0 / d s,
+
+and the discrete transition of the augmented linearisation [[A, B], [0, 0]] to second order
+(Phi = expm(A_aug h) ~ I + A_aug h + A_aug^2 h^2 / 2, the seed's eq. 3 truncated):
+
+    Phi = [[F, G], [0, I]],  F = I + A h + A^2 h^2/2,  G = (I h + A h^2/2) B.
+
+The coefficients have no dynamics, so only the top block row of Phi is not trivial and the
+covariance prediction (eq. 15, P(k+1|k) = Phi P Phi^T + Q) is done block-wise:
+
+    M = [F G] @ P            (= [F Pss + G Pzs, F Psz + G Pzz], nd x n)
+    Pss' = M @ [F G]^T + Qss,   Psz' = M[:, nd:],   Pzz' = Pzz + Qzz.
+
+The measurement picks channels of the state (C is a selection), so C P C^T and P C^T are
+slices.  The update is the Joseph form (I - K C) P (I - K C)^T + K R K^T, expanded for a
+selection C as P + K U^T + U K^T with U = K S / 2 - P C^T, which keeps P symmetric by
+construction.  Divergence detection: a NaN anywhere, the state leaving the physical range,
+P not positive definite (Cholesky every ``check_every`` steps and at the end of every
+trial), or the normalised innovation squared above ``nis_factor`` times its 99.9 % chi-square
+quantile for ``nis_steps`` steps in a row; each raises IdentificationError with the trial,
+the time and the reason.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.stats import chi2
+
+from sim.units import DEG
+
+from .data import CHANNELS, STATE_INDEX, TrialData, initial_dynamic_state
+from .errors import IdentificationError
+
+TWO_PI = 2.0 * math.pi
+
+# Measurement noise standard deviations (SI) per channel: the defaults of sim.noise.NoiseModel.
+try:
+    from sim.noise import NoiseModel as _NM
+
+    _s = _NM().sigmas()          # (x, y, psi, u, v, r)
+    DEFAULT_MEAS_STD = {"x": _s[0], "y": _s[1], "psi": _s[2], "u": _s[3], "v": _s[4], "r": _s[5]}
+except ImportError:             # pragma: no cover - sim.noise is part of sim
+    DEFAULT_MEAS_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
+
+# Process noise (continuous, std per sqrt(s)) on the dynamic states: small, it stands for the
+# model's own discretisation error and keeps P well conditioned on noise-free data.
+DEFAULT_STATE_Q = {"u": 1e-3, "v": 1e-3, "r": 1e-5, "psi": 1e-6, "x": 1e-3, "y": 1e-3}
+STATE_LIMITS = {"u": 200.0, "v": 200.0, "r": 5.0}     # beyond these the filter has diverged
+
+
+def wrap(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.fmod(a + math.pi, TWO_PI)
+    if a <= 0.0:
+        a += TWO_PI
+    return a - math.pi
+
+
+# ----------------------------------------------------------------------------------------
+# The model with the coefficients as an argument (generated from the model's regressor)
+# ----------------------------------------------------------------------------------------
+
+def param_deriv_source(model) -> str:
+    """Source of ``f(u, v, r, psi, c, w, th) -> (u', v', r', psi', x', y')``: the model's
+    derivative with the coefficients ``th`` (all of them, a sequence) as an argument.  It
+    calls the model's own generated ``regressor`` and sums the terms with the weights W."""
+    W = model.W
+    Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
+    sums = []
+    for e in range(3):
+        parts = [f"{float(W[e, k])!r}*th[{k}]*p[{k}]" for k in range(W.shape[1]) if W[e, k] != 0.0]
+        sums.append(" + ".join(parts) or "0.0")
+    return f'''
+def f(u, v, r, psi, c, w, th):
+    p, f0 = regressor((0.0, 0.0, psi, u, v, r), c, w)
+    X = {sums[0]} + f0[0]
+    Y = {sums[1]} + f0[1]
+    N = {sums[2]} + f0[2]
+    cp = cos(psi)
+    sp = sin(psi)
+    return ((X + {My!r}*v*r)/{Mx!r}, (Y - {Mx!r}*u*r)/{My!r}, N/{Jz!r}, r, u*cp - v*sp, u*sp + v*cp)
+'''
+
+
+def make_param_deriv(model):
+    scope = {"regressor": model.regressor, "cos": math.cos, "sin": math.sin}
+    exec(compile(param_deriv_source(model), "<ident param deriv>", "exec"), scope)  # noqa: S102
+    return scope["f"]
+
+
+def _structural_pattern(model):
+    """(var, k) pairs where d phi_k / d var is not structurally zero, probed at a generic
+    point (structural zeros of the generated gradient are exactly 0.0 there)."""
+    _, dphi, _, _ = model.regressor_grad((0.0, 0.0, 0.7, 13.1, 1.3, 0.051), (0.21, 0.7, 0.6, 0.1), (6.3, 1.1))
+    return [[k for k, d in enumerate(row) if d != 0.0] for row in dphi]
+
+
+def linearise_source(model, nd: int) -> str:
+    """Source of ``lin(u, v, r, psi, c, w, th) -> (f, A, phi)``: the derivative f (6,), the
+    state Jacobian A = d f / d s (nd x nd, flat, row-major) and the regressor phi, from the
+    model's generated ``regressor_grad`` (d f / d s = (W theta) @ d phi / d s + Coriolis +
+    d F0 / d s), with only the structurally non-zero terms summed."""
+    W = model.W
+    Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
+    pat = _structural_pattern(model)
+    dn = ("du", "dv", "dr", "dp")
+
+    def total(e, var):
+        ks = range(W.shape[1]) if var is None else pat[var]
+        src = "p" if var is None else dn[var]
+        parts = [("" if W[e, k] == 1.0 else f"{float(W[e, k])!r}*") + f"th[{k}]*{src}[{k}]"
+                 for k in ks if W[e, k] != 0.0]
+        return " + ".join(parts) or "0.0"
+
+    lines = []
+    for e, q in enumerate("XYN"):
+        lines.append(f"    {q} = {total(e, None)} + F0[{e}]")
+        for var, vn in enumerate("uvrp"):
+            lines.append(f"    {q}{vn} = {total(e, var)}")
+    rows = [f"(Xu + dF0[0])/{Mx!r}", f"(Xv + {My!r}*r)/{Mx!r}", f"(Xr + {My!r}*v)/{Mx!r}", f"(Xp + dF0[1])/{Mx!r}",
+            f"(Yu - {Mx!r}*r)/{My!r}", f"Yv/{My!r}", f"(Yr - {Mx!r}*u)/{My!r}", f"Yp/{My!r}",
+            f"(Nu + dF0[2])/{Jz!r}", f"Nv/{Jz!r}", f"Nr/{Jz!r}", f"(Np + dF0[3])/{Jz!r}",
+            "0.0", "0.0", "1.0", "0.0"]
+    if nd == 6:
+        rows = [*[x for i in range(4) for x in (*rows[4 * i:4 * i + 4], "0.0", "0.0")],
+                "cp", "-sp", "0.0", "-yd", "0.0", "0.0", "sp", "cp", "0.0", "xd", "0.0", "0.0"]
+    body = "\n".join(lines)
+    return f'''
+def lin(u, v, r, psi, c, w, th):
+    p, (du, dv, dr, dp), F0, dF0 = regressor_grad((0.0, 0.0, psi, u, v, r), c, w)
+{body}
+    cp = cos(psi)
+    sp = sin(psi)
+    xd = u*cp - v*sp
+    yd = u*sp + v*cp
+    f = ((X + {My!r}*v*r)/{Mx!r}, (Y - {Mx!r}*u*r)/{My!r}, N/{Jz!r}, r, xd, yd)
+    A = ({", ".join(rows)})
+    return f, A, p
+'''
+
+
+def make_linearise(model, nd: int):
+    scope = {"regressor_grad": model.regressor_grad, "cos": math.cos, "sin": math.sin}
+    exec(compile(linearise_source(model, nd), "<ident linearise>", "exec"), scope)  # noqa: S102
+    return scope["lin"]
+
+
+def rk4(fp, s, c0, cm, c1, w0, wm, w1, th, h, k1=None):
+    """One RK4 step of the dynamic state s = (u, v, r, psi, x, y) over h, controls and wind
+    at the start, the middle and the end of the step (equal for a zero-order hold); k1, if
+    given, is the derivative at the start (already known from the linearisation)."""
+    u, v, r, p, x, y = s
+    a = k1 if k1 is not None else fp(u, v, r, p, c0, w0, th)
+    hh = 0.5 * h
+    b = fp(u + hh * a[0], v + hh * a[1], r + hh * a[2], p + hh * a[3], cm, wm, th)
+    c = fp(u + hh * b[0], v + hh * b[1], r + hh * b[2], p + hh * b[3], cm, wm, th)
+    d = fp(u + h * c[0], v + h * c[1], r + h * c[2], p + h * c[3], c1, w1, th)
+    h6 = h / 6.0
+    return [u + h6 * (a[0] + 2.0 * (b[0] + c[0]) + d[0]), v + h6 * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
+            r + h6 * (a[2] + 2.0 * (b[2] + c[2]) + d[2]), p + h6 * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
+            x + h6 * (a[4] + 2.0 * (b[4] + c[4]) + d[4]), y + h6 * (a[5] + 2.0 * (b[5] + c[5]) + d[5])]
+
+
+# ----------------------------------------------------------------------------------------
+# Settings and per-trial record
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class FilterSettings:
+    """Tuning of the filter (SI).  meas_std: measurement noise std per channel (R = diag);
+    state_q: continuous process noise std per dynamic state (per sqrt s); theta_q: random walk
+    of the scaled coefficients z (per sqrt s; 0 = constant coefficients, eq. 18);
+    max_substep: longest RK4 / linearisation sub-step [s]; hold: "linear" or "zoh" for the
+    controls and wind between samples; covariance: "block" (default) or "dense" prediction;
+    nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
+    steps in a row; check_every: steps between Cholesky checks of P."""
+
+    meas_std: dict = field(default_factory=lambda: dict(DEFAULT_MEAS_STD))
+    state_q: dict = field(default_factory=lambda: dict(DEFAULT_STATE_Q))
+    theta_q: float = 0.0
+    max_substep: float = 0.1
+    hold: str = "linear"
+    covariance: str = "block"
+    nis_factor: float = 1000.0
+    nis_steps: int = 50
+    check_every: int = 100
+
+
+@dataclass
+class TrialRun:
+    """What one pass of the filter over one trial leaves: NIS per update, the scaled
+    coefficients every ``every`` samples, the filtered dynamic states (N, nd) and, with the
+    smoother, the smoothed states and their standard deviations."""
+
+    name: str
+    t: np.ndarray
+    channels: tuple
+    nis: np.ndarray
+    z_hist: np.ndarray
+    t_hist: np.ndarray
+    states: np.ndarray
+    smoothed: np.ndarray | None = None
+    smoothed_std: np.ndarray | None = None
+
+    @property
+    def nis_mean(self) -> float:
+        return float(np.mean(self.nis)) if len(self.nis) else float("nan")
+
+
+# ----------------------------------------------------------------------------------------
+# The filter
+# ----------------------------------------------------------------------------------------
+
+class AugmentedEKF:
+    """EKF over (u, v, r, psi[, x, y], z) for the free coefficients of an MMG model.
+
+    model: sim.mmg.MMGModel giving the structure, constants and the values of the
+    coefficients that are not free; free: indices of the free coefficients; theta0: the
+    initial guess of all coefficients; scale: prior std of each free coefficient (z units).
+    The coefficient block (z, Pzz) is carried from trial to trial; the dynamic block is
+    re-initialised at the start of every trial from its first samples.
+    """
+
+    def __init__(self, model, free, theta0, scale, settings: FilterSettings | None = None):
+        self.model = model
+        self.settings = settings or FilterSettings()
+        if self.settings.hold not in ("linear", "zoh"):
+            raise ValueError("hold must be 'linear' or 'zoh'")
+        if self.settings.covariance not in ("block", "dense"):
+            raise ValueError("covariance must be 'block' or 'dense'")
+        self.free = np.asarray(free, dtype=int)
+        self.theta0 = np.asarray(theta0, dtype=float).copy()
+        self.scale = np.asarray(scale, dtype=float).copy()
+        if self.scale.shape != self.free.shape or np.any(~(self.scale > 0)):
+            raise ValueError("scale must be positive, one per free coefficient")
+        self.nf = len(self.free)
+        self.z = np.zeros(self.nf)
+        self.Pzz = np.eye(self.nf)            # prior: z ~ N(0, I), theta std = scale
+        self._fp = make_param_deriv(model)
+        self._lin = {4: make_linearise(model, 4), 6: make_linearise(model, 6)}
+        self._grad = model.regressor_grad
+        Mx, My, Jz = model.mass_matrix_diag()
+        self._M = (Mx, My, Jz)
+        self._Minv = np.array([1.0 / Mx, 1.0 / My, 1.0 / Jz])
+        # d f_e / d z_j = W[e, k_j] scale_j / M_e * phi_kj  (constant part, 3 x nf)
+        self._WsM = model.W[:, self.free] * self.scale[None, :] * self._Minv[:, None]
+        self._theta = self.theta0.copy()
+        self._all_free = np.array_equal(self.free, np.arange(len(self.theta0)))
+
+    # -- coefficients ---------------------------------------------------------------------
+    @property
+    def theta(self) -> np.ndarray:
+        th = self.theta0.copy()
+        th[self.free] += self.scale * self.z
+        return th
+
+    @property
+    def theta_std(self) -> np.ndarray:
+        return self.scale * np.sqrt(np.clip(np.diag(self.Pzz), 0.0, None))
+
+    @property
+    def theta_cov(self) -> np.ndarray:
+        return self.Pzz * np.outer(self.scale, self.scale)
+
+    def _set_theta(self, z):
+        th = self._theta
+        if self._all_free:
+            np.multiply(self.scale, z, out=th)
+            th += self.theta0
+        else:
+            th[self.free] = self.theta0[self.free] + self.scale * z
+        return th.tolist()
+
+    # -- linearisation (also used by the Jacobian test) -----------------------------------
+    def jacobian(self, s, c, w, nd: int = 4):
+        """Continuous-time Jacobian of the augmented dynamics at dynamic state s (u, v, r,
+        psi[, x, y]), control c, wind w and the current coefficients: (f[:nd], A = d f / d s
+        (nd, nd), B = d f / d z (nd, nf)).  The same code the filter runs (tests, benchmark)."""
+        th = self._set_theta(self.z)
+        f, A, phi = self._lin[nd](s[0], s[1], s[2], s[3], c, w, th)
+        B = np.zeros((nd, self.nf))
+        B[:3] = self._WsM * np.asarray(phi)[self.free]
+        return np.array(f[:nd]), np.array(A).reshape(nd, nd), B
+
+    # -- one trial ------------------------------------------------------------------------
+    def run_trial(self, trial: TrialData, tick=None, tick_every: int = 0, smoother: bool = False,
+                  hist_every: int = 10) -> TrialRun:
+        """One pass of the filter over one trial (predict with eq. 15-16, update with the
+        Joseph form); updates self.z and self.Pzz.  ``tick(k)`` is called every tick_every
+        samples (progress and cancellation; it may raise)."""
+        st = self.settings
+        nd = 6 if trial.has_positions else 4
+        nf, n = self.nf, nd + self.nf
+        t = trial.t
+        N = len(t)
+        idx = np.array([STATE_INDEX[c] for c in trial.channels], dtype=int)
+        m = len(idx)
+        idl = idx.tolist()
+        tl = t.tolist()
+        ipsi = trial.channels.index("psi") if "psi" in trial.channels else -1
+        meas = trial.meas.tolist()
+        Rm = np.diag([st.meas_std[c] ** 2 for c in trial.channels])
+        if np.any(np.diag(Rm) <= 0):
+            raise IdentificationError("measurement noise std must be positive for every channel "
+                                      f"({dict((c, st.meas_std[c]) for c in trial.channels)})",
+                                      trial=trial.name)
+        qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])
+        qz = st.theta_q ** 2
+        nis_limit = st.nis_factor * float(chi2.ppf(0.999, m))
+        limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
+
+        # controls and wind at the samples and in the middle of each interval
+        C = trial.controls
+        Wd = trial.wind
+        ctrl = [tuple(row) for row in C.tolist()]
+        wind = [tuple(row) for row in Wd.tolist()]
+        if st.hold == "linear":
+            cmid = [tuple(row) for row in (0.5 * (C[:-1] + C[1:])).tolist()]
+            dfrom = np.angle(np.exp(1j * (Wd[1:, 1] - Wd[:-1, 1])))
+            wm = np.column_stack([0.5 * (Wd[:-1, 0] + Wd[1:, 0]), Wd[:-1, 1] + 0.5 * dfrom])
+            wmid = [tuple(row) for row in wm.tolist()]
+            cend, wend = ctrl[1:], wind[1:]
+        else:
+            cmid = cend = ctrl[:-1]
+            wmid = wend = wind[:-1]
+
+        # initial state and covariance: dynamic block from the first samples, z block carried
+        s, var = initial_dynamic_state(trial, nd)
+        s = s + [0.0] * (6 - nd)
+        P = np.zeros((n, n))
+        for i in range(nd):
+            P[i, i] = var[i] if var[i] is not None else Rm[list(idx).index(i), list(idx).index(i)]
+        P[nd:, nd:] = self.Pzz
+        z = self.z.copy()
+
+        # preallocated work arrays (no allocation in the loop beyond small tuples)
+        Atop = np.zeros((nd, n))          # [A | B], continuous time
+        AtopA = Atop[:, :nd]
+        Hd = np.empty((nd, nd))           # h I + h^2/2 A
+        h_last, hI = None, None
+        Ftop = np.empty((nd, n))          # [F | G], discrete (top block row of Phi)
+        Ftot = np.empty((nd, n))
+        E = np.zeros((nd, n))
+        E[:, :nd] = np.eye(nd)
+        Mbuf = np.empty((nd, n))
+        Pss = np.empty((nd, nd))
+        PCt = np.empty((n, m))
+        S = np.empty((m, m))
+        U = np.empty((n, m))
+        V = np.empty((n, n))
+        dx = np.empty(n)
+        yv = np.empty(m)
+        phif = np.empty(nf)
+        WsM, free = self._WsM, self.free
+        Gview = Atop[:3, nd:]
+        diag_z = np.arange(nd, n) * (n + 1)
+        dense = st.covariance == "dense"
+        if dense:
+            Phi = np.eye(n)
+            Qd = np.zeros((n, n))
+        store = smoother
+        if store:
+            xs_f = np.empty((N, n)); xs_p = np.empty((N, n))
+            Ps_f = np.empty((N, n, n)); Ps_p = np.empty((N, n, n)); Fs = np.empty((N, nd, n))
+
+        nis = np.empty(N - 1)
+        states = np.empty((N, nd))
+        hist_k = list(range(0, N, max(1, hist_every)))
+        z_hist = np.empty((len(hist_k), nf))
+        hi = 0
+        over = 0
+        fp, lin, all_free = self._fp, self._lin[nd], self._all_free
+        tick_every = tick_every or N
+        name = trial.name
+
+        def fail(reason, k):
+            raise IdentificationError(reason, trial=name, time_s=float(t[k]))
+
+        # state at sample 0: update with the first measurement
+        th = self._set_theta(z)
+        for k in range(N):
+            if k > 0:
+                # ---- predict (eq. 15: X(k+1|k) = phi[X(k), U(k)], P(k+1|k) = Phi P Phi^T + Q)
+                h = tl[k] - tl[k - 1]
+                nsub = max(1, int(math.ceil(h / st.max_substep - 1e-9)))
+                hs = h / nsub
+                c0, w0 = ctrl[k - 1], wind[k - 1]
+                for j in range(nsub):
+                    if nsub == 1:
+                        ca, cm, cb, wa, wmm, wb = c0, cmid[k - 1], cend[k - 1], w0, wmid[k - 1], wend[k - 1]
+                    else:
+                        ca, cm, cb, wa, wmm, wb = _sub_inputs(c0, cend[k - 1], w0, wend[k - 1], j, nsub,
+                                                               st.hold)
+                    f, A, phi = lin(s[0], s[1], s[2], s[3], ca, wa, th)
+                    # continuous [A | B] (eq. 11/16), then the top block row of Phi (eq. 16):
+                    # [F | G] = [I 0] + h [A B] + h^2/2 A [A B] = [I 0] + (h I + h^2/2 A) [A B]
+                    AtopA.flat[:] = A
+                    if all_free:
+                        np.multiply(WsM, phi, out=Gview)
+                    else:
+                        np.array(phi).take(free, out=phif)
+                        np.multiply(WsM, phif, out=Gview)
+                    if hs != h_last:
+                        h_last, hI = hs, hs * np.eye(nd)
+                    np.multiply(AtopA, 0.5 * hs * hs, out=Hd)
+                    Hd += hI
+                    np.matmul(Hd, Atop, out=Ftop)
+                    Ftop += E
+                    if j == 0:
+                        Ftot[...] = Ftop
+                    else:   # compose sub-steps: [F2 F1, F2 G1 + G2]
+                        np.matmul(Ftop[:, :nd], Ftot, out=Mbuf)
+                        Mbuf[:, nd:] += Ftop[:, nd:]
+                        Ftot[...] = Mbuf
+                    s = rk4(fp, s, ca, cm, cb, wa, wmm, wb, th, hs, f)
+                if store:
+                    Fs[k - 1] = Ftot
+                if dense:
+                    # Phi = [[F, G], [0, I]];  P = Phi P Phi^T + Q  (eq. 15, dense product)
+                    Phi[:nd, :] = Ftot
+                    Qd[:nd, :nd].flat[::nd + 1] = qs * h
+                    Qd.flat[diag_z] = qz * h
+                    P = Phi @ P @ Phi.T + Qd
+                else:
+                    # block-wise: M = [F G] P;  Pss = M [F G]^T + Qss;  Psz = M[:, nd:];  Pzz += Qzz
+                    np.matmul(Ftot, P, out=Mbuf)
+                    np.matmul(Mbuf, Ftot.T, out=Pss)
+                    Pss.flat[::nd + 1] += qs * h
+                    P[:nd, :nd] = Pss
+                    P[:nd, nd:] = Mbuf[:, nd:]
+                    P[nd:, :nd] = Mbuf[:, nd:].T
+                    if qz:
+                        P.flat[diag_z] += qz * h
+                if store:
+                    xs_p[k, :nd] = s[:nd]; xs_p[k, nd:] = z; Ps_p[k] = P
+            # ---- update (eq. 15: K = P C^T [C P C^T + R]^-1; X += K (y - h(X)))
+            zk = meas[k]
+            yl = [zk[i] - s[idl[i]] for i in range(m)]
+            if ipsi >= 0:
+                yl[ipsi] = wrap(yl[ipsi])
+            yv[:] = yl
+            P.take(idx, axis=1, out=PCt)                # P C^T (C selects the channels)
+            PCt.take(idx, axis=0, out=S)                # C P C^T
+            S += Rm
+            L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
+            if info != 0:
+                fail("the innovation covariance C P C^T + R is not positive definite", k)
+            Kt, info = dpotrs(L, PCt.T, lower=1)        # K^T = S^-1 (P C^T)^T
+            K = Kt.T
+            a, info = dpotrs(L, yv, lower=1)            # S^-1 y (for the NIS)
+            np.matmul(K, yv, out=dx)
+            dxl = dx.tolist()
+            for i in range(nd):
+                s[i] += dxl[i]
+            z += dx[nd:]
+            # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
+            np.matmul(K, S, out=U)
+            U *= 0.5
+            U -= PCt
+            np.matmul(K, U.T, out=V)
+            P += V
+            P += V.T
+            if k > 0:
+                e = float(yv @ a)                         # normalised innovation squared
+                nis[k - 1] = e
+                if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
+                    fail("the filter produced NaN or infinity (state or covariance)", k)
+                if e > nis_limit:
+                    over += 1
+                    if over >= st.nis_steps:
+                        fail(f"the innovations stayed far outside their covariance (NIS above "
+                             f"{nis_limit:.3g} for {over} steps in a row, last {e:.3g}): the model or "
+                             "the initial guess cannot follow the data", k)
+                else:
+                    over = 0
+            for i in range(3):
+                if abs(s[i]) > limits[i]:
+                    fail(f"the state {CHANNELS[i]}={s[i]:.4g} left the physical range (|{CHANNELS[i]}| "
+                         f"<= {limits[i]:g})", k)
+            if k % st.check_every == 0 or k == N - 1:
+                _check_pd(P, fail, k)
+            th = self._set_theta(z)
+            states[k] = s[:nd]
+            if hi < len(hist_k) and hist_k[hi] == k:
+                z_hist[hi] = z
+                hi += 1
+            if store:
+                xs_f[k, :nd] = s[:nd]; xs_f[k, nd:] = z; Ps_f[k] = P
+            if tick is not None and (k + 1) % tick_every == 0:
+                tick(k + 1)
+        self.z = z
+        self.Pzz = 0.5 * (P[nd:, nd:] + P[nd:, nd:].T)
+        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, z_hist=z_hist,
+                       t_hist=t[hist_k], states=states)
+        if store:
+            xs, Pd = rts_smooth(xs_f, Ps_f, xs_p, Ps_p, Fs, nd)
+            run.smoothed, run.smoothed_std = xs[:, :nd], np.sqrt(np.clip(Pd, 0, None))
+        return run
+
+
+def _sub_inputs(c0, c1, w0, w1, j, nsub, hold):
+    """Controls and wind at the start, middle and end of sub-step j of nsub."""
+    if hold == "zoh":
+        return c0, c0, c0, w0, w0, w0
+    out = []
+    for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):
+        out.append(tuple(p + a * (q - p) for p, q in zip(c0, c1)))
+    ws = []
+    for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):
+        ws.append((w0[0] + a * (w1[0] - w0[0]), w0[1] + a * wrap(w1[1] - w0[1])))
+    return out[0], out[1], out[2], ws[0], ws[1], ws[2]
+
+
+def _check_pd(P, fail, k):
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        fail("the covariance P is no longer positive definite", k)
+
+
+def rts_smooth(xf, Pf, xp, Pp, Fs, nd):
+    """Rauch-Tung-Striebel smoother over one trial of the augmented state.
+
+    xf, Pf: filtered; xp, Pp: predicted (index k = prediction of sample k from k-1); Fs[k]:
+    top block row [F G] of Phi from sample k to k+1.  Returns the smoothed states (N, n) and
+    the diagonal of their covariance (N, n).  Heading differences are wrapped."""
+    N, n = xf.shape
+    xs = xf.copy()
+    Ps = Pf[-1].copy()
+    dvar = np.empty((N, n))
+    dvar[-1] = np.diag(Ps)
+    Phi = np.eye(n)
+    for k in range(N - 2, -1, -1):
+        Phi[:nd, :] = Fs[k]
+        # smoother gain Ck = Pf[k] Phi^T Pp[k+1]^-1
+        Ck = np.linalg.solve(Pp[k + 1], Phi @ Pf[k]).T
+        d = xs[k + 1] - xp[k + 1]
+        d[3] = wrap(d[3])
+        xs[k] = xf[k] + Ck @ d
+        Ps = Pf[k] + Ck @ (Ps - Pp[k + 1]) @ Ck.T
+        dvar[k] = np.diag(Ps)
+    return xs, dvar
