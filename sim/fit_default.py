@@ -5,7 +5,7 @@ model's forces over the operating envelope.
 
 The envelope: speed 2-24 m/s, drift within +-40 deg, yaw rate within +-5 deg/s, wind
 0-12 m/s from any direction, rudder within +-30 deg, pitch 0-1 (with differential) and
-bow thruster within +-1; 80 % of the samples in the operating region (11-22 m/s, drift
+bow thruster within +-1 (speed from 0 m/s); 80 % of the samples in the operating region (11-22 m/s, drift
 mostly within +-15 deg, yaw rate within +-2 deg/s, rudder within +-15 deg), where the
 polynomial MMG terms cannot follow the whole hump curve anyway.  The propulsion forces are known to both models and are taken out
 before the fit; each equation's rows are scaled by its force scale.
@@ -29,7 +29,7 @@ def envelope_samples(n: int, seed: int = 0, operating: float = 0.8):
     moderate rudder), the rest over the whole envelope (2-24 m/s, drift +-40 deg, +-5 deg/s)."""
     rng = np.random.default_rng(seed)
     op = rng.random(n) < operating
-    V = np.where(op, rng.uniform(11.0, 22.0, n), rng.uniform(2.0, 24.0, n))
+    V = np.where(op, rng.uniform(11.0, 22.0, n), rng.uniform(0.0, 24.0, n))
     beta = np.radians(np.where(op, np.clip(rng.normal(0, 8, n), -25, 25), rng.uniform(-40, 40, n)))
     u, v = V * np.cos(beta), -V * np.sin(beta)
     r = np.radians(np.where(op, rng.uniform(-2, 2, n), rng.uniform(-5, 5, n)))
@@ -44,7 +44,16 @@ def envelope_samples(n: int, seed: int = 0, operating: float = 0.8):
     return X, C, Wd
 
 
-def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = None):
+EXCLUDED = ("N_Hbeta",)
+"""Held at zero in the default fit: the physics model has no moment in the drift angle itself
+(its drift moments grow with speed, ~V v), and a fitted N_Hbeta * beta keeps its full size at
+any speed, so at rest the bow thruster's moment (+80 kN m) would be overpowered by
+N_Hbeta * beta (beta -> +-90 deg as soon as the craft moves sideways) and the bow would turn
+the wrong way.  Without it the fit's rms in N grows from 0.214 to 0.220 of the force scale."""
+
+
+def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = None,
+        excluded: tuple = EXCLUDED):
     const = constants or MMGConstants(mass=truth.params.mass, Iz=truth.params.Iz,
                                       propulsion=truth.params.propulsion)
     X, C, Wd = envelope_samples(n, seed)
@@ -53,12 +62,17 @@ def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = N
     F = np.array([truth.forces(X[:, k], C[:, k], Wd[:, k])[0] for k in range(n)]).T
     y = F - F0
     scale = np.sqrt(np.mean(y ** 2, axis=1))                  # per-equation force scale
-    A = np.concatenate([Phi[i].T / scale[i] for i in range(3)])
+    unknown = set(excluded) - set(COEFFICIENT_NAMES)
+    if unknown:
+        raise ValueError(f"cannot exclude unknown coefficient(s) {sorted(unknown)}")
+    keep = np.array([nm not in excluded for nm in COEFFICIENT_NAMES])
+    A = np.concatenate([Phi[i].T / scale[i] for i in range(3)])[:, keep]
     b = np.concatenate([y[i] / scale[i] for i in range(3)])
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
-    theta, *_ = np.linalg.lstsq(A / col, b, rcond=None)
-    theta = theta / col
+    sol, *_ = np.linalg.lstsq(A / col, b, rcond=None)
+    theta = np.zeros(len(COEFFICIENT_NAMES))
+    theta[keep] = sol / col
     res = y - np.einsum("enk,n->ek", Phi, theta)
     rms = np.sqrt(np.mean(res ** 2, axis=1))
     V = np.hypot(X[3], X[4])
@@ -69,6 +83,7 @@ def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = N
         "rms_residual_N": rms.tolist(), "force_scale_N": scale.tolist(),
         "relative_rms": (rms / scale).tolist(),
         "relative_rms_operating": (rms_op / scale_op).tolist(),
+        "excluded_zero": list(excluded),
         "note": "X, Y in N, N in N m; operating: 11-22 m/s, |drift| <= 15 deg"}
 
 
@@ -77,8 +92,11 @@ def main(argv=None):
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
     ap.add_argument("--samples", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--exclude", default=",".join(EXCLUDED),
+                    help="coefficients held at zero, comma-separated (default %(default)s; '' for none)")
     a = ap.parse_args(argv)
-    model, stats = fit(PhysicsModel(), a.samples, a.seed)
+    excluded = tuple(x.strip() for x in a.exclude.split(",") if x.strip())
+    model, stats = fit(PhysicsModel(), a.samples, a.seed, excluded=excluded)
     prov = {"method": "least squares of MMG regressors to physics-model forces over the envelope",
             "command": "python -m sim.fit_default", "truth": "lcac-physics-v1 (default parameters)",
             "samples": a.samples, "seed": a.seed, **stats,

@@ -38,7 +38,9 @@ class Term(NamedTuple):
 
 
 # Factors: value expression and partial derivatives with respect to (u, v, r, psi).
-# ua, va: air-relative velocity in body axes; beta: drift angle atan2(-v, u);
+# ua, va: air-relative velocity in body axes; beta: drift angle atan2(-v, |u|) (equal to
+# atan2(-v, u) going ahead; bounded to +-90 deg going astern, where atan2(-v, u) would jump
+# between +-180 deg and N_Hbeta * beta would flip sign with the smallest sway);
 # Pd: S_r * sum_i P_ri, rudder area times duct slipstream dynamic pressure.
 FACTORS = {
     "u": ("u", {"u": "1.0"}),
@@ -48,7 +50,7 @@ FACTORS = {
     "ua": ("ua", {"u": "1.0", "psi": "dua_dpsi"}),
     "va": ("va", {"v": "1.0", "psi": "dva_dpsi"}),
     "ava": ("abs(va)", {"v": "sgn(va)", "psi": "sgn(va)*dva_dpsi"}),
-    "beta": ("beta", {"u": "dbeta_du", "v": "dbeta_dv"}),
+    "beta": ("beta", {"u": "dbeta_du", "v": "dbeta_dv"}),  # beta = atan2(-v, |u|)
     "Pd": ("Pd", {"u": "dPd_dua", "psi": "dPd_dua*dua_dpsi"}),
     "delta": ("delta", {}),
     "adelta": ("abs(delta)", {}),
@@ -173,7 +175,7 @@ def _preamble(c: MMGConstants) -> str:
     Tp = tau_p*{p.T_max!r}*kT
     Ts = tau_s*{p.T_max!r}*kT
     Pd = {p.S_r * 0.5 * p.rho_a!r}*(2.0*ua*ua + (abs(Tp) + abs(Ts))/{p.rho_a * p.A_d!r})
-    beta = atan2(-v, u)
+    beta = atan2(-v, abs(u))
 """
 
 
@@ -183,8 +185,8 @@ def _preamble_grad(c: MMGConstants) -> str:
     dua_dpsi = Vw*sw
     dva_dpsi = -Vw*cw
     q = u*u + v*v + 1e-12
-    dbeta_du = v/q
-    dbeta_dv = -u/q
+    dbeta_du = v*sgn(u)/q
+    dbeta_dv = -abs(u)/q
     dTp = -tau_p*{p.T_max / p.V0!r}
     dTs = -tau_s*{p.T_max / p.V0!r}
     dPd_dua = {p.S_r * 0.5 * p.rho_a!r}*(4.0*ua + (sgn(Tp)*dTp + sgn(Ts)*dTs)/{p.rho_a * p.A_d!r})
@@ -347,3 +349,43 @@ class MMGModel:
 
 def coefficient_units(structure: str = STRUCTURE) -> dict:
     return {t.name: t.unit for t in STRUCTURES[structure]}
+
+
+# ----------------------------------------------------------------------------------------
+# Variant "mmg-3dof-hump-v1" (added by helper B2, ident realism study; bench/study_realism.py):
+# the seed's terms plus wave-making drag with its humps, which the seed's polynomials in u and
+# v cannot represent (an ACV that slows in a turn drops through the main hump, Fr ~ 0.56, to
+# about the secondary one, Fr ~ 0.33: Yun & Bliault; Fr = V / sqrt(g L_c), L_c = 23.5 m,
+# Cummings 1975).  Hump shapes are fixed Gaussians in ln(V); their sizes are identified:
+# drag along the water velocity (u/V, v/V) and its growth with drift (|v|/V, the wider beam).
+# ----------------------------------------------------------------------------------------
+_V = "sqrt(u*u + v*v + 1e-6)"
+_V2 = "(u*u + v*v + 1e-6)"
+_V3 = f"({_V2}*{_V})"
+
+
+def _hump(v_peak: float, width: float):
+    h = f"exp(-0.5*(log({_V}/{v_peak!r})/{width!r})**2)"
+    dh = f"(-({h})*log({_V}/{v_peak!r})/{width * width!r}/{_V2})"
+    return h, {"u": f"{dh}*u", "v": f"{dh}*v"}
+
+
+FACTORS.update({
+    "hump1": _hump(8.5027, 0.3),       # main hump, Fr 0.56 (V = 8.50 m/s)
+    "hump2": _hump(5.0105, 0.2),       # secondary hump, Fr 0.33 (V = 5.01 m/s)
+    "cu": (f"u/{_V}", {"u": f"v*v/{_V3}", "v": f"-u*v/{_V3}"}),
+    "cv": (f"v/{_V}", {"u": f"-u*v/{_V3}", "v": f"u*u/{_V3}"}),
+    "scv": (f"abs(v)/{_V}", {"u": f"-u*abs(v)/{_V3}", "v": f"sgn(v)*u*u/{_V3}"}),
+})
+_SCALAR_NS.update(exp=math.exp, log=math.log, sqrt=math.sqrt)
+_ARRAY_NS.update(exp=np.exp, log=np.log, sqrt=np.sqrt)
+_HUMP = "wave-making hump (Yun & Bliault); variant mmg-3dof-hump-v1"
+HUMP_TERMS: tuple[Term, ...] = (
+    _t("X_Hw1", "X", {"hump1": 1, "cu": 1}, "N", _HUMP),
+    _t("X_Hw1d", "X", {"hump1": 1, "cu": 1, "scv": 1}, "N", _HUMP + "; drift widens the beam"),
+    _t("Y_Hw1", "Y", {"hump1": 1, "cv": 1}, "N", _HUMP),
+    _t("Y_Hw1d", "Y", {"hump1": 1, "cv": 1, "scv": 1}, "N", _HUMP + "; drift widens the beam"),
+    _t("X_Hw2", "X", {"hump2": 1, "cu": 1}, "N", _HUMP + " (secondary)"),
+    _t("Y_Hw2", "Y", {"hump2": 1, "cv": 1}, "N", _HUMP + " (secondary)"),
+)
+STRUCTURES["mmg-3dof-hump-v1"] = TERMS + HUMP_TERMS
