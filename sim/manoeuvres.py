@@ -121,7 +121,8 @@ def turning_circle(model, rudder_deg: float, speed_kn: float = 30.0, heading_deg
                    start_s: float = 2.0, pitch: float | None = None) -> Trajectory:
     x0 = initial_state(speed_kn, heading_deg)
     p = trim_pitch(model, x0[3], wind) if pitch is None else pitch
-    T = duration_s or max(200.0, 3000.0 / max(abs(rudder_deg), 1.0))
+    # long enough for the steady part of a full turn (5 deg from 30 kn: a 2.8 km radius)
+    T = duration_s or max(300.0, 9000.0 / max(abs(rudder_deg), 1.0))
     return simulate(model, x0, Hold(rudder_deg * DEG, p, p, 0.0, start_s), T, dt, wind, log_dt,
                     actuators, meta={"manoeuvre": f"turning circle {rudder_deg:g}",
                                      "speed_kn": speed_kn, "pitch": p})

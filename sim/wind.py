@@ -67,6 +67,9 @@ class WindScenario:
         if self.speed_mps < 0 or self.gust_speed_mps < 0 or self.gust_dir_deg < 0 or self.gust_tau_s <= 0:
             raise ValueError("wind speed and gust bounds must be >= 0 and gust_tau_s > 0")
         object.__setattr__(self, "events", tuple(sorted(self.events, key=lambda e: e.t_s)))
+        # a fresh memo for every scenario: dataclasses.replace() would otherwise hand the old
+        # scenario's gust series (another seed or time constant) to the new one
+        object.__setattr__(self, "_cache", {})
 
     # -- mean -----------------------------------------------------------------------------
     def mean_at(self, t: float) -> tuple[float, float, float, float]:

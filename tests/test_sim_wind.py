@@ -115,3 +115,13 @@ def test_beam_wind_makes_the_craft_drift_downwind_and_weathercock(model):
     tm = simulate(model, (0, 0, 0, 5 * KNOT, 0, 0), Hold(0, 0, 0), 60.0, 0.05, WindScenario(10.0, 270.0), 1.0)
     assert tm.x[-1, 1] == pytest.approx(-y[-1], rel=1e-9)
     assert tm.x[-1, 2] == pytest.approx(-psi[-1], rel=1e-9)
+
+
+def test_replace_gives_the_new_seed_its_own_gusts():
+    from dataclasses import replace
+    a = WindScenario(6.0, 45.0, 1.0, 5.0, seed=1)
+    sa = _series(a, np.arange(0, 200, 1.0))
+    b = replace(a, seed=2)
+    assert not np.allclose(_series(b, np.arange(0, 200, 1.0)), sa)
+    assert np.array_equal(_series(b, np.arange(0, 200, 1.0)),
+                          _series(WindScenario(6.0, 45.0, 1.0, 5.0, seed=2), np.arange(0, 200, 1.0)))
