@@ -140,10 +140,13 @@ def simulate_log_scalar(model, log, max_step_s: float = 0.02, x0=None):
             c0 = tuple((1 - a0) * ua + a0 * ub)
             c1 = tuple((1 - a1) * ua + a1 * ub)
             c2 = tuple((1 - a2) * ua + a2 * ub)
-            k1 = f(x, c0, w)
-            k2 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k1)], c1, w)
-            k3 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k2)], c1, w)
-            k4 = f([xi + h * ki for xi, ki in zip(x, k3)], c2, w)
+            try:
+                k1 = f(x, c0, w)
+                k2 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k1)], c1, w)
+                k3 = f([xi + 0.5 * h * ki for xi, ki in zip(x, k2)], c1, w)
+                k4 = f([xi + h * ki for xi, ki in zip(x, k3)], c2, w)
+            except (ValueError, OverflowError, ZeroDivisionError) as e:
+                raise IdentifiabilityError(f"re-simulation diverged at t = {ta:.1f} s ({e})") from e
             x = tuple(xi + h / 6.0 * (p + 2.0 * q + 2.0 * rr + s_) for xi, p, q, rr, s_ in zip(x, k1, k2, k3, k4))
         if not all(math.isfinite(v) for v in x):
             raise IdentifiabilityError(f"re-simulation diverged at t = {tb:.1f} s")

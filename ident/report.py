@@ -161,7 +161,8 @@ def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
         a.plot(t, np.degrees(ref["psi"]), "k-", lw=1.5, label=ref_name)
         if idl is not None:
             a.plot(t, np.degrees(idl["psi"]), "r--", lw=1.2, label="identified (closed loop)")
-        a.plot(t, np.degrees(s["open_loop"]["psi"]), "b:", lw=1.2, label="identified (logged controls)")
+        if s.get("open_loop") is not None:
+            a.plot(t, np.degrees(s["open_loop"]["psi"]), "b:", lw=1.2, label="identified (logged controls)")
         a.plot(t, np.degrees(s["rudder_log"]), color="0.6", lw=0.8, label="rudder (log) [deg]")
         a.set_xlabel("t [s]"); a.set_ylabel("heading [deg]"); a.legend(fontsize=7); a.grid(alpha=0.3)
         a = ax[0, 1]
@@ -169,7 +170,8 @@ def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
             a.plot(ref["y"], ref["x"], "k-", lw=1.5, label=ref_name)
         if idl is not None:
             a.plot(idl["y"], idl["x"], "r--", lw=1.2, label="identified (closed loop)")
-        a.plot(s["open_loop"]["y"], s["open_loop"]["x"], "b:", lw=1.2, label="identified (logged controls)")
+        if s.get("open_loop") is not None:
+            a.plot(s["open_loop"]["y"], s["open_loop"]["x"], "b:", lw=1.2, label="identified (logged controls)")
         a.set_xlabel("east [m]"); a.set_ylabel("north [m]"); a.set_aspect("equal", "datalim")
         a.legend(fontsize=7); a.grid(alpha=0.3)
         a = ax[1, 0]
@@ -208,6 +210,9 @@ def _validation_md(validation, figs) -> list:
         for run in ("closed_loop", "open_loop"):
             e = tr.get(run)
             if not e:
+                continue
+            if "diverged" in e:
+                lines.append(f"| {tr['name']} | {run.replace('_', ' ')} | diverged: {e['diverged']} | | |")
                 continue
             lines.append(f"| {tr['name']} | {run.replace('_', ' ')} | {_num(e.get('heading_rms_deg'), '{:.3f}')} / "
                          f"{_num(e.get('heading_max_deg'), '{:.3f}')} | {_num(e.get('speed_rms_mps'), '{:.3f}')} / "

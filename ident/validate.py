@@ -29,7 +29,7 @@ from sim.metrics import metrics_for_trajectory, metrics_for_log
 from sim.units import DEG, KNOT, wrap_pi
 from sim.wind import CALM, WindScenario
 
-from .identifiability import initial_state_of, simulate_log_scalar
+from .identifiability import IdentifiabilityError, initial_state_of, simulate_log_scalar
 
 METRIC_KEYS = {"zigzag": ("first_overshoot_deg", "second_overshoot_deg", "first_overshoot_time_s",
                           "period_s"),
@@ -151,22 +151,21 @@ def validate(model, logs, truth=None) -> dict:
         t = np.asarray(log.t, dtype=float)
         entry = {"name": name, "reference": "truth" if truth is not None else "log"}
         # open loop through the logged controls
-        _, xs = simulate_log_scalar(model, log, max_step_s=0.02)
-        ol = _series_of_states(xs)
+        series = {"t": t, "log": _series_of_log(log), "open_loop": None, "rudder_log": np.asarray(log.rudder)}
         if truth is not None:
             _, xr = simulate_log_scalar(truth, log, max_step_s=0.02)
             ref_ol = _series_of_states(xr)
         else:
             ref_ol = _series_of_log(log)
-        entry["open_loop"] = errors(t, ol, ref_ol)
+        try:
+            _, xs = simulate_log_scalar(model, log, max_step_s=0.02)
+            series["open_loop"] = ol = _series_of_states(xs)
+            entry["open_loop"] = errors(t, ol, ref_ol)
+        except (IdentifiabilityError, FloatingPointError, OverflowError) as e:
+            entry["open_loop"] = {"diverged": str(e)}
         # closed loop: fly the manoeuvre again
         spec = manoeuvre_of(log)
-        series = {"t": t, "log": _series_of_log(log), "open_loop": ol, "rudder_log": np.asarray(log.rudder)}
         if spec is not None:
-            tr = fly(model, log, spec)
-            cl = _on(t, tr)
-            series["closed_loop"] = cl
-            series["rudder_closed_loop"] = np.interp(t, tr.t, tr.u[:, 0])
             if truth is not None:
                 trt = fly(truth, log, spec)
                 ref_cl = _on(t, trt)
@@ -175,10 +174,21 @@ def validate(model, logs, truth=None) -> dict:
             else:
                 ref_cl = _series_of_log(log)
                 mr = metrics_for_log(log)
-            mi = metrics_for_trajectory(tr)
-            entry["closed_loop"] = errors(t, cl, ref_cl)
-            entry["metrics"] = {"identified": _clean(mi), "reference": _clean(mr), "compare": _metric_diff(mi, mr)}
             entry["manoeuvre"] = {k: v for k, v in spec.items() if k != "wind"} | {"wind": spec["wind"].to_dict()}
+            try:
+                with np.errstate(all="ignore"):
+                    tr = fly(model, log, spec)
+            except (FloatingPointError, OverflowError, ValueError, ZeroDivisionError) as e:
+                entry["closed_loop"] = {"diverged": str(e)}
+                entry["metrics"] = {"identified": None, "reference": _clean(mr), "compare": {}}
+            else:
+                cl = _on(t, tr)
+                series["closed_loop"] = cl
+                series["rudder_closed_loop"] = np.interp(t, tr.t, tr.u[:, 0])
+                mi = metrics_for_trajectory(tr)
+                entry["closed_loop"] = errors(t, cl, ref_cl)
+                entry["metrics"] = {"identified": _clean(mi), "reference": _clean(mr),
+                                    "compare": _metric_diff(mi, mr)}
         else:
             entry["closed_loop"] = None
             entry["metrics"] = None

@@ -358,6 +358,7 @@ def coefficient_units(structure: str = STRUCTURE) -> dict:
 # about the secondary one, Fr ~ 0.33: Yun & Bliault; Fr = V / sqrt(g L_c), L_c = 23.5 m,
 # Cummings 1975).  Hump shapes are fixed Gaussians in ln(V); their sizes are identified:
 # drag along the water velocity (u/V, v/V) and its growth with drift (|v|/V, the wider beam).
+# Also two yaw-moment terms the seed's N equation lacks: N_Auv ua va and N_Hvv v|v|.
 # ----------------------------------------------------------------------------------------
 _V = "sqrt(u*u + v*v + 1e-6)"
 _V2 = "(u*u + v*v + 1e-6)"
@@ -387,5 +388,9 @@ HUMP_TERMS: tuple[Term, ...] = (
     _t("Y_Hw1d", "Y", {"hump1": 1, "cv": 1, "scv": 1}, "N", _HUMP + "; drift widens the beam"),
     _t("X_Hw2", "X", {"hump2": 1, "cu": 1}, "N", _HUMP + " (secondary)"),
     _t("Y_Hw2", "Y", {"hump2": 1, "cv": 1}, "N", _HUMP + " (secondary)"),
+    # yaw moment of the hull's air flow ~ q_a sin(2 beta_a) ~ ua va (Cummings 1975), which the
+    # seed's N_Av va holds only at one speed, and of a quadratic skirt side force ahead of the CG
+    _t("N_Auv", "N", {"ua": 1, "va": 1}, "N s^2/m", "Cummings 1975 aerodynamic yaw moment; variant mmg-3dof-hump-v1"),
+    _t("N_Hvv", "N", {"v": 1, "av": 1}, "N s^2/m", "skirt side force ahead of the CG; variant mmg-3dof-hump-v1"),
 )
 STRUCTURES["mmg-3dof-hump-v1"] = TERMS + HUMP_TERMS
