@@ -64,6 +64,8 @@ class IdentifyOptions:
     theta_q: random walk of the scaled coefficients (per sqrt s; 0: constant, seed eq. 18).
     max_substep: longest propagation sub-step [s] (0.1).
     hold: "linear" (controls and wind interpolated between samples, default) or "zoh".
+    control_delay_s: delay of the interpolated controls [s]; None (default): half the simulator
+        step when a log's meta has "dt" (simulated logs), else 0 (ident.ekf.trial_delay).
     covariance: "block" (default) or "dense" covariance prediction.
     nis_factor, nis_steps: divergence when the NIS exceeds nis_factor times its 99.9 % chi-square
         quantile for nis_steps updates in a row (1000, 50).
@@ -87,6 +89,7 @@ class IdentifyOptions:
     theta_q: float = 0.0
     max_substep: float = 0.1
     hold: str = "linear"
+    control_delay_s: float | None = None
     covariance: str = "block"
     nis_factor: float = 1000.0
     nis_steps: int = 50
@@ -126,6 +129,9 @@ class IdentifyOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(f"{name} must be a positive number, got {v!r}")
+        if self.control_delay_s is not None and not (isinstance(self.control_delay_s, (int, float))
+                                                     and 0 <= self.control_delay_s < 10):
+            bad(f"control_delay_s must be None or a number of seconds in [0, 10), got {self.control_delay_s!r}")
         if not (isinstance(self.theta_q, (int, float)) and math.isfinite(self.theta_q) and self.theta_q >= 0):
             bad(f"theta_q must be >= 0, got {self.theta_q!r}")
         if not (isinstance(self.nis_steps, int) and self.nis_steps >= 1):
@@ -154,6 +160,7 @@ class IdentifyOptions:
         return FilterSettings(meas_std={**DEFAULT_MEAS_STD, **self.meas_std},
                               state_q={**DEFAULT_STATE_Q, **self.state_q}, theta_q=float(self.theta_q),
                               max_substep=float(self.max_substep), hold=self.hold,
+                              control_delay=self.control_delay_s,
                               covariance=self.covariance, nis_factor=float(self.nis_factor),
                               nis_steps=int(self.nis_steps))
 
@@ -210,7 +217,15 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     logs = list(trials) if isinstance(trials, (list, tuple)) else [trials]
     data = prepare_trials(logs)
     names = tuple(base_model.coefficient_names)
-    free_names = tuple(names if opts.free is None else opts.free)
+    warnings = []
+    if opts.free is None:       # all, except zeros without a prior std (no scale to start from)
+        held = [n for n, v in zip(names, base_model.theta) if v == 0.0 and n not in opts.prior_std]
+        if held:
+            warnings.append(f"{held} are 0 in the base model and have no prior_std: held at 0 (give "
+                            "options['prior_std'] to estimate them)")
+        free_names = tuple(n for n in names if n not in held)
+    else:
+        free_names = tuple(opts.free)
     unknown = [n for n in free_names if n not in names]
     if unknown:
         raise IdentificationError(f"unknown coefficient(s) in 'free': {unknown}; the structure "
@@ -227,7 +242,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     if zero:
         raise IdentificationError(f"coefficient(s) {zero} have an initial guess of 0, so prior_fraction gives "
                                   "no prior std: set options['prior_std'] for them")
-    warnings = [w for tr in data for w in tr.warnings]
+    warnings += [w for tr in data for w in tr.warnings]
     excited = [tr for tr in data if tr.excited]
     lateral = [n for n, i in zip(free_names, free) if np.any(base_model.W[1:, i] != 0)]
     if not excited and lateral:
@@ -269,7 +284,8 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
 
         theta, cov_f, info = output_error.fit(base_model.with_coefficients(theta), data, free, theta,
                                               base[free], prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std},
-                                              opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel)
+                                              opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel,
+                                              opts.control_delay_s)
         extra["oe"] = info
         if info["status"] == 0:
             warnings.append(f"output error stopped at the evaluation limit ({opts.oe_max_nfev}); raise "

@@ -200,7 +200,8 @@ class FilterSettings:
     state_q: continuous process noise std per dynamic state (per sqrt s); theta_q: random walk
     of the scaled coefficients z (per sqrt s; 0 = constant coefficients, eq. 18);
     max_substep: longest RK4 / linearisation sub-step [s]; hold: "linear" or "zoh" for the
-    controls and wind between samples; covariance: "block" (default) or "dense" prediction;
+    controls and wind between samples; control_delay: delay [s] of the interpolated controls
+    (None: half the simulator step when the log's meta has "dt", see trial_delay); covariance: "block" (default) or "dense" prediction;
     nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
     steps in a row; check_every: steps between Cholesky checks of P."""
 
@@ -209,6 +210,7 @@ class FilterSettings:
     theta_q: float = 0.0
     max_substep: float = 0.1
     hold: str = "linear"
+    control_delay: float | None = None
     covariance: str = "block"
     nis_factor: float = 1000.0
     nis_steps: int = 50
@@ -338,20 +340,11 @@ class AugmentedEKF:
         nis_limit = st.nis_factor * float(chi2.ppf(0.999, m))
         limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
 
-        # controls and wind at the samples and in the middle of each interval
-        C = trial.controls
-        Wd = trial.wind
-        ctrl = [tuple(row) for row in C.tolist()]
-        wind = [tuple(row) for row in Wd.tolist()]
-        if st.hold == "linear":
-            cmid = [tuple(row) for row in (0.5 * (C[:-1] + C[1:])).tolist()]
-            dfrom = np.angle(np.exp(1j * (Wd[1:, 1] - Wd[:-1, 1])))
-            wm = np.column_stack([0.5 * (Wd[:-1, 0] + Wd[1:, 0]), Wd[:-1, 1] + 0.5 * dfrom])
-            wmid = [tuple(row) for row in wm.tolist()]
-            cend, wend = ctrl[1:], wind[1:]
-        else:
-            cmid = cend = ctrl[:-1]
-            wmid = wend = wind[:-1]
+        # controls and wind at the start, middle and end of each interval (ident.ekf.hold_inputs)
+        delay = trial_delay(trial, st.control_delay)
+        ctrl, cmid, cend, wind, wmid, wend = hold_inputs(trial, st.hold, delay)
+        C, Wd = trial.controls, trial.wind
+        dfr = delay / max(float(np.median(np.diff(t))), 1e-9)
 
         # initial state and covariance: dynamic block from the first samples, z block carried
         s, var = initial_dynamic_state(trial, nd)
@@ -413,13 +406,13 @@ class AugmentedEKF:
                 h = tl[k] - tl[k - 1]
                 nsub = max(1, int(math.ceil(h / st.max_substep - 1e-9)))
                 hs = h / nsub
-                c0, w0 = ctrl[k - 1], wind[k - 1]
                 for j in range(nsub):
                     if nsub == 1:
-                        ca, cm, cb, wa, wmm, wb = c0, cmid[k - 1], cend[k - 1], w0, wmid[k - 1], wend[k - 1]
+                        ca, cm, cb = ctrl[k - 1], cmid[k - 1], cend[k - 1]
+                        wa, wmm, wb = wind[k - 1], wmid[k - 1], wend[k - 1]
                     else:
-                        ca, cm, cb, wa, wmm, wb = _sub_inputs(c0, cend[k - 1], w0, wend[k - 1], j, nsub,
-                                                               st.hold)
+                        ca, cm, cb, wa, wmm, wb = _sub_inputs(C[k - 1], C[k], Wd[k - 1], Wd[k], j, nsub,
+                                                               st.hold, dfr)
                     f, A, phi = lin(s[0], s[1], s[2], s[3], ca, wa, th)
                     # continuous [A | B] (eq. 11/16), then the top block row of Phi (eq. 16):
                     # [F | G] = [I 0] + h [A B] + h^2/2 A [A B] = [I 0] + (h I + h^2/2 A) [A B]
@@ -527,16 +520,56 @@ class AugmentedEKF:
         return run
 
 
-def _sub_inputs(c0, c1, w0, w1, j, nsub, hold):
-    """Controls and wind at the start, middle and end of sub-step j of nsub."""
+def trial_delay(trial: TrialData, delay: float | None) -> float:
+    """Delay [s] of the interpolated controls: the option if given; else half the simulator
+    step when the log says it was simulated with step ``dt`` (meta), else 0.
+
+    The simulator holds the actual controls over its own step dt (sim.integrate) and logs the
+    value at the start of each step, so between two log samples a rate-limited rudder is a
+    staircase whose mean lags the straight line between the samples by dt/2."""
+    if delay is not None:
+        return float(delay)
+    try:
+        dt = float((trial.meta or {}).get("dt", 0.0))
+    except (TypeError, ValueError):
+        dt = 0.0
+    return 0.5 * dt if 0.0 < dt < 10.0 else 0.0
+
+
+def hold_inputs(trial: TrialData, hold: str, delay: float = 0.0):
+    """Controls and wind (lists of tuples, one per interval k -> k+1) at the start, middle and
+    end of each interval: held at the sample value ("zoh"), or on the straight line between the
+    samples shifted by ``delay`` ("linear"); wind direction interpolated the short way."""
+    C, W = trial.controls, trial.wind
     if hold == "zoh":
-        return c0, c0, c0, w0, w0, w0
+        ctrl = [tuple(r) for r in C[:-1].tolist()]
+        wind = [tuple(r) for r in W[:-1].tolist()]
+        return ctrl, ctrl, ctrl, wind, wind, wind
+    h = np.diff(trial.t)
+    dC = C[1:] - C[:-1]
+    dW = W[1:] - W[:-1]
+    dW[:, 1] = np.angle(np.exp(1j * dW[:, 1]))
+    out = []
+    for a in (0.0, 0.5, 1.0):
+        f = (a - delay / h)[:, None]
+        out.append([tuple(r) for r in (C[:-1] + f * dC).tolist()])
+        out.append([tuple(r) for r in (W[:-1] + f * dW).tolist()])
+    cs, ws, cm, wm, ce, we = out
+    return cs, cm, ce, ws, wm, we
+
+
+def _sub_inputs(c0, c1, w0, w1, j, nsub, hold, dfr=0.0):
+    """Controls and wind at the start, middle and end of sub-step j of nsub (dfr: delay as a
+    fraction of the interval)."""
+    if hold == "zoh":
+        c, w = tuple(c0), tuple(w0)
+        return c, c, c, w, w, w
     out = []
     for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):
-        out.append(tuple(p + a * (q - p) for p, q in zip(c0, c1)))
+        out.append(tuple(p + (a - dfr) * (q - p) for p, q in zip(c0, c1)))
     ws = []
     for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):
-        ws.append((w0[0] + a * (w1[0] - w0[0]), w0[1] + a * wrap(w1[1] - w0[1])))
+        ws.append((w0[0] + (a - dfr) * (w1[0] - w0[0]), w0[1] + (a - dfr) * wrap(w1[1] - w0[1])))
     return out[0], out[1], out[2], ws[0], ws[1], ws[2]
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .data import STATE_INDEX, TrialData
-from .ekf import DEFAULT_MEAS_STD, make_param_deriv, rk4, wrap
+from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, trial_delay
 from .errors import Cancelled, IdentificationError
 
 
@@ -44,37 +44,27 @@ def initial_state(trial: TrialData, fit_s: float = 1.0) -> list:
     return s
 
 
-def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_substep: float = 0.1):
-    """Open-loop simulation (N, 6) of (u, v, r, psi, x, y) at the trial's samples."""
+def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_substep: float = 0.1,
+                   delay: float | None = None):
+    """Open-loop simulation (N, 6) of (u, v, r, psi, x, y) at the trial's samples, with the
+    EKF's propagation (same RK4, control hold and delay)."""
     th = list(theta)
     t = trial.t.tolist()
-    C = trial.controls
-    W = trial.wind
-    ctrl = [tuple(r) for r in C.tolist()]
-    wind = [tuple(r) for r in W.tolist()]
-    if hold == "linear":
-        cm = [tuple(r) for r in (0.5 * (C[:-1] + C[1:])).tolist()]
-        dfrom = np.angle(np.exp(1j * (W[1:, 1] - W[:-1, 1])))
-        wm = [tuple(r) for r in np.column_stack([0.5 * (W[:-1, 0] + W[1:, 0]), W[:-1, 1] + 0.5 * dfrom]).tolist()]
+    d = trial_delay(trial, delay)
+    cs, cm, ce, ws, wm, we = hold_inputs(trial, hold, d)
+    C, W = trial.controls, trial.wind
     out = np.empty((len(t), 6))
     s = list(s0)
     out[0] = s
     for k in range(1, len(t)):
         h = t[k] - t[k - 1]
         nsub = max(1, int(math.ceil(h / max_substep - 1e-9)))
-        hs = h / nsub
-        for j in range(nsub):
-            if hold == "linear" and nsub == 1:
-                s = rk4(fp, s, ctrl[k - 1], cm[k - 1], ctrl[k], wind[k - 1], wm[k - 1], wind[k], th, hs)
-            elif hold == "linear":
-                a0, am, a1 = j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub
-                c = [tuple(p + a * (q - p) for p, q in zip(ctrl[k - 1], ctrl[k])) for a in (a0, am, a1)]
-                w = [(wind[k - 1][0] + a * (wind[k][0] - wind[k - 1][0]),
-                      wind[k - 1][1] + a * wrap(wind[k][1] - wind[k - 1][1])) for a in (a0, am, a1)]
-                s = rk4(fp, s, c[0], c[1], c[2], w[0], w[1], w[2], th, hs)
-            else:
-                c, w = ctrl[k - 1], wind[k - 1]
-                s = rk4(fp, s, c, c, c, w, w, w, th, hs)
+        if nsub == 1:
+            s = rk4(fp, s, cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1], th, h)
+        else:
+            for j in range(nsub):
+                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h)
+                s = rk4(fp, s, a, b, c, wa, wb, wc, th, h / nsub)
         if not (abs(s[0]) < 1e3 and abs(s[1]) < 1e3 and abs(s[2]) < 50.0):
             out[k:] = np.nan
             break
@@ -83,7 +73,7 @@ def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_su
 
 
 def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, max_nfev: int = 30,
-        hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None):
+        hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None):
     """Refine the free coefficients by output error.  Returns (theta (n,), cov (nf, nf),
     info dict: cost, nfev, status, message, s2, rms per channel)."""
     free = np.asarray(free, dtype=int)
@@ -111,7 +101,7 @@ def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, 
         th[free] = prior_mean + scale * z
         out = []
         for tr, s, c, sg, ip in zip(trials, s0, cols, sig, ipsi):
-            sim = simulate_trial(fp, th, tr, s, hold, max_substep)[:, c]
+            sim = simulate_trial(fp, th, tr, s, hold, max_substep, delay)[:, c]
             d = sim - tr.meas
             if ip >= 0:
                 d[:, ip] = np.angle(np.exp(1j * d[:, ip]))

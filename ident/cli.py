@@ -1,0 +1,155 @@
+"""acv-ident: identify an MMG model from trial logs, and validate it on held-out logs.
+
+    acv-ident fit trial1.csv trial2.csv ... [--method ekf|ls|oe] [--out model.json]
+              [--report report.md] [--base model.json] [--free X_Hu,Y_Hv,...]
+              [--options options.json] [--no-progress]
+    acv-ident validate model.json held_out1.csv ... [--truth truth.json] [--json out.json]
+
+The model file written by ``fit`` is a sim model file (sim.modelfile): the simulator and the
+service load it.  Exit status: 0 done, 1 bad input or identification error, 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from sim.modelfile import ModelFileError, load_model
+from sim.triallog import TrialLogError, read_trial_log
+
+from .errors import Cancelled, IdentificationError
+
+
+class TerminalProgress:
+    """A one-line progress bar redrawn with carriage returns (no dependency)."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30, enabled: bool = True):
+        self.stream, self.width, self.enabled = stream, width, enabled
+        self.t0 = time.perf_counter()
+        self.last = ""
+
+    def __call__(self, fraction: float, message: str):
+        if not self.enabled:
+            return
+        n = int(round(fraction * self.width))
+        line = (f"\r[{'#' * n}{'.' * (self.width - n)}] {100 * fraction:5.1f}% "
+                f"{time.perf_counter() - self.t0:6.1f} s  {message[:60]:<60}")
+        if line != self.last:
+            self.stream.write(line)
+            self.stream.flush()
+            self.last = line
+
+    def close(self):
+        if self.enabled and self.last:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _read_logs(paths):
+    logs = []
+    for p in paths:
+        try:
+            lg = read_trial_log(Path(p), name=str(p))
+        except FileNotFoundError:
+            raise SystemExit(f"acv-ident: {p}: no such file") from None
+        lg.meta.setdefault("name", Path(p).stem)
+        logs.append(lg)
+    return logs
+
+
+def cmd_fit(a) -> int:
+    from .api import identify
+    logs = _read_logs(a.trials)
+    base = load_model(a.base) if a.base else None
+    options = {}
+    if a.options:
+        options = json.loads(Path(a.options).read_text())
+        if not isinstance(options, dict):
+            raise SystemExit(f"acv-ident: {a.options}: options must be a JSON object")
+    if a.free:
+        options["free"] = [s.strip() for s in a.free.split(",") if s.strip()]
+    if a.passes:
+        options["passes"] = a.passes
+    bar = TerminalProgress(enabled=not a.no_progress)
+    try:
+        result = identify(logs, method=a.method, options=options, progress=bar, base_model=base)
+    finally:
+        bar.close()
+    d = result.to_model_file(name=a.name)
+    out = Path(a.out)
+    out.write_text(json.dumps(d, indent=2) + "\n")
+    print(f"acv-ident: wrote {out} ({result.method}, {len(result.free)} free coefficients, "
+          f"{result.elapsed_s:.1f} s)")
+    for w in result.warnings:
+        print(f"  warning: {w}")
+    if a.report:
+        try:
+            from .report import write_report
+        except ImportError:
+            print("acv-ident: ident.report is not available; no report written", file=sys.stderr)
+            return 1
+        write_report(result, a.report, out_json=a.report_json)
+        print(f"acv-ident: wrote {a.report}")
+    return 0
+
+
+def cmd_validate(a) -> int:
+    try:
+        from .validate import validate
+    except ImportError:
+        print("acv-ident: ident.validate is not available", file=sys.stderr)
+        return 1
+    model = load_model(a.model)
+    logs = _read_logs(a.held_out)
+    truth = load_model(a.truth) if a.truth else None
+    out = validate(model, logs, truth=truth)
+    text = json.dumps(out, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+    if a.json:
+        Path(a.json).write_text(text + "\n")
+        print(f"acv-ident: wrote {a.json}")
+    else:
+        print(text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="acv-ident", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    f = sub.add_parser("fit", help="identify an MMG model from trial logs (CSV)")
+    f.add_argument("trials", nargs="+", help="trial log CSV files (docs/trial-log-format.md)")
+    f.add_argument("--method", choices=("ekf", "ls", "oe"), default="ekf")
+    f.add_argument("--out", default="model.json", help="model file to write (sim.modelfile format)")
+    f.add_argument("--report", help="identification report (markdown) to write")
+    f.add_argument("--report-json", help="the report's JSON twin")
+    f.add_argument("--base", help="base model file: structure, constants, initial guess (default: sim's)")
+    f.add_argument("--free", help="comma-separated coefficient names to estimate (default: all)")
+    f.add_argument("--passes", type=int, help="EKF passes per stage")
+    f.add_argument("--options", help="JSON file of identify options (ident.api.IdentifyOptions)")
+    f.add_argument("--name", help="name of the identified model")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    f.set_defaults(func=cmd_fit)
+    v = sub.add_parser("validate", help="re-simulate held-out logs with a model and compare")
+    v.add_argument("model", help="model file")
+    v.add_argument("held_out", nargs="+", help="held-out trial log CSV files")
+    v.add_argument("--truth", help="model file of the truth (synthetic trials)")
+    v.add_argument("--json", help="write the validation as JSON here instead of printing it")
+    v.set_defaults(func=cmd_validate)
+    return p
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        return a.func(a)
+    except (IdentificationError, TrialLogError, ModelFileError, ValueError) as e:
+        print(f"acv-ident: error: {e}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, Cancelled):
+        print("acv-ident: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
