@@ -27,6 +27,7 @@ import numpy as np
 from .units import DEG, KNOT
 
 NAN = float("nan")
+EXECUTE_TOL = 0.2 * DEG    # the rudder execute: |rudder| first exceeds this (or 5 % of the amplitude)
 
 
 # ----------------------------------------------------------------------------------------
@@ -160,7 +161,7 @@ def zigzag_metrics(t, psi, rudder, switch_deg: float | None = None) -> dict:
         out["reasons"].append("no rudder applied")
         return out
     out["rudder_deg"] = m / DEG
-    te, ke = _execute(t, rudder, 0.05 * m)
+    te, ke = _execute(t, rudder, min(0.05 * m, EXECUTE_TOL))
     out["execute_time_s"] = te
     psi_u = np.unwrap(psi)
     psi0 = _initial_heading(t, psi_u, te, ke)
@@ -286,7 +287,7 @@ def turning_metrics(t, x, y, psi, u, v, r, rudder) -> dict:
            "radius_vr_m": NAN, "steady_speed_kn": NAN, "drift_deg": NAN, "yaw_rate_degps": NAN,
            "reasons": []}
     m = float(np.percentile(np.abs(rudder), 95))
-    te, ke = _execute(t, rudder, 0.05 * m) if m >= 0.1 * DEG else (float(t[0]), 0)
+    te, ke = _execute(t, rudder, min(0.05 * m, EXECUTE_TOL)) if m >= 0.1 * DEG else (float(t[0]), 0)
     if m < 0.1 * DEG:
         out["reasons"].append("no rudder applied: execute taken at the first sample")
     out["execute_time_s"] = te
