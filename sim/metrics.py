@@ -103,7 +103,7 @@ def _extreme(t, y, i0, i1, sign):
         return NAN, NAN
     k = i0 + int(np.argmax(seg))
     dt = np.median(np.diff(t))
-    half = max(3 * dt, 0.15 * (t[k] - t[i0]))
+    half = max(5 * dt, 0.4 * (t[k] - t[i0]))
     s = _window(t, t[k], half)
     s = slice(max(s.start, i0), min(s.stop, i1))
     ts, ys = t[s], y[s]
@@ -198,7 +198,7 @@ def zigzag_metrics(t, psi, rudder, switch_deg: float | None = None) -> dict:
         out["reasons"].append("the rudder was never reversed: no overshoot")
         return out
     if switch_deg is None:
-        ns = [abs(float(np.interp(to, t, dpsi))) for _, to in orders[:4]]
+        ns = [abs(_fit_at(t, dpsi, to, 1.0, 2)) for _, to in orders[:4]]
         n = float(np.median(ns))
     else:
         n = float(switch_deg)

@@ -138,12 +138,12 @@ def test_sine_heading_gives_known_overshoots(noise):
     A, c, n, w = 14.0, 2.0, 10.0, 0.1
     tr = _zigzag_truth(A, c, n, w)
     m = zigzag_metrics(*_zigzag_log(A, c, n, w, noise=noise))
-    tol = 0.02 if noise == 0 else 0.15
-    assert m["switch_deg"] == pytest.approx(n, abs=tol + 0.1)
-    assert m["first_overshoot_deg"] == pytest.approx(tr["first"], abs=tol + 0.1)
-    assert m["second_overshoot_deg"] == pytest.approx(tr["second"], abs=tol + 0.1)
-    assert m["first_overshoot_time_s"] == pytest.approx(tr["first_t"], abs=0.3 if noise == 0 else 1.0)
-    assert m["second_overshoot_time_s"] == pytest.approx(tr["second_t"], abs=0.3 if noise == 0 else 1.0)
+    tol, ttol = (0.05, 0.15) if noise == 0 else (0.1, 0.4)
+    assert m["switch_deg"] == pytest.approx(n, abs=tol)
+    assert m["first_overshoot_deg"] == pytest.approx(tr["first"], abs=tol)
+    assert m["second_overshoot_deg"] == pytest.approx(tr["second"], abs=tol)
+    assert m["first_overshoot_time_s"] == pytest.approx(tr["first_t"], abs=ttol)
+    assert m["second_overshoot_time_s"] == pytest.approx(tr["second_t"], abs=ttol)
     assert m["reach_time_s"] == pytest.approx(tr["reach"], abs=0.15)
     assert m["period_s"] == pytest.approx(tr["period"], abs=0.15)
     assert m["first_side"] == "starboard"
@@ -153,7 +153,7 @@ def test_known_switch_angle_is_used():
     A, c, n, w = 14.0, 2.0, 10.0, 0.1
     m = zigzag_metrics(*_zigzag_log(A, c, n, w), switch_deg=10.0)
     assert m["switch_deg"] == 10.0
-    assert m["first_overshoot_deg"] == pytest.approx(A + c - n, abs=0.02)
+    assert m["first_overshoot_deg"] == pytest.approx(A + c - n, abs=0.01)
 
 
 def test_zigzag_without_reversal_reports_why():
