@@ -23,6 +23,9 @@ from .realtime import RealtimeLoop
 from .sessions import SessionError, SessionManager, UnknownModel
 from .settings import Settings, load_settings
 from .store import Store
+from .trials import TrialStore
+from .models_store import ModelStore
+from .jobs import JobManager
 from .streaming import StateHub
 
 log = logging.getLogger("acv")
@@ -34,6 +37,7 @@ def page_links(settings: Settings, tokens, viser_port: int | None) -> dict:
     base = settings.public_url or f"http://{_display_host(settings.host)}:{settings.port}"
     links = {"trainee": f"{base}/trainee?token={tokens.trainee}",
              "instructor": f"{base}/instructor?token={tokens.instructor}",
+             "identify": f"{base}/identify?token={tokens.instructor}",
              "api_docs": f"{base}/docs"}
     if viser_port:
         links["viewer"] = f"http://{_display_host(settings.viser_bind)}:{viser_port}/"
@@ -67,7 +71,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         store = Store(settings.db_path)
         tokens = load_or_create_tokens(settings)
-        manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions)
+        # C2: trial and model stores, identification jobs (app/trials.py, models_store.py, jobs.py)
+        trials, models = TrialStore(store, settings.data_dir), ModelStore(store, settings.data_dir)
+        trials.cleanup()
+        models.cleanup()
+        jobs = JobManager(store, trials, models, settings)
+        app.state.trials, app.state.models, app.state.jobs = trials, models, jobs
+        manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
+                                 model_resolver=models.resolver())
         hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
         loop = RealtimeLoop(manager, settings.physics_hz, on_tick=hub.on_tick,
                             max_catchup=settings.max_catchup_ticks,
@@ -84,9 +95,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 scene.start()
                 app.state.scene = scene
             loop.start()
+            jobs.start()
             links = page_links(settings, tokens, scene.port if scene else None)
             print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
             for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
+                             ("identify", "Identification "),
                              ("viewer", "3D view        "), ("api_docs", "API docs       ")):
                 if k in links:
                     print(f"  {label} {links[k]}", flush=True)
@@ -94,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 print(f"  (new tokens made and kept in {settings.data_dir / 'tokens.json'})", flush=True)
             yield
         finally:
+            jobs.stop()
             loop.stop()
             if scene is not None:
                 scene.stop()
@@ -110,9 +124,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
-    from . import api_health, api_sessions, pages, ws
+    from . import api_health, api_identifications, api_models, api_sessions, api_trials, pages, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
+    app.include_router(api_trials.router)
+    app.include_router(api_identifications.router)
+    app.include_router(api_models.router)
     app.include_router(ws.router)
     app.include_router(pages.router)
 

@@ -1,0 +1,145 @@
+"""REST for identification jobs, their progress stream, and the identification page.
+
+POST /api/identifications {trial_ids, method, options} -> 202 {id, status, ...} (instructor;
+429 when the queue is full); GET /api/identifications; GET /api/identifications/{id} ->
+{status queued|running|done|failed|cancelled, progress 0..1, message, model_id, error, ...};
+POST /api/identifications/{id}/cancel (instructor; 409 when it has already ended);
+GET /api/identifications/{id}/events: server-sent events, one ``status`` event (the same JSON as
+GET) at once and on every change, ending after the final status; ``?token=`` for EventSource.
+GET /identify: the identification page (static/identify.html).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from .api_trials import require_reader
+from .auth import Role, require_any, require_instructor
+from .jobs import TERMINAL, JobStateError, QueueFull
+from .pages import HEADERS, STATIC, TYPES
+
+router = APIRouter(tags=["identifications"])
+
+KEEPALIVE_S = 15.0
+JOB_ID = r"^j-[0-9a-f]{12}$"
+
+
+class IdentificationCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    trial_ids: list[str] = Field(min_length=1, max_length=50,
+                                 description="ids of stored trials (POST /api/trials)")
+    method: Literal["ekf", "ls", "oe"] = Field("ekf", description="ekf (augmented-state EKF), ls (equation-"
+                                                                   "error least squares) or oe (output error)")
+    options: dict = Field(default_factory=dict,
+                          description="ident.IdentifyOptions fields (free, prior_std, passes, ...) and "
+                                      "base_model_id (a stored model to start from; default 'default')")
+
+
+def check_options(options: dict) -> None:
+    """422 for options ``ident`` would refuse, before the job is queued."""
+    from ident.api import IdentifyOptions
+    opts = {k: v for k, v in options.items() if k != "base_model_id"}
+    try:
+        IdentifyOptions.from_any(opts).validate()
+    except (ValueError, TypeError, KeyError) as e:
+        raise HTTPException(422, f"invalid options: {e}") from None
+
+
+@router.post("/api/identifications", status_code=status.HTTP_202_ACCEPTED,
+             responses={429: {"description": "the job queue is full"},
+                        422: {"description": "unknown trial ids or invalid options"}})
+def create_identification(body: IdentificationCreate, request: Request,
+                          role: Role = Depends(require_instructor)):
+    st = request.app.state
+    missing = [t for t in body.trial_ids if st.trials.get(t) is None]
+    if missing:
+        raise HTTPException(422, f"unknown trial id(s): {missing[:10]} (GET /api/trials lists the stored ones)")
+    if len(set(body.trial_ids)) != len(body.trial_ids):
+        raise HTTPException(422, "trial_ids lists a trial twice")
+    base = body.options.get("base_model_id")
+    if base is not None and (not isinstance(base, str) or st.models.get(base) is None):
+        raise HTTPException(422, f"options.base_model_id: unknown model {base!r}")
+    if len(json.dumps(body.options)) > 20000:
+        raise HTTPException(422, "options: too large (at most 20000 characters of JSON)")
+    check_options(body.options)
+    try:
+        job = st.jobs.submit(body.trial_ids, body.method, body.options)
+    except QueueFull as e:
+        return JSONResponse({"detail": str(e)}, status_code=429, headers={"Retry-After": "10"})
+    return JSONResponse(job, status_code=202, headers={"Location": f"/api/identifications/{job['id']}"})
+
+
+@router.get("/api/identifications")
+def list_identifications(request: Request, role: Role = Depends(require_any)) -> list[dict]:
+    return request.app.state.jobs.list()
+
+
+def _job(request: Request, job_id: str) -> dict:
+    job = request.app.state.jobs.get(job_id)
+    if job is None:
+        raise HTTPException(404, f"no identification job with id {job_id!r}")
+    return job
+
+
+@router.get("/api/identifications/{job_id}")
+def get_identification(job_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
+    return _job(request, job_id)
+
+
+@router.post("/api/identifications/{job_id}/cancel", responses={409: {"description": "the job has ended"}})
+def cancel_identification(job_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
+    _job(request, job_id)
+    try:
+        return request.app.state.jobs.cancel(job_id)
+    except JobStateError as e:
+        raise HTTPException(409, str(e)) from None
+    except KeyError:
+        raise HTTPException(404, f"no identification job with id {job_id!r}") from None
+
+
+@router.get("/api/identifications/{job_id}/events",
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "server-sent events: 'status' with the job JSON"}})
+async def identification_events(job_id: str, request: Request, role: Role = Depends(require_reader)):
+    jobs = request.app.state.jobs
+    _job(request, job_id)
+    token = jobs.subscribe(job_id, asyncio.get_running_loop())
+    event = token[1]
+
+    async def stream():
+        last = None
+        try:
+            yield "retry: 2000\n\n"
+            while True:
+                job = jobs.get(job_id)
+                if job is None:
+                    yield 'event: error\ndata: {"detail": "the job is gone"}\n\n'
+                    return
+                text = json.dumps(job)
+                if text != last:
+                    last = text
+                    yield f"event: status\ndata: {text}\n\n"
+                if job["status"] in TERMINAL:
+                    return
+                try:
+                    await asyncio.wait_for(event.wait(), KEEPALIVE_S)
+                except asyncio.TimeoutError:
+                    yield ": keepalive\n\n"
+                event.clear()
+                if await request.is_disconnected():
+                    return
+        finally:
+            jobs.unsubscribe(job_id, token)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/identify", include_in_schema=False)
+def identify_page():
+    return FileResponse(STATIC / "identify.html", media_type=TYPES[".html"], headers=HEADERS)

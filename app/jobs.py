@@ -1,0 +1,479 @@
+"""Identification jobs: accepted in the database, run in worker processes, watched by a thread.
+
+``JobManager(store, trials, models, settings)``: ``submit(trial_ids, method, options)`` records a
+queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs already wait), ``cancel(id)``,
+``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
+the server-sent events), ``start()`` / ``stop()`` (the lifespan).
+
+Each running job is one ``multiprocessing`` process of the 'spawn' context (at most
+``settings.ident_workers`` at once): it parses the stored trial files, calls the identification
+entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
+and a shared ``Event`` as ``cancel``, re-simulates the trials for validation, writes the model
+file, the result and the report into a temporary directory and renames it to
+``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through one
+``multiprocessing`` queue read by the monitor thread, which updates the database (the job row and
+the model row in one transaction) and wakes the subscribers.  Nothing of this runs on the event
+loop or the real-time thread: the work is in other processes.
+
+Cancelling a running job sets its event (the identification stops at its next check) and
+terminates the process if it has not ended within ``CANCEL_GRACE_S``.  A worker whose parent
+dies (SIGKILL of the service) exits by itself.  At start, jobs left "running" by a process that
+died are marked failed ("interrupted by a restart"); queued jobs are queued again.  A clean stop
+terminates the running jobs and queues them again, so a restart loses nothing accepted.
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import secrets
+import shutil
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .store import Store
+
+log = logging.getLogger("acv.jobs")
+
+METHODS = ("ekf", "ls", "oe")
+TERMINAL = ("done", "failed", "cancelled")
+CANCEL_GRACE_S = 5.0
+DEAD_GRACE_S = 1.0          # a dead worker's last message may still be in the pipe
+PROGRESS_DB_INTERVAL_S = 1.0
+RESTART_ERROR = "interrupted by a restart: the service stopped while the job was running"
+
+
+class QueueFull(RuntimeError):
+    pass
+
+
+class JobStateError(RuntimeError):
+    pass
+
+
+def new_job_id() -> str:
+    return "j-" + secrets.token_hex(6)
+
+
+def model_id_for(job_id: str) -> str:
+    return "m-" + job_id[2:]
+
+
+# -- the worker (runs in a child process) ----------------------------------------------------
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        if os.getppid() != parent_pid:
+            os._exit(3)
+        time.sleep(0.5)
+
+
+def _load_function(spec: str):
+    import importlib
+    mod, _, name = spec.partition(":")
+    return getattr(importlib.import_module(mod), name)
+
+
+def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
+    """Run one identification job (child process).  ``job``: id, method, options, trials
+    [(trial_id, path, filename)], models_dir, function, base_model_path (or None).
+    Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
+    failed {error}, cancelled {}."""
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+    jid = job["id"]
+    tmp = None
+    try:
+        from ident.errors import Cancelled, IdentificationError
+        from sim.modelfile import default_model, load_model
+        from sim.triallog import TrialLogError, read_trial_log
+        last = [0.0, -1.0]
+
+        def progress(fraction, message=""):
+            now = time.monotonic()
+            f = min(1.0, max(0.0, float(fraction)))
+            if now - last[0] >= 0.1 or f >= 1.0 or f - last[1] >= 0.05:
+                last[0], last[1] = now, f
+                out.put((jid, "progress", {"fraction": 0.9 * f, "message": str(message)[:300]}))
+
+        try:
+            logs = [read_trial_log(Path(p).read_bytes(), name=name) for _, p, name in job["trials"]]
+        except (OSError, TrialLogError) as e:
+            out.put((jid, "failed", {"error": f"a trial could not be read: {e}"}))
+            return
+        base = load_model(job["base_model_path"]) if job.get("base_model_path") else default_model()
+        fn = _load_function(job["function"])
+        try:
+            result = fn(logs, method=job["method"], options=job["options"], progress=progress,
+                        cancel=cancel, base_model=base)
+        except Cancelled:
+            out.put((jid, "cancelled", {}))
+            return
+        except IdentificationError as e:
+            out.put((jid, "failed", {"error": f"identification failed: {e}"}))
+            return
+        bad = [n for n, v in zip(result.names, result.theta) if not math.isfinite(float(v))]
+        if bad:
+            out.put((jid, "failed", {"error": f"identification diverged: non-finite estimates of {bad}"}))
+            return
+        if cancel.is_set():
+            out.put((jid, "cancelled", {}))
+            return
+        out.put((jid, "progress", {"fraction": 0.9, "message": "validating and writing the report"}))
+        mid = model_id_for(jid)
+        models_dir = Path(job["models_dir"])
+        tmp = models_dir / f".tmp-{mid}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        name = f"identified {job['method']} {time.strftime('%Y-%m-%d %H:%M', time.gmtime())}"
+        model_file = result.to_model_file(name=name)
+        (tmp / "model.json").write_text(json.dumps(model_file, indent=1))
+        (tmp / "result.json").write_text(json.dumps(result.to_dict()))
+        validation, notes = None, []
+        try:
+            from ident.validate import validate
+            validation = validate(result.model, logs)
+        except Cancelled:
+            raise
+        except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
+            notes.append(f"validation failed: {type(e).__name__}: {e}")
+        out.put((jid, "progress", {"fraction": 0.95, "message": "writing the report"}))
+        from ident.report import write_report
+        write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
+                     title=f"Identification report ({job['method']}, job {jid})", notes=notes)
+        for f in [tmp / "model.json", tmp / "result.json", tmp / "report.md", tmp / "report.json"]:
+            with open(f, "rb") as fh:
+                os.fsync(fh.fileno())
+        if cancel.is_set():
+            out.put((jid, "cancelled", {}))
+            return
+        os.replace(tmp, models_dir / mid)
+        tmp = None
+        summary = {"method": job["method"], "free": list(result.free), "warnings": list(result.warnings)[:50],
+                   "elapsed_s": float(getattr(result, "elapsed_s", 0.0) or 0.0), "notes": notes}
+        out.put((jid, "done", {"model_id": mid, "name": name, "summary": summary}))
+    except BaseException as e:  # noqa: BLE001 - every failure is reported, never a silent death
+        from ident.errors import Cancelled
+        if isinstance(e, Cancelled):
+            out.put((jid, "cancelled", {}))
+        else:
+            traceback.print_exc()
+            out.put((jid, "failed", {"error": f"internal error in the identification worker: "
+                                              f"{type(e).__name__}: {e}"}))
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        out.close()
+        out.join_thread()
+
+
+# -- the service side ------------------------------------------------------------------------
+@dataclass
+class _Running:
+    proc: object
+    cancel: object
+    started: float
+    cancel_deadline: float | None = None
+    dead_since: float | None = None
+    final: bool = False
+
+
+@dataclass
+class _Live:
+    progress: float = 0.0
+    message: str | None = None
+    db_written: float = 0.0
+    subscribers: set = field(default_factory=set)
+
+
+class JobManager:
+    def __init__(self, store: Store, trials, models, settings):
+        self.store, self.trials, self.models, self.settings = store, trials, models, settings
+        self.ctx = mp.get_context("spawn")
+        self.events = None
+        self.lock = threading.RLock()
+        self.waiting: collections.deque[str] = collections.deque()
+        self.running: dict[str, _Running] = {}
+        self.live: dict[str, _Live] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def recover(self) -> dict:
+        """Jobs left running by a dead process fail; queued jobs wait again."""
+        now = time.time()
+        with self.store.transaction() as db:
+            n_failed = db.execute("UPDATE jobs SET status='failed', error=?, finished_at=? WHERE status='running'",
+                                  (RESTART_ERROR, now)).rowcount
+        queued = self.store.query("SELECT id FROM jobs WHERE status='queued' ORDER BY created_at, id")
+        with self.lock:
+            self.waiting.extend(r["id"] for r in queued)
+        return {"failed": n_failed, "requeued": len(queued)}
+
+    def start(self) -> dict:
+        info = self.recover()
+        self.events = self.ctx.Queue()
+        self._thread = threading.Thread(target=self._monitor, name="acv-jobs", daemon=True)
+        self._thread.start()
+        return info
+
+    def stop(self) -> None:
+        """Terminate the running jobs and queue them again (a clean stop loses nothing)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+        with self.lock:
+            running = list(self.running.items())
+            self.running.clear()
+        for jid, r in running:
+            r.cancel.set()
+            r.proc.terminate()
+        for jid, r in running:
+            r.proc.join(3)
+            if r.proc.is_alive():
+                r.proc.kill()
+                r.proc.join(2)
+            self.store.execute("UPDATE jobs SET status='queued', progress=0, message=?, started_at=NULL "
+                               "WHERE id=? AND status='running'", ("queued again after a service stop", jid))
+        for p in self.models.dir.glob(".tmp-*"):
+            shutil.rmtree(p, ignore_errors=True)
+        if self.events is not None:
+            self.events.close()
+            self.events.join_thread()
+
+    # -- requests -------------------------------------------------------------------------
+    def submit(self, trial_ids: list[str], method: str, options: dict) -> dict:
+        with self.lock:
+            if len(self.waiting) >= self.settings.ident_queue_size:
+                raise QueueFull(f"the identification queue is full ({self.settings.ident_queue_size} jobs "
+                                "waiting); try again when a job has finished")
+            jid = new_job_id()
+            self.store.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, progress, "
+                               "message, created_at) VALUES (?, 'queued', ?, ?, ?, 0, ?, ?)",
+                               (jid, method, json.dumps(options), json.dumps(trial_ids),
+                                "waiting for a worker", time.time()))
+            self.waiting.append(jid)
+        return self.get(jid)
+
+    def cancel(self, jid: str) -> dict:
+        with self.lock:
+            job = self.get(jid)
+            if job is None:
+                raise KeyError(jid)
+            if job["status"] in TERMINAL:
+                raise JobStateError(f"job {jid} is already {job['status']}")
+            if jid in self.waiting:
+                self.waiting.remove(jid)
+                self._finish(jid, "cancelled", error=None, message="cancelled before it started")
+            elif jid in self.running:
+                r = self.running[jid]
+                r.cancel.set()
+                if r.cancel_deadline is None:
+                    r.cancel_deadline = time.monotonic() + CANCEL_GRACE_S
+                self._set_live(jid, message="cancelling")
+        return self.get(jid)
+
+    def get(self, jid: str) -> dict | None:
+        r = self.store.one("SELECT * FROM jobs WHERE id = ?", (jid,))
+        return self._out(r) if r else None
+
+    def list(self, limit: int = 200) -> list[dict]:
+        rows = self.store.query("SELECT * FROM jobs ORDER BY created_at DESC, id LIMIT ?", (limit,))
+        return [self._out(r) for r in rows]
+
+    def _out(self, r: dict) -> dict:
+        live = self.live.get(r["id"])
+        out = {"id": r["id"], "status": r["status"], "method": r["method"],
+               "options": json.loads(r["options_json"]), "trial_ids": json.loads(r["trial_ids_json"]),
+               "progress": r["progress"], "message": r["message"], "model_id": r["model_id"],
+               "error": r["error"], "created_at": r["created_at"], "started_at": r["started_at"],
+               "finished_at": r["finished_at"]}
+        if live is not None and r["status"] == "running":
+            out["progress"], out["message"] = live.progress, live.message
+        if r["status"] == "queued":
+            with self.lock:
+                w = list(self.waiting)
+            out["queue_position"] = w.index(r["id"]) + 1 if r["id"] in w else None
+        return out
+
+    # -- subscribers (server-sent events) -------------------------------------------------
+    def subscribe(self, jid: str, loop: asyncio.AbstractEventLoop) -> tuple:
+        ev = asyncio.Event()
+        token = (loop, ev)
+        with self.lock:
+            self.live.setdefault(jid, _Live()).subscribers.add(token)
+        return token
+
+    def unsubscribe(self, jid: str, token: tuple) -> None:
+        with self.lock:
+            live = self.live.get(jid)
+            if live is not None:
+                live.subscribers.discard(token)
+
+    def _notify(self, jid: str) -> None:
+        with self.lock:
+            live = self.live.get(jid)
+            subs = list(live.subscribers) if live else []
+        for loop, ev in subs:
+            try:
+                loop.call_soon_threadsafe(ev.set)
+            except RuntimeError:        # the loop is closed
+                pass
+
+    def _set_live(self, jid: str, progress: float | None = None, message: str | None = None) -> None:
+        with self.lock:
+            live = self.live.setdefault(jid, _Live())
+            if progress is not None:
+                live.progress = max(live.progress, progress)
+            if message is not None:
+                live.message = message
+            write = time.monotonic() - live.db_written >= PROGRESS_DB_INTERVAL_S
+            if write:
+                live.db_written = time.monotonic()
+        if write:
+            self.store.execute("UPDATE jobs SET progress=?, message=? WHERE id=? AND status='running'",
+                               (live.progress, live.message, jid))
+        self._notify(jid)
+
+    def _finish(self, jid: str, status: str, error: str | None, message: str | None = None,
+                model: dict | None = None) -> None:
+        now = time.time()
+        with self.store.transaction() as db:
+            if model is not None:
+                self.models.insert(db, model["model_id"], model["name"], jid, model["method"],
+                                   model["trial_ids"], model["summary"])
+            db.execute("UPDATE jobs SET status=?, error=?, message=?, finished_at=?, model_id=?, "
+                       "progress=CASE WHEN ?='done' THEN 1.0 ELSE progress END WHERE id=?",
+                       (status, error, message, now, model["model_id"] if model else None, status, jid))
+        if status != "done" and self.live.get(jid) is not None:
+            self.store.execute("UPDATE jobs SET progress=? WHERE id=?", (self.live[jid].progress, jid))
+        self._notify(jid)
+
+    # -- the monitor thread ---------------------------------------------------------------
+    def _monitor(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._drain(timeout=0.2)
+                self._check_running()
+                self._start_waiting()
+            except Exception:  # noqa: BLE001 - the monitor must survive one bad event
+                log.exception("identification monitor")
+                time.sleep(0.5)
+
+    def _drain(self, timeout: float) -> None:
+        try:
+            msg = self.events.get(timeout=timeout)
+        except queue_mod.Empty:
+            return
+        while True:
+            self._handle(*msg)
+            try:
+                msg = self.events.get_nowait()
+            except queue_mod.Empty:
+                return
+
+    def _handle(self, jid: str, kind: str, payload: dict) -> None:
+        with self.lock:
+            r = self.running.get(jid)
+        if r is None or r.final:
+            return
+        if kind == "progress":
+            self._set_live(jid, payload["fraction"], payload["message"])
+            return
+        r.final = True
+        job = self.get(jid)
+        if kind == "done":
+            self._set_live(jid, 1.0, "done")
+            self._finish(jid, "done", None, "done", model={**payload, "method": job["method"],
+                                                          "trial_ids": job["trial_ids"]})
+        elif kind == "cancelled":
+            self._finish(jid, "cancelled", None, "cancelled")
+        else:
+            self._finish(jid, "failed", payload.get("error") or "failed", "failed")
+
+    def _check_running(self) -> None:
+        now = time.monotonic()
+        with self.lock:
+            items = list(self.running.items())
+        for jid, r in items:
+            alive = r.proc.is_alive()
+            if alive and not r.final and r.cancel_deadline is not None and now > r.cancel_deadline:
+                r.proc.terminate()
+                r.final = True
+                self._finish(jid, "cancelled", None, "cancelled (the worker was terminated)")
+                alive = False
+            if alive:
+                continue
+            if r.dead_since is None:
+                r.dead_since = now
+            if not r.final and now - r.dead_since < DEAD_GRACE_S:
+                continue
+            r.proc.join(0.1)
+            if not r.final:
+                r.final = True
+                if r.cancel.is_set():
+                    self._finish(jid, "cancelled", None, "cancelled")
+                else:
+                    self._finish(jid, "failed", f"the worker process ended without a result "
+                                                f"(exit code {r.proc.exitcode})", "failed")
+            with self.lock:
+                self.running.pop(jid, None)
+                live = self.live.get(jid)
+                if live is not None and not live.subscribers:
+                    self.live.pop(jid, None)
+
+    def _start_waiting(self) -> None:
+        while True:
+            with self.lock:
+                if len(self.running) >= self.settings.ident_workers or not self.waiting:
+                    return
+                jid = self.waiting.popleft()
+            job = self.get(jid)
+            if job is None or job["status"] != "queued":
+                continue
+            self._launch(job)
+
+    def _launch(self, job: dict) -> None:
+        jid = job["id"]
+        trials = []
+        for tid in job["trial_ids"]:
+            rec = self.trials.get(tid)
+            if rec is None or not self.trials.file_path(rec).exists():
+                self._finish(jid, "failed", f"trial {tid} is no longer stored (deleted after the job was "
+                                             "accepted)", "failed")
+                return
+            trials.append((tid, str(self.trials.file_path(rec)), rec["filename"]))
+        base_id = job["options"].get("base_model_id") if isinstance(job["options"], dict) else None
+        options = {k: v for k, v in job["options"].items() if k != "base_model_id"}
+        base_path = None
+        if base_id and base_id != "default":
+            base_path = self.models.model_path(base_id)
+            if base_path is None:
+                self._finish(jid, "failed", f"base model {base_id} is not stored", "failed")
+                return
+            base_path = str(base_path)
+        spec = {"id": jid, "method": job["method"], "options": options, "trials": trials,
+                "models_dir": str(self.models.dir), "function": self.settings.ident_function,
+                "base_model_path": base_path}
+        cancel = self.ctx.Event()
+        proc = self.ctx.Process(target=worker_main, args=(spec, self.events, cancel, os.getpid()),
+                                name=f"acv-ident-{jid}", daemon=True)
+        with self.lock:
+            self.running[jid] = _Running(proc, cancel, time.monotonic())
+            self.live.setdefault(jid, _Live()).progress = 0.0
+        self.store.execute("UPDATE jobs SET status='running', started_at=?, progress=0, message=? WHERE id=?",
+                           (time.time(), "starting a worker process", jid))
+        try:
+            proc.start()
+        except Exception as e:  # noqa: BLE001
+            with self.lock:
+                self.running.pop(jid, None)
+            self._finish(jid, "failed", f"could not start a worker process: {e}", "failed")
+            return
+        self._notify(jid)
