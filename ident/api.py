@@ -253,7 +253,9 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     samples = sum(len(tr) for tr in data)
     ekf_work = samples * opts.passes if method == "ekf" or (method == "oe" and opts.oe_start == "ekf") else 0
     use_ls = method == "ls" or (method == "oe" and opts.oe_start == "ls") or opts.initial == "ls"
-    work = ekf_work + (samples * 0.1 if use_ls else 0.0) + (samples * 3.0 if method == "oe" else 0.0)
+    ident_work = samples * 0.3 if opts.identifiability else 0.0
+    work = (ekf_work + (samples * 0.1 if use_ls else 0.0) + (samples * 3.0 if method == "oe" else 0.0)
+            + ident_work)
     prog = _Progress(progress, cancel, work)
     prog.report(0.0, f"{method}: {len(data)} trial(s), {samples} samples, {len(free)} free coefficients")
 
@@ -309,7 +311,9 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
                                   history=history, options=opts.to_dict(), trials=trials_info, extra=extra,
                                   base_theta=base)
     if opts.identifiability:
+        prog.report(prog.done, "identifiability analysis")
         result.identifiability = _identifiability(model, logs, free_names, prior_std, result, opts, warnings)
+        prog.report(prog.done + ident_work, "identifiability analysis done")
     prog.check()
     result.elapsed_s = time.perf_counter() - t_start
     prog.finish(f"{method}: done in {result.elapsed_s:.1f} s")

@@ -25,14 +25,20 @@ from .errors import Cancelled, IdentificationError
 class TerminalProgress:
     """A one-line progress bar redrawn with carriage returns (no dependency)."""
 
-    def __init__(self, stream=sys.stderr, width: int = 30, enabled: bool = True):
-        self.stream, self.width, self.enabled = stream, width, enabled
+    def __init__(self, stream=None, width: int = 30, enabled: bool = True):
+        self.stream = stream if stream is not None else sys.stderr
+        self.width, self.enabled = width, enabled
         self.t0 = time.perf_counter()
         self.last = ""
+        self.key = None
 
     def __call__(self, fraction: float, message: str):
         if not self.enabled:
             return
+        key = (int(fraction * 100), message)          # redraw on a new percent or message
+        if key == self.key:
+            return
+        self.key = key
         n = int(round(fraction * self.width))
         line = (f"\r[{'#' * n}{'.' * (self.width - n)}] {100 * fraction:5.1f}% "
                 f"{time.perf_counter() - self.t0:6.1f} s  {message[:60]:<60}")

@@ -1,0 +1,94 @@
+"""acv-ident fit / validate on CSV trial logs."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.manoeuvres import zigzag
+from sim.modelfile import default_model, load_model, save_model
+from sim.triallog import TrialLog, write_trial_log
+from ident.cli import TerminalProgress, main
+
+FREE = "Y_Hv,N_Hv,N_Hr,C_R4"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    truth = default_model()
+    th = truth.theta.copy()
+    for n in FREE.split(","):
+        th[truth.coefficient_names.index(n)] *= 1.2
+    base = d / "base.json"
+    save_model(truth.with_coefficients(th, name="perturbed"), base)
+    paths = []
+    for a in (10, 20):
+        p = d / f"zz{a}.csv"
+        write_trial_log(TrialLog.from_trajectory(zigzag(truth, a, duration_s=60.0)), p)
+        paths.append(p)
+    return d, base, paths, truth
+
+
+def test_fit_writes_a_model_file_sim_flies(files, capsys):
+    d, base, paths, truth = files
+    out = d / "model.json"
+    rc = main(["fit", *map(str, paths), "--method", "ekf", "--free", FREE, "--base", str(base),
+               "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "\r[" in cap.err and "100.0%" in cap.err             # the terminal progress bar
+    m = load_model(out)
+    for n in FREE.split(","):
+        i = truth.coefficient_names.index(n)
+        assert abs(m.theta[i] / truth.theta[i] - 1) < 0.05, n
+    prov = json.loads(out.read_text())["provenance"]
+    assert prov["method"] == "ekf" and len(prov["trials"]) == 2 and prov["date"]
+    traj = zigzag(m, 15, duration_s=30.0)
+    assert np.all(np.isfinite(traj.x))
+
+
+def test_fit_bad_input_exits_1_with_a_message(files, capsys):
+    d, base, paths, _ = files
+    bad = d / "bad.csv"
+    bad.write_text("time_s,heading_deg\n0,1\n")
+    assert main(["fit", str(bad), "--out", str(d / "x.json")]) == 1
+    assert "acv-ident: error:" in capsys.readouterr().err
+    assert main(["fit", str(paths[0]), "--free", "Nope", "--out", str(d / "x.json")]) == 1
+    assert "unknown coefficient" in capsys.readouterr().err
+
+
+def test_fit_with_report(files):
+    pytest.importorskip("ident.report")
+    d, base, paths, _ = files
+    rep = d / "report.md"
+    rc = main(["fit", *map(str, paths), "--method", "ls", "--free", FREE, "--base", str(base),
+               "--out", str(d / "ls.json"), "--report", str(rep), "--no-progress"])
+    assert rc == 0 and rep.exists() and "Y_Hv" in rep.read_text()
+
+
+def test_validate(files, capsys):
+    pytest.importorskip("ident.validate")
+    d, base, paths, _ = files
+    out = d / "val.json"
+    assert main(["validate", str(base), str(paths[0]), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())
+
+
+def test_progress_bar_uses_carriage_returns():
+    import io
+    s = io.StringIO()
+    bar = TerminalProgress(stream=s, width=10)
+    bar(0.5, "half")
+    bar(1.0, "done")
+    bar.close()
+    text = s.getvalue()
+    assert text.count("\r") == 2 and "[#####.....]" in text and "[##########]" in text and text.endswith("\n")
+
+
+def test_entry_point_is_installed():
+    r = subprocess.run([sys.executable, "-m", "ident.cli", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "fit" in r.stdout and "validate" in r.stdout
