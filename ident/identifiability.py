@@ -316,6 +316,9 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     if not trials:
         raise IdentifiabilityError("no trials given")
     fidx = [names_all.index(n) for n in free]
+    if (prior_std is not None and not isinstance(prior_std, dict) and len(free) != len(names_all)
+            and np.shape(prior_std) == (len(names_all),)):
+        prior_std = np.asarray(prior_std, dtype=float)[fidx]     # given over all coefficients
     p = _prior_array(model, free, prior_std)
     if blocks is None:
         blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s)
