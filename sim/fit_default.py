@@ -59,7 +59,7 @@ def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = N
     X, C, Wd = envelope_samples(n, seed)
     base = MMGModel(np.zeros(len(COEFFICIENT_NAMES)), const)
     Phi, F0 = base.regressor_batch(X, C, Wd)                    # (3, n_theta, N), (3, N)
-    F = np.array([truth.forces(X[:, k], C[:, k], Wd[:, k])[0] for k in range(n)]).T
+    F = truth.forces_batch(X, C, Wd)[0]
     y = F - F0
     scale = np.sqrt(np.mean(y ** 2, axis=1))                  # per-equation force scale
     unknown = set(excluded) - set(COEFFICIENT_NAMES)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
+import numpy as np
+
 from .propulsion import Propulsion
 from .units import G, RHO_AIR, RHO_WATER
 
@@ -147,9 +149,65 @@ class PhysicsModel:
         return (u * cp - v * sp, u * sp + v * cp, r,
                 X / p.mass + v * r, Y / p.mass - u * r, N / p.Iz)
 
+    def forces_batch(self, X, C, W):
+        """``forces`` for many states at once: X (6, N), C (4, N), W (2, N) -> (F (3, N), F0 (3, N)).
+        The same formulas as ``forces``, written with numpy (tests check they agree)."""
+        p = self.params
+        pr = p.propulsion
+        X, C, W = (np.asarray(a, dtype=float) for a in (X, C, W))
+        psi, u, v, r = X[2], X[3], X[4], X[5]
+        delta, tau_p, tau_s, bow = C
+        Vw, psiw = W
+        ua = u + Vw * np.cos(psiw - psi)
+        va = v + Vw * np.sin(psiw - psi)
+        Va2 = ua * ua + va * va
+        ba = np.arctan2(va, ua)
+        qa = 0.5 * p.rho_a * Va2
+        sba = np.sin(ba)
+        Xa = -qa * p.S_f * p.C_D_air * np.cos(ba)
+        Ya = -qa * p.S_c * p.C_Y_air * sba
+        Yd = -qa * p.S_duct * p.C_Y_duct * sba
+        Na = qa * p.S_c * p.L_hull * p.C_N_air * np.sin(2.0 * ba) + pr.x_R * Yd
+        Ya = Ya + Yd
+        Xm = -p.rho_a * p.Q * ua
+        Ym = -p.rho_a * p.Q * va
+        V = np.hypot(u, v)
+        moving = V > 1e-6
+        Vs = np.where(moving, V, 1.0)
+        cb, sb = np.abs(u) / Vs, np.abs(v) / Vs
+        l_eff = np.where(moving, p.L_c * cb + p.B_c * sb, p.L_c)
+        b_eff = p.B_c * cb + p.L_c * sb
+        Fr = Vs / np.sqrt(G * l_eff)
+        z = np.log(Fr / p.Fr_hump)
+        z = z / np.where(z < 0.0, p.hump_width, p.hump_width_hi)
+        z2 = np.log(Fr / p.Fr_hump2) / (0.5 * p.hump_width)
+        Cw = p.C_w_max * (np.exp(-0.5 * z * z) + p.C_w2_ratio * np.exp(-0.5 * z2 * z2))
+        Rw = np.where(moving, Cw * p.p_c ** 2 * b_eff / (p.rho_w * G), 0.0)
+        Xw, Yw = -Rw * u / Vs, -Rw * v / Vs
+        Xs = -(p.skirt_Xu * u + p.skirt_Xuu * u * np.abs(u))
+        Ys = -(p.skirt_Yv * v + p.skirt_Yvv * v * np.abs(v))
+        Ns = p.skirt_x_cp * Ys - p.N_r * r
+        kT = 1.0 - ua / pr.V0
+        Tp, Ts = tau_p * pr.T_max * kT, tau_s * pr.T_max * kT
+        Pd = pr.S_r * 0.5 * pr.rho_a * (2.0 * ua * ua + (np.abs(Tp) + np.abs(Ts)) / (pr.rho_a * pr.A_d))
+        d = np.clip(delta, -p.rudder_stall, p.rudder_stall)
+        Xr = -(p.rudder_C_D0 + p.rudder_C_Dd * delta * delta) * Pd
+        Yr = -p.rudder_C_L * d * Pd
+        Nr = pr.x_R * Yr
+        X0 = Tp + Ts
+        Y0 = pr.F_B * bow + 0.0 * u
+        N0 = pr.y_P * (Tp - Ts) + pr.x_B * pr.F_B * bow
+        F = np.array([Xa + Xm + Xw + Xs + Xr + X0, Ya + Ym + Yw + Ys + Yr + Y0, Na + Ns + Nr + N0])
+        return F, np.array([X0, Y0, N0])
+
     def deriv_batch(self, X, C, W):
-        import numpy as np
-        return np.array([self.deriv(X[:, k], C[:, k], W[:, k]) for k in range(X.shape[1])]).T
+        """State derivatives (6, N) for X (6, N), C (4, N), W (2, N)."""
+        (Fx, Fy, Fn), _ = self.forces_batch(X, C, W)
+        p = self.params
+        psi, u, v, r = X[2], X[3], X[4], X[5]
+        cp, sp = np.cos(psi), np.sin(psi)
+        return np.array([u * cp - v * sp, u * sp + v * cp, r + 0.0 * u,
+                         Fx / p.mass + v * r, Fy / p.mass - u * r, Fn / p.Iz])
 
     def to_dict(self) -> dict:
         return {"structure": STRUCTURE, "constants": self.params.to_dict()}

@@ -122,6 +122,18 @@ def test_mmg_rejects_bad_coefficients():
         MMGModel(np.full(31, np.nan))
 
 
+def test_physics_batch_equals_scalar():
+    X, C, W = _random_inputs(300, seed=5)
+    X[3:5, :4] = 0.0                       # at rest
+    X[3, 4:8] = -3.0                       # astern
+    F, F0 = PHYS.forces_batch(X, C, W)
+    D = PHYS.deriv_batch(X, C, W)
+    for k in range(X.shape[1]):
+        f, f0 = PHYS.forces(X[:, k], C[:, k], W[:, k])
+        assert _close(F[:, k], f, 1e-12) and _close(F0[:, k], f0, 1e-12)
+        assert _close(D[:, k], PHYS.deriv(X[:, k], C[:, k], W[:, k]), 1e-12)
+
+
 # --------------------------------------------------------------------------------------
 # mirror symmetry
 # --------------------------------------------------------------------------------------
