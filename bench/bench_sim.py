@@ -1,5 +1,5 @@
-"""RK4 steps per second: one MMG craft (scalar generated deriv), the physics model, and a
-batch of 1000 MMG craft (numpy, arrays shaped (6, N)).
+"""RK4 steps per second: one MMG craft (scalar generated deriv), the physics model, and
+batches of 1000 MMG and physics-model craft (numpy, arrays shaped (6, N)).
 
     python bench/bench_sim.py [--seconds 2] [--batch 1000] [--no-record]
 
@@ -77,9 +77,11 @@ def main(argv=None):
     one = bench_scalar(mmg, a.seconds)
     ph = bench_scalar(phys, a.seconds)
     bat = bench_batch(mmg, a.batch, a.seconds)
+    pbat = bench_batch(phys, a.batch, a.seconds)
     rows = [("one MMG craft, scalar generated deriv + sim.integrate.rk4_step", one, f">= {GOAL_ONE:,}"),
             ("one physics-model craft, scalar deriv + rk4_step", ph, "-"),
-            (f"batch of {a.batch} MMG craft, deriv_batch + rk4_step_batch (craft-steps/s)", bat, f">= {GOAL_BATCH:,}")]
+            (f"batch of {a.batch} MMG craft, deriv_batch + rk4_step_batch (craft-steps/s)", bat, f">= {GOAL_BATCH:,}"),
+            (f"batch of {a.batch} physics-model craft, deriv_batch + rk4_step_batch (craft-steps/s)", pbat, "-")]
     body = ["| case | RK4 steps/s | goal | met |", "|---|---|---|---|"]
     for name, rate, goal in rows:
         met = "-" if goal == "-" else ("yes" if rate >= (GOAL_ONE if "one MMG" in name else GOAL_BATCH) else "NO")
