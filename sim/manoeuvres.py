@@ -7,6 +7,7 @@ Every control law here is a pure function of (t, state, previous command).
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 import numpy as np
@@ -17,13 +18,14 @@ from .units import DEG, KNOT, wrap_pi
 from .wind import CALM, WindScenario
 
 
-def trim_pitch(model, speed_mps: float, wind: WindScenario = CALM) -> float:
-    """Equal pitch on both propellers that makes the surge acceleration zero at speed_mps,
-    heading north, no sway or yaw; 1.0 if even full pitch cannot hold that speed."""
+def trim_pitch(model, speed_mps: float, wind: WindScenario = CALM, heading: float = 0.0) -> float:
+    """Equal pitch on both propellers that makes the surge acceleration zero at speed_mps on
+    ``heading`` [rad] in the wind at t = 0, no sway or yaw; 1.0 if even full pitch cannot hold
+    that speed (-1.0 if even full reverse pitch cannot slow it)."""
     w = wind.at(0.0)
 
     def udot(tau):
-        return model.deriv((0.0, 0.0, 0.0, speed_mps, 0.0, 0.0), (0.0, tau, tau, 0.0), w)[3]
+        return model.deriv((0.0, 0.0, heading, speed_mps, 0.0, 0.0), (0.0, tau, tau, 0.0), w)[3]
 
     if speed_mps <= 0:
         return 0.0
@@ -96,7 +98,6 @@ class Schedule:
         return cls(tuple(t.tolist()), tuple(map(tuple, cmd.tolist())))
 
     def __call__(self, t, x, prev):
-        import bisect
         k = max(0, bisect.bisect_right(self.times, t + 1e-9) - 1)
         return self.commands[k]
 
@@ -107,7 +108,7 @@ def zigzag(model, m_deg: float, n_deg: float | None = None, speed_kn: float = 30
            actuators: Actuators = DEFAULT_ACTUATORS, start_s: float = 2.0) -> Trajectory:
     n_deg = m_deg if n_deg is None else n_deg
     x0 = initial_state(speed_kn, heading_deg)
-    pitch = trim_pitch(model, x0[3], wind)
+    pitch = trim_pitch(model, x0[3], wind, x0[2])
     law = ZigZag(m_deg * DEG, n_deg * DEG, x0[2], pitch, port_first, start_s)
     T = duration_s or (60.0 + 1200.0 / max(m_deg, 1.0))
     return simulate(model, x0, law, T, dt, wind, log_dt, actuators,
@@ -120,7 +121,7 @@ def turning_circle(model, rudder_deg: float, speed_kn: float = 30.0, heading_deg
                    log_dt: float = 0.1, actuators: Actuators = DEFAULT_ACTUATORS,
                    start_s: float = 2.0, pitch: float | None = None) -> Trajectory:
     x0 = initial_state(speed_kn, heading_deg)
-    p = trim_pitch(model, x0[3], wind) if pitch is None else pitch
+    p = trim_pitch(model, x0[3], wind, x0[2]) if pitch is None else pitch
     # long enough for the steady part of a full turn (5 deg from 30 kn: a 2.8 km radius)
     T = duration_s or max(300.0, 9000.0 / max(abs(rudder_deg), 1.0))
     return simulate(model, x0, Hold(rudder_deg * DEG, p, p, 0.0, start_s), T, dt, wind, log_dt,

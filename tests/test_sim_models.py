@@ -250,3 +250,16 @@ def test_rk4_converges_at_fourth_order(model):
     e = [np.max(np.abs(run(h) - ref)) for h in (0.4, 0.2, 0.1)]
     for a, b in zip(e, e[1:]):
         assert 14.0 < a / b < 18.0, e
+
+
+def test_trim_pitch_uses_the_initial_heading_in_wind():
+    """Heading east into a 6 m/s easterly needs more pitch than heading north across it."""
+    w = WindScenario(6.0, 90.0)
+    p_east = trim_pitch(PHYS, 15.0, w, math.pi / 2)
+    p_north = trim_pitch(PHYS, 15.0, w, 0.0)
+    assert p_east > p_north + 0.02
+    d = PHYS.deriv((0, 0, math.pi / 2, 15.0, 0, 0), (0, p_east, p_east, 0), w.at(0.0))
+    assert abs(d[3]) < 1e-9
+    tr = turning_circle(PHYS, 0.0, speed_kn=25.0, heading_deg=90.0, wind=w, duration_s=60, dt=0.05)
+    assert tr.meta["pitch"] == pytest.approx(trim_pitch(PHYS, 25.0 * KNOT, w, math.pi / 2))
+    assert np.max(np.abs(tr.x[:, 3] - 25.0 * KNOT)) < 1e-6     # the speed is held
