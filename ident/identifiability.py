@@ -309,7 +309,14 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
             ps = np.asarray(result.prior_std, dtype=float)
             prior_std = ps if ps.shape == (len(free),) else ps[[list(result.names).index(n) for n in free]]
     names_all = list(model.coefficient_names)
-    free = names_all if free is None else list(free)
+    notes = []
+    if free is None:
+        free = names_all
+        if prior_std is None:      # a zero coefficient has no scale for a default prior: held
+            free = [n for n in names_all if model.coefficients[n] != 0.0]
+            if len(free) < len(names_all):
+                notes.append("held at 0 (no prior scale): " + ", ".join(n for n in names_all if n not in free))
+    free = list(free)
     unknown = [n for n in free if n not in names_all]
     if unknown:
         raise IdentifiabilityError(f"unknown coefficient(s) {unknown}")
@@ -409,7 +416,6 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
                        "unresolved_directions": [dict(zip(gnames, (v / v[np.argmax(np.abs(v))]).tolist()))
                                                  for v in null_basis.T],
                        "max_sensitivity_cosine": float(G.max()), "note": _twin_note(terms, gnames)})
-    notes = []
     if nsamp < 50:
         notes.append(f"only {nsamp} samples in all: the linearised statistics are rough")
     return Identifiability(free, theta_free, p, pstd, cov, corr, ratio, s_full, V, status, groups,

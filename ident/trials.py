@@ -65,3 +65,22 @@ def fit_set(model, noise=None, seed: int = 0, wind: WindScenario = STEADY_WIND,
 def held_out_set(model, noise=None, seed: int = 1000) -> list:
     logs = [zigzag_trial(model, 10.0), zigzag_trial(model, 20.0), turning_trial(model, 20.0)]
     return add_noise(logs, noise, seed)
+
+
+# The reference synthetic craft of the consistency studies and the tests: fixed numbers, so the
+# structural facts they check do not move when sim's default model is regenerated (these are the
+# seed-structure envelope fit to lcac-physics-v1 of commit 9ab89b9, 6 significant digits).
+REFERENCE_COEFFICIENTS = {
+    "X_Au": -598.305, "X_Auu": -24.0393, "X_Avv": -20.4888, "X_Auv": 11.4015, "X_Hu": -10756.7,
+    "X_Huu": 404.976, "X_Hvv": 228.141, "X_Huv": -100.539, "Y_Av": -720.71, "Y_Avv": -71.6945,
+    "Y_Auv": -79.5234, "Y_Hv": -18714.3, "Y_Hvv": -262.839, "Y_Huv": 456.345, "N_Av": 9974.89,
+    "N_Ar": -1884660.0, "N_Avvv": 10.6617, "N_Arrr": 1429000.0, "N_Avvr": -314.506, "N_Avrr": 11096.4,
+    "N_Hv": -9810.91, "N_Hr": -1884660.0, "N_Hbeta": 89255.1, "N_Hvvv": -53.6623, "N_Hrrr": 1429000.0,
+    "N_Hvvr": 5.8086, "N_Hvrr": 13503.9, "C_R1": 0.178428, "C_R2": -0.0580429, "C_R3": 1.63264,
+    "C_R4": 3.03524,
+}
+
+
+def reference_model(name: str = "reference-mmg"):
+    from sim.mmg import MMGConstants, MMGModel
+    return MMGModel(REFERENCE_COEFFICIENTS, MMGConstants(), name=name)

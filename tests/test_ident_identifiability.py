@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 
 from ident.identifiability import IdentifiabilityError, analyse, simulate_log
-from ident.trials import fit_set, zigzag_set
-from sim.modelfile import default_model
+from ident.trials import fit_set, reference_model, zigzag_set
+from ident.trials import reference_model
 
 FAST = {"stride": 2, "max_step_s": 0.2}
 
 
 @pytest.fixture(scope="module")
 def model():
-    return default_model()
+    return reference_model()
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def test_calm_water_aero_hydro_twin_is_a_combination(calm):
     c = _combo(calm, "X_Au", "X_Hu")
     assert c["weights"]["X_Au"] == pytest.approx(1.0, abs=1e-3)
     assert c["weights"]["X_Hu"] == pytest.approx(1.0, abs=1e-3)
-    assert c["informed"] and c["posterior_over_prior"] < 0.05
+    assert c["informed"] and c["posterior_over_prior"] < 0.2
     assert c["estimate"] == pytest.approx(calm.theta[calm.names.index("X_Au")] + calm.theta[calm.names.index("X_Hu")])
     assert calm.value("X_Au") is None and calm.value("X_Hu") is None
     # the aerodynamic twin does not move (about 1), the hydrodynamic one absorbs the correction

@@ -5,14 +5,14 @@ import pytest
 
 import ident
 from ident.report import write_report
-from ident.trials import zigzag_set, zigzag_trial
+from ident.trials import reference_model, zigzag_set, zigzag_trial
 from ident.validate import validate
-from sim.modelfile import default_model
+from ident.trials import reference_model
 
 
 @pytest.fixture(scope="module")
 def fitted():
-    truth = default_model()
+    truth = reference_model()
     logs = zigzag_set(truth)
     guess = truth.with_coefficients(truth.theta * 1.1, name="guess")
     res = ident.identify(logs, method="ls", base_model=guess)

@@ -1,14 +1,14 @@
 """ident.validate: re-simulation of held-out manoeuvres, open and closed loop."""
 import pytest
 
-from ident.trials import turning_trial, zigzag_trial
+from ident.trials import reference_model, turning_trial, zigzag_trial
 from ident.validate import ValidationError, validate
-from sim.modelfile import default_model
+from ident.trials import reference_model
 
 
 @pytest.fixture(scope="module")
 def setup():
-    m = default_model()
+    m = reference_model()
     logs = [zigzag_trial(m, 20.0, duration_s=90.0), turning_trial(m, 20.0, duration_s=120.0)]
     return m, logs
 
