@@ -72,59 +72,157 @@ def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_su
     return out
 
 
+def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str = "linear",
+                           max_substep: float = 0.1, delay: float | None = None):
+    """Open-loop simulation (N, 6) of (u, v, r, psi, x, y) with its sensitivities to the
+    scaled free coefficients, Sz (N, 6, nf), and to the initial state, S0 (N, 6, 6).
+
+    Forward sensitivity recursion with the EKF's discrete transition (ident.ekf):
+    Sz <- F Sz + G, S0 <- F S0, F = I + h A + h^2/2 A^2, G = (h I + h^2/2 A) B, A and B
+    from the model's generated regressor_grad at the simulated state (a second-order
+    approximation of the RK4 map's own derivative: Gauss-Newton steps stay good and the
+    residuals themselves are exact)."""
+    th = list(theta)
+    t = trial.t.tolist()
+    N, nf = len(t), WsM.shape[1]
+    d = trial_delay(trial, delay)
+    cs, cm, ce, ws, wm, we = hold_inputs(trial, hold, d)
+    C, W = trial.controls, trial.wind
+    out = np.empty((N, 6))
+    Sz = np.zeros((N, 6, nf))
+    S0 = np.zeros((N, 6, 6))
+    s = list(s0)
+    out[0] = s
+    S0[0] = np.eye(6)
+    I6 = np.eye(6)
+    B = np.zeros((6, nf))
+    for k in range(1, N):
+        h = t[k] - t[k - 1]
+        nsub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+        hs = h / nsub
+        sz, s0k = Sz[k - 1], S0[k - 1]
+        for j in range(nsub):
+            if nsub == 1:
+                a, b, c, wa, wb, wc = cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1]
+            else:
+                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h)
+            f, A, phi = lin(s[0], s[1], s[2], s[3], a, wa, th)
+            A = np.array(A).reshape(6, 6)
+            np.multiply(WsM, np.asarray(phi)[_FREE_CACHE[id(WsM)]], out=B[:3])
+            H = hs * I6 + (0.5 * hs * hs) * A
+            F = I6 + H @ A
+            sz = F @ sz + H @ B
+            s0k = F @ s0k
+            s = rk4(fp, s, a, b, c, wa, wb, wc, th, hs, f)
+        if not (abs(s[0]) < 1e3 and abs(s[1]) < 1e3 and abs(s[2]) < 50.0 and math.isfinite(s[3])):
+            out[k:] = np.nan
+            break
+        out[k], Sz[k], S0[k] = s, sz, s0k
+    return out, Sz, S0
+
+
+_FREE_CACHE: dict = {}
+
+
 def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, max_nfev: int = 30,
-        hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None):
-    """Refine the free coefficients by output error.  Returns (theta (n,), cov (nf, nf),
-    info dict: cost, nfev, status, message, s2, rms per channel)."""
+        hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None,
+        initial_std_factor: float = 10.0):
+    """Refine the free coefficients by output error.
+
+    Parameters: the scaled coefficients z (theta = prior_mean + prior_std z, prior N(0, 1))
+    and, per trial, the initial state (u, v, r, psi, x, y) = estimate + meas_std * q with a
+    wide prior q ~ N(0, initial_std_factor^2) (a wrong initial state would otherwise be
+    absorbed by the coefficients).  Jacobian: analytic forward sensitivities
+    (simulate_sensitivities).  Returns (theta (n,), cov (nf, nf) of the free coefficients,
+    info dict: cost, cost_start, nfev, njev, status, message, s2, residual_rms)."""
+    from .ekf import make_linearise
+
     free = np.asarray(free, dtype=int)
     nf = len(free)
     meas_std = {**DEFAULT_MEAS_STD, **(meas_std or {})}
     fp = make_param_deriv(model)
+    lin = make_linearise(model, 6)
     theta = model.theta.copy()
     scale = np.asarray(prior_std, dtype=float)
-    z0 = (np.asarray(theta_start)[free] - np.asarray(prior_mean)) / scale
-    s0 = [initial_state(tr) for tr in trials]
+    Mx, My, Jz = model.mass_matrix_diag()
+    WsM = model.W[:, free] * scale[None, :] / np.array([Mx, My, Jz])[:, None]
+    _FREE_CACHE.clear()
+    _FREE_CACHE[id(WsM)] = free
+    prior_mean = np.asarray(prior_mean, dtype=float)
+    z0 = (np.asarray(theta_start)[free] - prior_mean) / scale
+    nt = len(trials)
+    s_est = [np.array(initial_state(tr)) for tr in trials]
+    s_scale = np.array([meas_std[c] for c in ("u", "v", "r", "psi", "x", "y")])
     cols = [[STATE_INDEX[c] for c in tr.channels] for tr in trials]
     sig = [np.array([meas_std[c] for c in tr.channels]) for tr in trials]
     ipsi = [tr.channels.index("psi") if "psi" in tr.channels else -1 for tr in trials]
-    n_res = sum(len(tr) * len(tr.channels) for tr in trials) + nf
+    n_data = sum(len(tr) * len(tr.channels) for tr in trials)
+    npar = nf + 6 * nt
+    n_res = n_data + npar
     calls = {"n": 0}
-    expected = max(1, max_nfev * (nf + 1))
+    expected = max(1, max_nfev)
+    cache = {}
 
-    def residuals(z):
+    def evaluate(p):
+        key = p.tobytes()
+        if key in cache:
+            return cache[key]
         if cancel is not None and cancel.is_set():
             raise Cancelled("output-error fit cancelled")
         calls["n"] += 1
         if progress is not None:
             progress(min(1.0, calls["n"] / expected), f"output error: simulation {calls['n']}")
+        z = p[:nf]
         th = theta.copy()
         th[free] = prior_mean + scale * z
-        out = []
-        for tr, s, c, sg, ip in zip(trials, s0, cols, sig, ipsi):
-            sim = simulate_trial(fp, th, tr, s, hold, max_substep, delay)[:, c]
-            d = sim - tr.meas
+        res, jac = [], np.zeros((n_res, npar))
+        row = 0
+        for i, (tr, c, sg, ip) in enumerate(zip(trials, cols, sig, ipsi)):
+            q = p[nf + 6 * i: nf + 6 * i + 6]
+            s0 = s_est[i] + s_scale * q
+            sim, Sz, S0 = simulate_sensitivities(lin, fp, WsM, th, tr, s0, hold, max_substep, delay)
+            dlt = sim[:, c] - tr.meas
             if ip >= 0:
-                d[:, ip] = np.angle(np.exp(1j * d[:, ip]))
-            d = d / sg
-            d[~np.isfinite(d)] = 1e6        # a diverging candidate: large, finite residuals
-            out.append(d.ravel())
-        out.append(z)                        # prior: z ~ N(0, 1) about the base values
-        return np.concatenate(out)
+                dlt[:, ip] = np.angle(np.exp(1j * dlt[:, ip]))
+            dlt = dlt / sg
+            bad = ~np.isfinite(dlt)
+            dlt[bad] = 1e6               # a diverging candidate: large, finite residuals
+            m = len(c)
+            res.append(dlt.ravel())
+            Jz = (Sz[:, c, :] / sg[None, :, None]).reshape(-1, nf)
+            J0 = ((S0[:, c, :] * s_scale[None, None, :]) / sg[None, :, None]).reshape(-1, 6)
+            Jz[~np.isfinite(Jz)] = 0.0
+            J0[~np.isfinite(J0)] = 0.0
+            n = len(tr) * m
+            jac[row:row + n, :nf] = Jz
+            jac[row:row + n, nf + 6 * i: nf + 6 * i + 6] = J0
+            row += n
+        res.append(z)                                    # coefficient prior
+        res.append(p[nf:] / initial_std_factor)          # initial-state prior
+        jac[row:row + nf, :nf] = np.eye(nf)
+        jac[row + nf:, nf:] = np.eye(6 * nt) / initial_std_factor
+        out = (np.concatenate(res), jac)
+        cache.clear()
+        cache[key] = out
+        return out
 
-    r0 = residuals(z0)
-    if not np.all(np.isfinite(r0)) or np.any(np.abs(r0[:-nf]) >= 1e6):
+    p0 = np.concatenate([z0, np.zeros(6 * nt)])
+    r0, _ = evaluate(p0)
+    if np.any(np.abs(r0[:n_data]) >= 1e6):
         raise IdentificationError("the starting coefficients give a diverging simulation; output error "
                                   "needs a start that flies (use method 'ekf' or 'ls' first)")
-    sol = least_squares(residuals, z0, x_scale=1.0, max_nfev=max_nfev, method="trf")
-    J = sol.jac
-    dof = max(1, n_res - nf)
+    sol = least_squares(lambda p: evaluate(p)[0], p0, jac=lambda p: evaluate(p)[1], max_nfev=max_nfev,
+                        method="trf", x_scale=1.0)
+    res, J = evaluate(sol.x)
+    dof = max(1, n_res - npar)
     s2 = 2.0 * sol.cost / dof
-    cov_z = np.linalg.pinv(J.T @ J) * max(s2, 1e-300)
+    cov_p = np.linalg.pinv(J.T @ J) * max(s2, 1e-300)
     th = theta.copy()
-    th[free] = prior_mean + scale * sol.x
-    cov = cov_z * np.outer(scale, scale)
-    res = sol.fun[:-nf]
-    info = {"cost": float(sol.cost), "nfev": int(sol.nfev), "status": int(sol.status),
-            "message": str(sol.message), "s2": float(s2), "residual_rms": float(np.sqrt(np.mean(res ** 2))),
-            "cost_start": float(0.5 * r0 @ r0)}
+    th[free] = prior_mean + scale * sol.x[:nf]
+    cov = cov_p[:nf, :nf] * np.outer(scale, scale)
+    info = {"cost": float(sol.cost), "nfev": int(sol.nfev), "njev": int(sol.njev or 0), "status": int(sol.status),
+            "message": str(sol.message), "s2": float(s2),
+            "residual_rms": float(np.sqrt(np.mean(res[:n_data] ** 2))), "cost_start": float(0.5 * r0 @ r0),
+            "initial_states": [(s_est[i] + s_scale * sol.x[nf + 6 * i: nf + 6 * i + 6]).tolist()
+                               for i in range(nt)]}
     return th, cov, info

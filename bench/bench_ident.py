@@ -1,0 +1,280 @@
+"""Identification speed: the standard set per method, the EKF per step against filterpy,
+block-wise against dense covariance prediction.
+
+    python bench/bench_ident.py [--quick]
+
+Standard set: 5/5, 15/15 and 25/25 zig-zags at 30 kn, 10 Hz logs, generated with the default
+MMG model, default measurement noise (sim.noise.NoiseModel()), all 30 non-zero coefficients
+free, initial guess +20 %.  One core: BLAS threads are set to 1 before numpy is imported.
+
+filterpy comparison (same problem: 35 states = u, v, r, psi + 31 coefficients, 4
+measurements u, v, r, psi): filterpy's ExtendedKalmanFilter with ``predict_x`` overridden by
+our propagation (the same generated linearisation and RK4, which also fills ``F`` with the
+same discrete transition Phi), ``HJacobian``/``Hx`` the same selection, a ``residual`` that
+wraps the heading; its own dense predict (F P F^T + Q) and Joseph update (inv(S)).  Both
+filters run the same trial from the same initial state and covariance; the final
+coefficients and covariance must agree to 1e-9 (relative).
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sim.manoeuvres import zigzag  # noqa: E402
+from sim.modelfile import default_model  # noqa: E402
+from sim.noise import NoiseModel  # noqa: E402
+from sim.triallog import TrialLog  # noqa: E402
+from ident import identify  # noqa: E402
+from ident.data import STATE_INDEX, initial_dynamic_state, prepare_trial  # noqa: E402
+from ident.ekf import (AugmentedEKF, FilterSettings, hold_inputs, rk4, trial_delay,  # noqa: E402
+                       wrap)
+
+
+def standard_set(truth, noise=True):
+    logs = []
+    for k, a in enumerate((5, 15, 25)):
+        lg = TrialLog.from_trajectory(zigzag(truth, a), meta={"name": f"zz{a}"})
+        logs.append(NoiseModel(seed=k).apply(lg) if noise else lg)
+    return logs
+
+
+def perturbed(truth, factor=1.2):
+    th = truth.theta * factor
+    return truth.with_coefficients(th)
+
+
+def time_methods(truth, logs, repeat=1):
+    base = perturbed(truth)
+    rows = []
+    for method, opts in (("ekf", {}), ("ls", {}), ("oe", {"oe_max_nfev": 10})):
+        best = math.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            res = identify(logs, method, {"identifiability": False, **opts}, base_model=base)
+            best = min(best, time.perf_counter() - t0)
+        free = [truth.coefficient_names.index(n) for n in res.free]
+        err = np.abs(res.theta[free] / truth.theta[free] - 1)
+        rows.append((method, best, len(res.free), float(np.median(err)), res))
+    return rows
+
+
+class _FilterpyEKF:
+    """filterpy's ExtendedKalmanFilter driven by our propagation (see the module docstring)."""
+
+    def __init__(self, ours: AugmentedEKF, trial):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        self.ours = ours
+        st = ours.settings
+        nd, nf = 4, ours.nf
+        n = nd + nf
+        self.nd, self.n = nd, n
+        self.idx = [STATE_INDEX[c] for c in trial.channels]
+        m = len(self.idx)
+        f = ExtendedKalmanFilter(n, m)
+        s, var = initial_dynamic_state(trial, nd)
+        Rm = np.diag([st.meas_std[c] ** 2 for c in trial.channels])
+        P = np.zeros((n, n))
+        for i in range(nd):
+            P[i, i] = var[i] if var[i] is not None else Rm[self.idx.index(i), self.idx.index(i)]
+        P[nd:, nd:] = ours.Pzz
+        f.x = np.concatenate([s, ours.z])
+        f.P = P
+        f.R = Rm
+        self.qs = np.array([st.state_q[c] ** 2 for c in ("u", "v", "r", "psi")])
+        self.H = np.zeros((m, n))
+        for i, j in enumerate(self.idx):
+            self.H[i, j] = 1.0
+        self.ipsi = trial.channels.index("psi")
+        self.f = f
+        self.trial = trial
+        delay = trial_delay(trial, st.control_delay)
+        self.inputs = hold_inputs(trial, st.hold, delay)
+        self.lin = ours._lin[nd]
+        self.fp = ours._fp
+        f.predict_x = self._predict_x
+
+    def _predict_x(self, u=0):
+        k, h = self._k, self._h
+        ours, nd, n, f = self.ours, self.nd, self.n, self.f
+        x = f.x
+        th = ours._set_theta(x[nd:])
+        s = x[:nd].tolist() + [0.0, 0.0]
+        cs, cm, ce, ws, wm, we = self.inputs
+        fv, A, phi = self.lin(s[0], s[1], s[2], s[3], cs[k - 1], ws[k - 1], th)
+        Ad = np.array(A).reshape(nd, nd)
+        B = np.zeros((nd, ours.nf))
+        B[:3] = ours._WsM * np.asarray(phi)[ours.free]
+        F = np.eye(n)
+        F[:nd, :nd] += h * Ad + 0.5 * h * h * Ad @ Ad
+        F[:nd, nd:] = (h * np.eye(nd) + 0.5 * h * h * Ad) @ B
+        f.F = F
+        Q = np.zeros((n, n))
+        Q[np.arange(nd), np.arange(nd)] = self.qs * h
+        f.Q = Q
+        s = rk4(self.fp, s, cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1], th, h, fv)
+        x[:nd] = s[:nd]
+
+    def _residual(self, a, b):
+        d = a - b
+        d[self.ipsi] = wrap(d[self.ipsi])
+        return d
+
+    def run(self):
+        f, H = self.f, self.H
+        tr = self.trial
+        t = tr.t.tolist()
+
+        def HJ(x):
+            return H
+
+        def Hx(x):
+            return H @ x
+
+        meas = tr.meas
+        for k in range(len(t)):
+            if k > 0:
+                self._k, self._h = k, t[k] - t[k - 1]
+                f.predict()
+            f.update(meas[k], HJ, Hx, residual=self._residual)
+        return f.x[self.nd:].copy(), f.P[self.nd:, self.nd:].copy()
+
+
+def per_step(truth, log, reps=3):
+    """Our filter vs filterpy (same trial, 31 free coefficients, u v r psi measured)."""
+    lg = log.copy(x=None, y=None)
+    trial = prepare_trial(lg, 0)
+    free = [i for i, v in enumerate(truth.theta) if v != 0]
+    base = perturbed(truth)
+    res = {}
+    for mode in ("block", "dense"):
+        best, z = math.inf, None
+        for _ in range(reps):
+            ekf = AugmentedEKF(truth, free, base.theta, 0.5 * np.abs(base.theta[free]),
+                               FilterSettings(covariance=mode))
+            t0 = time.perf_counter()
+            ekf.run_trial(trial)
+            best = min(best, time.perf_counter() - t0)
+            z, P = ekf.z.copy(), ekf.Pzz.copy()
+        res[mode] = (best / len(trial) * 1e6, z, P, ekf.nf + 4)
+    best = math.inf
+    for _ in range(reps):
+        ekf = AugmentedEKF(truth, free, base.theta, 0.5 * np.abs(base.theta[free]), FilterSettings())
+        fpy = _FilterpyEKF(ekf, trial)
+        t0 = time.perf_counter()
+        zf, Pf = fpy.run()
+        best = min(best, time.perf_counter() - t0)
+    res["filterpy"] = (best / len(trial) * 1e6, zf, Pf, ekf.nf + 4)
+    return res, len(trial)
+
+
+def filterpy_generic(n=35, m=4, steps=3000):
+    """filterpy's generic predict + update alone (no model), for reference."""
+    from filterpy.kalman import ExtendedKalmanFilter
+    f = ExtendedKalmanFilter(n, m)
+    f.F = np.eye(n) + 1e-3 * np.random.default_rng(0).random((n, n))
+    f.Q = 1e-6 * np.eye(n)
+    f.R = 1e-3 * np.eye(m)
+    H = np.zeros((m, n))
+    H[:, :m] = np.eye(m)
+    z = np.zeros(m)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        f.predict()
+        f.update(z, lambda x: H, lambda x: H @ x)
+    return (time.perf_counter() - t0) / steps * 1e6
+
+
+def covariance_prediction_only(n=35, nd=4, reps=20000):
+    """The covariance prediction alone: block-wise (3 products on the top block row) vs dense."""
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(n, n))
+    P = A @ A.T / n
+    Ftop = np.hstack([np.eye(nd) + 0.01 * rng.normal(size=(nd, nd)), 0.01 * rng.normal(size=(nd, n - nd))])
+    Phi = np.eye(n)
+    Phi[:nd] = Ftop
+    Q = 1e-6 * np.eye(n)
+    M, Pss = np.empty((nd, n)), np.empty((nd, nd))
+    Pb = P.copy()
+
+    def block():
+        np.matmul(Ftop, Pb, out=M)
+        np.matmul(M, Ftop.T, out=Pss)
+        Pb[:nd, :nd] = Pss
+        Pb[:nd, nd:] = M[:, nd:]
+        Pb[nd:, :nd] = M[:, nd:].T
+
+    def dense():
+        return Phi @ P @ Phi.T + Q
+
+    out = {}
+    for name, fn in (("block", block), ("dense", dense)):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        out[name] = (time.perf_counter() - t0) / reps * 1e6
+    return out
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    quick = "--quick" in argv
+    truth = default_model()
+    logs = standard_set(truth)
+    samples = sum(len(lg.t) for lg in logs)
+    lines = [f"Standard set: 5/5, 15/15, 25/25 zig-zags, 10 Hz, default noise, {samples} samples; "
+             "initial guess +20 %, every non-zero coefficient free, identifiability analysis off. "
+             "Figures measured on a shared 2-core machine while other jobs ran: noisy.", "",
+             "| method | time [s] | free | median rel. error |", "|---|---|---|---|"]
+    for method, t, nfree, med, _ in time_methods(truth, logs, repeat=1 if quick else 2):
+        lines.append(f"| {method} | {t:.2f} | {nfree} | {100 * med:.2f} % |")
+        print(f"{method}: {t:.2f} s, median rel. error {100 * med:.2f} %")
+    t0 = time.perf_counter()
+    identify(logs, "ekf", {}, base_model=perturbed(truth))
+    t_ident = time.perf_counter() - t0
+    lines.append(f"\nEKF with the identifiability analysis (ident.identifiability) included: {t_ident:.2f} s.")
+    print(f"ekf + identifiability: {t_ident:.2f} s")
+
+    res, nsteps = per_step(truth, logs[1], reps=1 if quick else 3)
+    ours, dense, fpy = res["block"], res["dense"], res["filterpy"]
+    dz = float(np.max(np.abs(ours[1] - fpy[1])) / max(1e-300, np.max(np.abs(ours[1]))))
+    dP = float(np.max(np.abs(ours[2] - fpy[2])) / np.max(np.abs(ours[2])))
+    dzd = float(np.max(np.abs(ours[1] - dense[1])) / max(1e-300, np.max(np.abs(ours[1]))))
+    generic = filterpy_generic()
+    cov = covariance_prediction_only()
+    lines += ["", f"Per step, 15/15 zig-zag ({nsteps} steps), {ours[3]} states, 4 measurements (u, v, r, psi), "
+              "whole step (linearisation, RK4, covariance, update):", "",
+              "| filter | us / step |", "|---|---|",
+              f"| ident.ekf, block-wise covariance | {ours[0]:.1f} |",
+              f"| ident.ekf, dense covariance | {dense[0]:.1f} |",
+              f"| filterpy ExtendedKalmanFilter, same propagation and Jacobians | {fpy[0]:.1f} |",
+              f"| filterpy generic predict + update alone (no model) | {generic:.1f} |", "",
+              f"Speed-up over filterpy: {fpy[0] / ours[0]:.2f}x.  Agreement with filterpy: coefficients "
+              f"{dz:.1e}, covariance {dP:.1e} (max relative difference); block vs dense: {dzd:.1e}.",
+              "", f"Covariance prediction alone (35 states): block-wise {cov['block']:.2f} us, dense "
+              f"{cov['dense']:.2f} us ({cov['dense'] / cov['block']:.1f}x)."]
+    body = "\n".join(lines)
+    print(body)
+    if not quick:
+        from bench._record import record
+        record("ident-speed", body, "python bench/bench_ident.py")
+    ok = dz < 1e-9 and dP < 1e-9
+    if not ok:
+        print("WARNING: filterpy and ident.ekf disagree beyond 1e-9", file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
