@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from .propulsion import Propulsion
+from .propulsion import Propulsion, thrust
 from .units import G, RHO_AIR, RHO_WATER
 
 STRUCTURE = "lcac-physics-v1"
@@ -126,8 +126,8 @@ class PhysicsModel:
         Ys = -(p.skirt_Yv * v + p.skirt_Yvv * v * abs(v))
         Ns = p.skirt_x_cp * Ys - p.N_r * r
         # propellers, rudders in the slipstream, bow thrusters
-        kT = 1.0 - ua / pr.V0
-        Tp, Ts = tau_p * pr.T_max * kT, tau_s * pr.T_max * kT
+        Tp = thrust(tau_p, ua, pr)      # falls with the airspeed along the thrust
+        Ts = thrust(tau_s, ua, pr)
         Pd = pr.S_r * 0.5 * pr.rho_a * (2.0 * ua * ua + (abs(Tp) + abs(Ts)) / (pr.rho_a * pr.A_d))
         d = max(-p.rudder_stall, min(p.rudder_stall, delta))
         Xr = -(p.rudder_C_D0 + p.rudder_C_Dd * delta * delta) * Pd
@@ -187,8 +187,8 @@ class PhysicsModel:
         Xs = -(p.skirt_Xu * u + p.skirt_Xuu * u * np.abs(u))
         Ys = -(p.skirt_Yv * v + p.skirt_Yvv * v * np.abs(v))
         Ns = p.skirt_x_cp * Ys - p.N_r * r
-        kT = 1.0 - ua / pr.V0
-        Tp, Ts = tau_p * pr.T_max * kT, tau_s * pr.T_max * kT
+        Tp = thrust(tau_p, ua, pr)
+        Ts = thrust(tau_s, ua, pr)
         Pd = pr.S_r * 0.5 * pr.rho_a * (2.0 * ua * ua + (np.abs(Tp) + np.abs(Ts)) / (pr.rho_a * pr.A_d))
         d = np.clip(delta, -p.rudder_stall, p.rudder_stall)
         Xr = -(p.rudder_C_D0 + p.rudder_C_Dd * delta * delta) * Pd

@@ -23,6 +23,7 @@ class Propulsion:
     x_R: float = -10.5       # m, rudder position aft of the CG (E; the transcribed -20.5 m is unphysical)
     F_B: float = 8.0e3       # N, bow-thruster side force at full command, both ports together (E)
     x_B: float = 10.0        # m, bow-thruster position forward of the CG (E)
+    reverse_ratio: float = 0.5  # reverse-pitch thrust relative to ahead (E: crash stop from 40 kn in 344 m, 16 kn astern at most)
     rho_a: float = RHO_AIR   # kg/m^3
 
     def to_dict(self) -> dict:
@@ -35,8 +36,14 @@ class Propulsion:
 
 
 def thrust(tau, ua, p: Propulsion):
-    """Thrust of one propeller [N]: T = tau * T_max * (1 - u_a / V0), tau the pitch in -1..1."""
-    return tau * p.T_max * (1.0 - ua / p.V0)
+    """Thrust of one propeller [N]: T = k T_max (tau - |tau| u_a / V0), tau the pitch in -1..1,
+    k = 1 ahead (tau >= 0) and ``reverse_ratio`` in reverse pitch.
+
+    Ahead this is tau T_max (1 - u_a / V0), the fit to Cummings 1975; in reverse pitch the
+    thrust falls with the airspeed along its own direction (going astern), so a craft backing
+    does not gain thrust as it speeds up.  Works on floats and numpy arrays."""
+    k = 1.0 - (1.0 - p.reverse_ratio) * (tau < 0.0)
+    return k * p.T_max * (tau - abs(tau) * ua / p.V0)
 
 
 def duct_pressure_sum(ua, Tp, Ts, p: Propulsion):
