@@ -23,7 +23,7 @@ class Propulsion:
     x_R: float = -10.5       # m, rudder position aft of the CG (E; the transcribed -20.5 m is unphysical)
     F_B: float = 8.0e3       # N, bow-thruster side force at full command, both ports together (E)
     x_B: float = 10.0        # m, bow-thruster position forward of the CG (E)
-    reverse_ratio: float = 0.5  # reverse-pitch thrust relative to ahead (E: crash stop from 40 kn in 344 m, 16 kn astern at most)
+    reverse_ratio: float = 0.5  # reverse-pitch thrust relative to ahead (E: crash stop from 40 kn in 344 m; 8 m/s astern at most)
     rho_a: float = RHO_AIR   # kg/m^3
 
     def to_dict(self) -> dict:
