@@ -200,3 +200,13 @@ def test_metrics_of_a_simulated_zigzag_match_the_controller():
     dpsi = np.degrees(np.unwrap(tr.x[:, 2]))
     # the first overshoot is the maximum heading deviation minus n, to the sample resolution
     assert m["first_overshoot_deg"] == pytest.approx(dpsi[: int(60 / 0.1)].max() - 10.0, abs=0.02)
+
+
+def test_port_first_zigzag_is_the_mirror():
+    A, c, n, w = 14.0, 2.0, 10.0, 0.1
+    t, psi, d = _zigzag_log(A, c, n, w)
+    s = zigzag_metrics(t, psi, d)
+    p = zigzag_metrics(t, 2 * psi[0] - psi, -d)               # heading mirrored about its start
+    assert p["first_side"] == "port" and s["first_side"] == "starboard"
+    for k in ("first_overshoot_deg", "second_overshoot_deg", "first_overshoot_time_s", "period_s"):
+        assert p[k] == pytest.approx(s[k], abs=1e-9), k
