@@ -156,14 +156,15 @@ def per_step(truth, log, reps=3):
     """Our filter vs filterpy (same trial, 31 free coefficients, u v r psi measured)."""
     lg = log.copy(x=None, y=None)
     trial = prepare_trial(lg, 0)
-    free = [i for i, v in enumerate(truth.theta) if v != 0]
+    free = list(range(len(truth.theta)))           # 31 coefficients + u, v, r, psi = 35 states
     base = perturbed(truth)
+    # prior std: 50 % of the guess; N_Hbeta is 0 in the default model: 5e4 N m/rad
+    scale = np.where(base.theta != 0, 0.5 * np.abs(base.theta), 5e4)
     res = {}
     for mode in ("block", "dense"):
         best, z = math.inf, None
         for _ in range(reps):
-            ekf = AugmentedEKF(truth, free, base.theta, 0.5 * np.abs(base.theta[free]),
-                               FilterSettings(covariance=mode))
+            ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings(covariance=mode))
             t0 = time.perf_counter()
             ekf.run_trial(trial)
             best = min(best, time.perf_counter() - t0)
@@ -171,7 +172,7 @@ def per_step(truth, log, reps=3):
         res[mode] = (best / len(trial) * 1e6, z, P, ekf.nf + 4)
     best = math.inf
     for _ in range(reps):
-        ekf = AugmentedEKF(truth, free, base.theta, 0.5 * np.abs(base.theta[free]), FilterSettings())
+        ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings())
         fpy = _FilterpyEKF(ekf, trial)
         t0 = time.perf_counter()
         zf, Pf = fpy.run()

@@ -398,13 +398,25 @@ class AugmentedEKF:
         def fail(reason, k):
             raise IdentificationError(reason, trial=name, time_s=float(t[k]))
 
-        # state at sample 0: update with the first measurement
+        # per-interval sub-steps, measurement layout, scalar constants hoisted out of the loop
+        nsubs = [max(1, int(math.ceil((tl[k] - tl[k - 1]) / st.max_substep - 1e-9))) if k else 0
+                 for k in range(N)]
+        contiguous = idl == list(range(m))        # channels are the first m states: use views
+        if contiguous:
+            PCt = P[:, :m]
+        rdiag = [float(Rm[i, i]) for i in range(m)]
+        lu, lv, lr = limits
+        check_every = st.check_every
+        theta0, scale = self.theta0, self.scale
+        thv = self._theta
+        Ftop_sub = np.empty((nd, n))
+
         th = self._set_theta(z)
         for k in range(N):
             if k > 0:
                 # ---- predict (eq. 15: X(k+1|k) = phi[X(k), U(k)], P(k+1|k) = Phi P Phi^T + Q)
+                nsub = nsubs[k]
                 h = tl[k] - tl[k - 1]
-                nsub = max(1, int(math.ceil(h / st.max_substep - 1e-9)))
                 hs = h / nsub
                 for j in range(nsub):
                     if nsub == 1:
@@ -422,17 +434,18 @@ class AugmentedEKF:
                     else:
                         np.array(phi).take(free, out=phif)
                         np.multiply(WsM, phif, out=Gview)
-                    if hs != h_last:
-                        h_last, hI = hs, hs * np.eye(nd)
+                    if h_last is None or abs(h - h_last) > 1e-12 * h:      # new interval length
+                        h_last, hI, Qss = h, hs * np.eye(nd), np.diag(qs * h)
                     np.multiply(AtopA, 0.5 * hs * hs, out=Hd)
                     Hd += hI
-                    np.matmul(Hd, Atop, out=Ftop)
-                    Ftop += E
                     if j == 0:
-                        Ftot[...] = Ftop
+                        np.matmul(Hd, Atop, out=Ftot)
+                        Ftot += E
                     else:   # compose sub-steps: [F2 F1, F2 G1 + G2]
-                        np.matmul(Ftop[:, :nd], Ftot, out=Mbuf)
-                        Mbuf[:, nd:] += Ftop[:, nd:]
+                        np.matmul(Hd, Atop, out=Ftop_sub)
+                        Ftop_sub += E
+                        np.matmul(Ftop_sub[:, :nd], Ftot, out=Mbuf)
+                        Mbuf[:, nd:] += Ftop_sub[:, nd:]
                         Ftot[...] = Mbuf
                     s = rk4(fp, s, ca, cm, cb, wa, wmm, wb, th, hs, f)
                 if store:
@@ -442,12 +455,12 @@ class AugmentedEKF:
                     Phi[:nd, :] = Ftot
                     Qd[:nd, :nd].flat[::nd + 1] = qs * h
                     Qd.flat[diag_z] = qz * h
-                    P = Phi @ P @ Phi.T + Qd
+                    P[...] = Phi @ P @ Phi.T + Qd
                 else:
                     # block-wise: M = [F G] P;  Pss = M [F G]^T + Qss;  Psz = M[:, nd:];  Pzz += Qzz
                     np.matmul(Ftot, P, out=Mbuf)
                     np.matmul(Mbuf, Ftot.T, out=Pss)
-                    Pss.flat[::nd + 1] += qs * h
+                    Pss += Qss
                     P[:nd, :nd] = Pss
                     P[:nd, nd:] = Mbuf[:, nd:]
                     P[nd:, :nd] = Mbuf[:, nd:].T
@@ -461,20 +474,19 @@ class AugmentedEKF:
             if ipsi >= 0:
                 yl[ipsi] = wrap(yl[ipsi])
             yv[:] = yl
-            P.take(idx, axis=1, out=PCt)                # P C^T (C selects the channels)
-            PCt.take(idx, axis=0, out=S)                # C P C^T
-            S += Rm
+            if contiguous:                              # P C^T is the view P[:, :m]
+                np.add(P[:m, :m], Rm, out=S)
+            else:
+                P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
+                PCt.take(idx, axis=0, out=S)            # C P C^T
+                S += Rm
             L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
             if info != 0:
                 fail("the innovation covariance C P C^T + R is not positive definite", k)
             Kt, info = dpotrs(L, PCt.T, lower=1)        # K^T = S^-1 (P C^T)^T
             K = Kt.T
-            a, info = dpotrs(L, yv, lower=1)            # S^-1 y (for the NIS)
             np.matmul(K, yv, out=dx)
             dxl = dx.tolist()
-            for i in range(nd):
-                s[i] += dxl[i]
-            z += dx[nd:]
             # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
             np.matmul(K, S, out=U)
             U *= 0.5
@@ -482,8 +494,14 @@ class AugmentedEKF:
             np.matmul(K, U.T, out=V)
             P += V
             P += V.T
+            for i in range(nd):
+                s[i] += dxl[i]
+            z += dx[nd:]
             if k > 0:
-                e = float(yv @ a)                         # normalised innovation squared
+                # NIS = y^T S^-1 y, with S^-1 y = R^-1 (y - C K y) (C K = I - R S^-1; R diagonal)
+                e = 0.0
+                for i in range(m):
+                    e += yl[i] * (yl[i] - dxl[idl[i]]) / rdiag[i]
                 nis[k - 1] = e
                 if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
                     fail("the filter produced NaN or infinity (state or covariance)", k)
@@ -495,13 +513,19 @@ class AugmentedEKF:
                              "the initial guess cannot follow the data", k)
                 else:
                     over = 0
-            for i in range(3):
-                if abs(s[i]) > limits[i]:
-                    fail(f"the state {CHANNELS[i]}={s[i]:.4g} left the physical range (|{CHANNELS[i]}| "
-                         f"<= {limits[i]:g})", k)
-            if k % st.check_every == 0 or k == N - 1:
+            if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
+                i = [abs(s[0]) > lu, abs(s[1]) > lv, abs(s[2]) > lr].index(True)
+                fail(f"the state {CHANNELS[i]}={s[i]:.4g} left the physical range (|{CHANNELS[i]}| "
+                     f"<= {limits[i]:g})", k)
+            if k % check_every == 0 or k == N - 1:
                 _check_pd(P, fail, k)
-            th = self._set_theta(z)
+            # theta = theta0 + scale z (eq. 18: the coefficients themselves do not move)
+            if all_free:
+                np.multiply(scale, z, out=thv)
+                thv += theta0
+            else:
+                thv[free] = theta0[free] + scale * z
+            th = thv.tolist()
             states[k] = s[:nd]
             if hi < len(hist_k) and hist_k[hi] == k:
                 z_hist[hi] = z
