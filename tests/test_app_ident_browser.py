@@ -1,0 +1,101 @@
+"""Browser test of the identification page with Debian's Chromium (playwright-python,
+executable_path; never a browser download): upload trial logs (file chooser and drag and drop),
+see a bad file refused with its line and column, run an EKF job to done with the progress bar,
+read the coefficient table and the validation plots, start a session with the model in one
+click.  Screenshot to the test artifacts and docs/img/identify.png (for the README)."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import httpx
+import pytest
+
+from servers import ROOT, running_server
+from test_app_browser import ARGS, CHROMIUM
+from test_app_ident_service import make_logs, set_cell
+
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def srv(tmp_path_factory):
+    with running_server(tmp_path_factory.mktemp("acv-ident-browser"), viser=False) as s:
+        yield s
+
+
+DROP_JS = """([name, text]) => {
+  const dt = new DataTransfer();
+  dt.items.add(new File([text], name, { type: "text/csv" }));
+  const drop = document.getElementById("drop");
+  drop.dispatchEvent(new DragEvent("dragover", { dataTransfer: dt, bubbles: true, cancelable: true }));
+  drop.dispatchEvent(new DragEvent("drop", { dataTransfer: dt, bubbles: true, cancelable: true }));
+}"""
+
+
+def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_path, artifacts_dir):
+    logs = make_logs(tmp_path)
+    bad, bad_line = set_cell(logs[0], 30, "v_mps", "nan")
+    (tmp_path / "bad.csv").write_bytes(bad)
+    page = browser.new_page(viewport={"width": 1500, "height": 1000})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(srv.url(f"/identify?token={srv.instructor_token}"))
+    page.wait_for_selector("#status.ok")
+
+    page.set_input_files("#files", [str(logs[0]), str(logs[1]), str(tmp_path / "bad.csv")])
+    page.evaluate(DROP_JS, [logs[2].name, logs[2].read_text()])          # drag and drop
+    rows = page.locator("#trials tr")
+    page.wait_for_function("document.querySelectorAll('#trials td.ok, #trials td.warn').length === 3", timeout=30000)
+    page.wait_for_function("document.querySelectorAll('#trials td.bad').length === 1", timeout=30000)
+    refused = page.locator("#trials td.bad").inner_text()
+    assert f"line {bad_line}" in refused and "v_mps" in refused, refused
+    assert rows.count() == 4
+    stored = httpx.get(srv.url("/api/trials"), headers=srv.headers()).json()
+    assert sorted(t["filename"] for t in stored) == sorted(p.name for p in logs)
+
+    page.select_option("#method", "ekf")
+    page.click("#start")
+    page.wait_for_function("document.getElementById('pct').textContent.startsWith('running')", timeout=60000)
+    page.wait_for_function("document.getElementById('pct').textContent === 'done 100 %'", timeout=240000)
+    page.wait_for_selector("#result:not([hidden])")
+    page.wait_for_function("document.querySelectorAll('#coef tbody tr').length > 0", timeout=30000)
+    coef = page.locator("#coef tbody tr")
+    n_coef = coef.count()
+    assert n_coef == 31
+    first = coef.nth(0).locator("td").all_inner_texts()
+    assert first[0] == "X_Au" and first[2] not in ("", "–") and first[3] not in ("", "–")
+    assert first[6] in ("yes", "no")
+    identified = page.locator("#coef tbody tr.identified").count()
+    counts = page.locator("#counts").inner_text()
+    assert f"{identified} identified" in counts, counts
+    page.wait_for_function("[...document.querySelectorAll('#figures img')].length > 0 && "
+                           "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)",
+                           timeout=30000)
+    assert page.locator("#bar").evaluate("b => b.value") == 1
+
+    page.screenshot(path=str(artifacts_dir / "identify.png"), full_page=True)
+    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
+    shutil.copy(artifacts_dir / "identify.png", ROOT / "docs" / "img" / "identify.png")
+
+    model_id = page.locator("#result-id").inner_text()
+    with page.context.expect_page() as popup:
+        page.click("#fly")
+    trainee = popup.value
+    trainee.wait_for_load_state()
+    assert "/trainee?session=" in trainee.url
+    sid = trainee.url.split("session=")[1].split("&")[0]
+    s = httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()
+    assert s["model_id"] == model_id
+    trainee.close()
+    assert not errors, errors
