@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 
 from .protocol import PROTOCOL_VERSION
 
@@ -11,7 +11,9 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/api/health")
-def health(request: Request) -> dict:
+def health(request: Request,
+           last_s: float = Query(60.0, gt=0.0, le=600.0,
+                                 description="percentiles over the ticks of the last last_s seconds")) -> dict:
     st = request.app.state
     loop = st.loop
     scene = st.scene
@@ -21,6 +23,6 @@ def health(request: Request) -> dict:
             "sessions": len(st.sessions.sessions),
             "watchers": sum(len(v) for v in st.hub.subscribers.values()),
             "physics_hz": st.settings.physics_hz, "stream_hz": st.settings.stream_hz,
-            "loop": {**loop.stats.summary(), "running": loop.running,
+            "loop": {**loop.stats.summary(int(last_s * st.settings.physics_hz)), "running": loop.running,
                      "error": repr(loop.error) if loop.error else None},
             "viser": scene.info() if scene else None}

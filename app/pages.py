@@ -8,9 +8,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi.responses import FileResponse, RedirectResponse, Response
 
-STATIC = Path(__file__).resolve().parent.parent / "static"
+STATIC = Path(__file__).resolve().parent.parent / "static"     # source checkout / editable install
+
+
+def static_dir(request: Request) -> Path:
+    d = request.app.state.settings.static_dir
+    return Path(d).resolve() if d else STATIC
 
 router = APIRouter(tags=["pages"])
 
@@ -25,20 +30,26 @@ def index():
     return RedirectResponse("/static/index.html")
 
 
+@router.get("/favicon.ico", include_in_schema=False)
+def favicon():
+    return Response(status_code=204)
+
+
 @router.get("/trainee", include_in_schema=False)
-def trainee_page():
-    return FileResponse(STATIC / PAGES["trainee"], media_type=TYPES[".html"], headers=HEADERS)
+def trainee_page(request: Request):
+    return FileResponse(static_dir(request) / PAGES["trainee"], media_type=TYPES[".html"], headers=HEADERS)
 
 
 @router.get("/instructor", include_in_schema=False)
-def instructor_page():
-    return FileResponse(STATIC / PAGES["instructor"], media_type=TYPES[".html"], headers=HEADERS)
+def instructor_page(request: Request):
+    return FileResponse(static_dir(request) / PAGES["instructor"], media_type=TYPES[".html"], headers=HEADERS)
 
 
 @router.get("/static/{name}", include_in_schema=False)
-def static_file(name: str):
-    p = (STATIC / name).resolve()
-    if p.parent != STATIC or not p.is_file() or p.suffix not in TYPES:
+def static_file(name: str, request: Request):
+    root = static_dir(request)
+    p = (root / name).resolve()
+    if p.parent != root or not p.is_file() or p.suffix not in TYPES:
         raise HTTPException(404, f"no static file {name!r}")
     return FileResponse(p, media_type=TYPES[p.suffix], headers=HEADERS)
 

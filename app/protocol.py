@@ -152,5 +152,24 @@ def state_dict(snap: dict) -> dict:
             "wind_speed_mps": r6(ws), "wind_from_deg": r6(_deg360(wf)) % 360.0, "ack_seq": snap["ack_seq"]}
 
 
+_STATE_TEMPLATE = ('{"type":"state","session_id":"%s","tick":%d,"t_s":%.3f,"x_m":%.3f,"y_m":%.3f,'
+                   '"heading_deg":%.4f,"speed_kn":%.4f,"u_mps":%.4f,"v_mps":%.4f,"r_degps":%.4f,'
+                   '"drift_deg":%.4f,"rudder_deg":%.4f,"pitch_port":%.4f,"pitch_stbd":%.4f,'
+                   '"bow_thruster":%.4f,"rudder_cmd_deg":%.4f,"pitch_port_cmd":%.4f,'
+                   '"pitch_stbd_cmd":%.4f,"bow_thruster_cmd":%.4f,"wind_speed_mps":%.4f,'
+                   '"wind_from_deg":%.4f,"ack_seq":%s}')
+_R2D = 180.0 / math.pi
+
+
 def encode_state(snap: dict) -> str:
-    return json.dumps(state_dict(snap), separators=(",", ":"), allow_nan=False)
+    """The StateMessage JSON text of a snapshot (a fast path of json.dumps(state_dict(snap)):
+    the same fields, fewer digits; session ids are hex, the numbers finite)."""
+    act, cmd, (ws, wf) = snap["act"], snap["cmd"], snap["wind"]
+    h = (snap["psi"] * _R2D) % 360.0
+    wd = (wf * _R2D) % 360.0
+    a = snap["ack_seq"]
+    return _STATE_TEMPLATE % (
+        snap["id"], snap["tick"], snap["t"], snap["x"], snap["y"], 0.0 if h >= 359.99995 else h,
+        snap["speed"] / KNOT, snap["u"], snap["v"], snap["r"] * _R2D, snap["drift"] * _R2D,
+        act[0] * _R2D, act[1], act[2], act[3], cmd[0] * _R2D, cmd[1], cmd[2], cmd[3], ws,
+        0.0 if wd >= 359.99995 else wd, "null" if a is None else str(int(a)))

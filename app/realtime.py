@@ -27,7 +27,7 @@ from .sessions import SessionManager
 class LoopStats:
     """Tick timing: counts, and lateness / duration over the last ``window`` ticks."""
 
-    def __init__(self, window: int = 3000):
+    def __init__(self, window: int = 30000):
         self.ticks = 0
         self.overruns = 0
         self.skipped = 0
@@ -35,9 +35,11 @@ class LoopStats:
         self.duration = deque(maxlen=window)    # s
         self.max_lateness = 0.0
 
-    def summary(self) -> dict:
-        late = np.array(self.lateness) * 1e3
-        dur = np.array(self.duration) * 1e3
+    def summary(self, last: int | None = None) -> dict:
+        """Counts since the start; percentiles over the last ``last`` ticks (default: the window)."""
+        n = len(self.lateness) if last is None else max(1, min(int(last), len(self.lateness)))
+        late = np.array(self.lateness)[len(self.lateness) - n:] * 1e3
+        dur = np.array(self.duration)[len(self.duration) - n:] * 1e3
         pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else None)
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
                 "window": len(late),

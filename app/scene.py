@@ -4,11 +4,13 @@ World frame of the scene: X east, Y north, Z up (metres); a craft's heading psi 
 clockwise) is a rotation of pi/2 - psi about Z of the body mesh (x forward, y port).
 
 A thread updates the scene at ``settings.scene_hz`` from the sessions' latest states, grouping
-each update with ``server.atomic()``: per craft a frame (pose) holding the hovercraft meshes
-(sent once) and a label (name and speed, sent when the text changes); its track as line
-segments in chunks (the open chunk is re-sent when a point is added, every TRACK_DT_S; a new
-node every TRACK_CHUNK points, so the bandwidth stays bounded over a long session); a wind
-arrow beside each craft.  Each viser client may follow one craft (chase camera): the trainee
+each update with ``server.atomic()``: the hovercraft meshes of all crafts as instanced meshes
+(one node per hull part: an update of every pose is a few messages, whatever the number of
+crafts); the wind arrows of all crafts as one node; per craft a label (name and speed, within a
+budget of LABEL_BUDGET_HZ label updates per second); the tracks as line segments in chunks (the
+open chunk of all crafts is one node re-sent when points are added, every TRACK_DT_S; every
+TRACK_CHUNK points it is frozen into a node of its own, so the bandwidth stays bounded over a
+long session).  Each viser client may follow one craft (chase camera): the trainee
 page opens the viewer with ``?websocket=ws://host:port/?follow=<session id>``; every client
 also gets a "Follow" dropdown.
 
@@ -29,8 +31,13 @@ from .craft_mesh import hovercraft_parts
 
 log = logging.getLogger("acv.scene")
 
-TRACK_DT_S = 1.0          # s of simulation between track points
-TRACK_CHUNK = 60          # points per track node
+TRACK_DT_S = 1.0          # s between track points
+LABEL_BUDGET_HZ = 300.0   # label updates per second, all crafts together (labels lag when many)
+LABEL_UP = np.array([0.0, 0.0, 12.0])
+TRACK_UP = np.array([0.0, 0.0, 0.3])
+WIND_UP = np.array([0.0, 0.0, 20.0])
+WIND_ARROW_M_PER_MPS = 4.0
+TRACK_CHUNK = 30          # points per frozen track node
 CHASE_BACK_M, CHASE_UP_M = 90.0, 45.0
 NONE_LABEL = "(overview)"
 
@@ -52,14 +59,10 @@ def world(xn: float, ye: float, z: float = 0.0) -> np.ndarray:
 class _Craft:
     def __init__(self, sid: str):
         self.sid = sid
-        self.frame = None
         self.label = None
         self.label_text = ""
-        self.wind = None
-        self.wind_state = None
-        self.track_points: list[np.ndarray] = []   # points of the open chunk
-        self.track_chunks = 0
-        self.last_track_t = -1e9
+        self.track: list[np.ndarray] = []        # track points, scene frame
+        self.open_from = 0                        # first point of the open (unfrozen) part
 
 
 class Scene:
@@ -75,6 +78,14 @@ class Scene:
         self.parts = hovercraft_parts()
         self.updates = 0
         self.update_s = 0.0
+        self._hulls: list = []          # one instanced mesh per hull part, all crafts
+        self._arrows = None             # the wind arrows, all crafts
+        self._batch_ids: tuple = ()
+        self._label_t = 0.0
+        self._track_t = -1e9
+        self._track_n = 0
+        self._frozen: dict[str, dict] = {}   # node name -> {session id: (first, end) point index}
+        self._frozen_count = 0
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -178,82 +189,140 @@ class Scene:
             self.update_s += time.perf_counter() - t0
 
     def update(self, snaps: list[dict]) -> None:
+        """One scene update from the sessions' snapshots (scene thread)."""
         sc = self.server.scene
-        live = {s["id"] for s in snaps}
+        ids = tuple(s["id"] for s in snaps)
+        n = len(snaps)
+        pos = np.array([world(s["x"], s["y"]) for s in snaps]).reshape(n, 3)
+        wxyz = np.array([heading_wxyz(s["psi"]) for s in snaps]).reshape(n, 4)
+        now = time.perf_counter()
+        label_due = now - self._label_t >= max(1.0 / self.settings.scene_hz, n / LABEL_BUDGET_HZ)
         with self.server.atomic():
-            for sid in [k for k in self.crafts if k not in live]:
+            for sid in [k for k in self.crafts if k not in ids]:
                 self._remove(sid)
-            for s in snaps:
-                c = self.crafts.get(s["id"]) or self._add(s)
-                pos = world(s["x"], s["y"])
-                c.frame.position = pos
-                c.frame.wxyz = heading_wxyz(s["psi"])
-                text = f"{s['name']}  {s['speed'] / 0.514444:.0f} kn"
-                if text != c.label_text:
-                    c.label.text = text
-                    c.label_text = text
-                self._wind(c, s, pos)
-                self._track(c, s, pos)
-        for cid, sid in list(self.follow.items()):
-            if sid is None:
-                continue
-            s = next((x for x in snaps if x["id"] == sid), None)
-            client = self.server.get_clients().get(cid)
-            if s is None or client is None:
-                continue
-            pos = world(s["x"], s["y"])
-            back = -np.array([math.sin(s["psi"]), math.cos(s["psi"]), 0.0]) * CHASE_BACK_M
-            with client.atomic():
-                client.camera.look_at = pos
-                client.camera.position = pos + back + np.array([0.0, 0.0, CHASE_UP_M])
+            if ids != self._batch_ids:
+                self._rebuild_batches(ids, pos, wxyz)
+            elif n:
+                for h in self._hulls:
+                    h.batched_positions = pos
+                    h.batched_wxyzs = wxyz
+            if n:
+                self._winds(snaps, pos)
+            for s, p in zip(snaps, pos):
+                c = self.crafts.get(s["id"]) or self._add(s, p)
+                if label_due:
+                    c.label.position = p + LABEL_UP
+                    text = f"{s['name']}  {s['speed'] / 0.514444:.0f} kn"
+                    if text != c.label_text:
+                        c.label.text = text
+                        c.label_text = text
+            self._tracks(ids, pos, now)
+        if label_due:
+            self._label_t = now
+        self._cameras(snaps, pos)
 
-    def _add(self, s: dict) -> _Craft:
-        sc, sid = self.server.scene, s["id"]
-        c = _Craft(sid)
-        c.frame = sc.add_frame(f"/crafts/{sid}", show_axes=False)
+    def _rebuild_batches(self, ids: tuple, pos: np.ndarray, wxyz: np.ndarray) -> None:
+        """(Re)create the instanced hull meshes and the wind arrows when the crafts change."""
+        sc = self.server.scene
+        for h in self._hulls:
+            h.remove()
+        self._hulls = []
+        if self._arrows is not None:
+            self._arrows.remove()
+            self._arrows = None
+        self._batch_ids = ids
+        if not ids:
+            return
         for part, (v, f, rgb) in self.parts.items():
-            sc.add_mesh_simple(f"/crafts/{sid}/{part}", v, f, color=rgb, side="double", flat_shading=True)
-        c.label = sc.add_label(f"/crafts/{sid}/label", s["name"], position=(0.0, 0.0, 12.0),
-                               anchor="bottom-center")
-        self.crafts[sid] = c
+            self._hulls.append(sc.add_batched_meshes_simple(
+                f"/crafts/{part}", v, f, batched_wxyzs=wxyz, batched_positions=pos,
+                batched_colors=rgb, side="double", flat_shading=True, lod="off"))
+
+    def _winds(self, snaps: list[dict], pos: np.ndarray) -> None:
+        """One arrow per craft, above it, pointing where the wind blows to, length with speed."""
+        pts = np.zeros((len(snaps), 2, 3))
+        for j, (s, p) in enumerate(zip(snaps, pos)):
+            spd, frm = s["wind"]
+            to = frm + math.pi                         # the direction the wind blows toward
+            d = np.array([math.sin(to), math.cos(to), 0.0]) * (WIND_ARROW_M_PER_MPS * spd)
+            c = p + WIND_UP if spd > 0.05 else p - WIND_UP      # calm: hidden under the water
+            pts[j, 0], pts[j, 1] = c - 0.5 * d, c + 0.5 * d
+            if spd <= 0.05:
+                pts[j, 1, 0] += 0.01
+        if self._arrows is None:
+            self._arrows = self.server.scene.add_arrows("/wind", pts, (40, 70, 210), shaft_radius=0.5,
+                                                        head_radius=1.4, head_length=3.0)
+        else:
+            self._arrows.points = pts
+
+    def _cameras(self, snaps: list[dict], pos: np.ndarray) -> None:
+        index = {s["id"]: j for j, s in enumerate(snaps)}
+        clients = None
+        for cid, sid in list(self.follow.items()):
+            j = index.get(sid) if sid else None
+            if j is None:
+                continue
+            clients = clients or self.server.get_clients()
+            client = clients.get(cid)
+            if client is None:
+                continue
+            psi = snaps[j]["psi"]
+            back = -np.array([math.sin(psi), math.cos(psi), 0.0]) * CHASE_BACK_M
+            with client.atomic():
+                client.camera.look_at = pos[j]
+                client.camera.position = pos[j] + back + np.array([0.0, 0.0, CHASE_UP_M])
+
+    def _add(self, s: dict, p: np.ndarray) -> _Craft:
+        c = _Craft(s["id"])
+        c.label = self.server.scene.add_label(f"/labels/{s['id']}", s["name"], position=p + LABEL_UP,
+                                              anchor="bottom-center")
+        self.crafts[s["id"]] = c
         return c
 
     def _remove(self, sid: str) -> None:
-        c = self.crafts.pop(sid)
-        self.server.scene.remove_by_name(f"/crafts/{sid}")
-        self.server.scene.remove_by_name(f"/tracks/{sid}")
-        self.server.scene.remove_by_name(f"/wind/{sid}")
+        self.crafts.pop(sid)
+        self.server.scene.remove_by_name(f"/labels/{sid}")
+        self._drop_track(sid)
 
-    def _wind(self, c: _Craft, s: dict, pos: np.ndarray) -> None:
-        spd, frm = s["wind"]
-        key = (round(spd, 1), round(math.degrees(frm)))
-        if c.wind is None:
-            # A unit arrow along +X; posed and scaled below.
-            c.wind = self.server.scene.add_arrows(f"/wind/{c.sid}", np.array([[[-0.5, 0, 0], [0.5, 0, 0]]]),
-                                                  (30, 60, 200), shaft_radius=0.04, head_radius=0.12,
-                                                  head_length=0.3, scale=1.0, visible=False)
-        if key != c.wind_state:
-            c.wind_state = key
-            # The wind blows *toward* frm + pi; in the scene that direction has the angle
-            # pi/2 - (frm + pi) from +X.
-            a = 0.5 * (math.pi / 2 - (frm + math.pi))
-            c.wind.wxyz = (math.cos(a), 0.0, 0.0, math.sin(a))
-            c.wind.scale = 8.0 + 6.0 * spd
-            c.wind.visible = spd > 0.05
-        c.wind.position = pos + np.array([0.0, 0.0, 18.0])
+    def _tracks(self, ids: tuple, pos: np.ndarray, now: float) -> None:
+        """Every TRACK_DT_S, add each craft's position to its track.  The recent segments of all
+        crafts are one node, re-sent when points are added; every TRACK_CHUNK points they are
+        frozen into a node of their own (never re-sent), so the bytes per update stay bounded."""
+        if now - self._track_t < TRACK_DT_S:
+            return
+        self._track_t = now
+        for sid, p in zip(ids, pos):
+            self.crafts[sid].track.append(p + TRACK_UP)
+        self._track_n += 1
+        ranges = {sid: (c.open_from, len(c.track)) for sid, c in self.crafts.items()}
+        if self._track_n >= TRACK_CHUNK:
+            name = f"/tracks/{self._frozen_count}"
+            self._frozen_count += 1
+            self._frozen[name] = ranges
+            self._track_node(name, ranges)
+            for c in self.crafts.values():
+                c.open_from = len(c.track) - 1
+            self._track_n = 0
+            self.server.scene.remove_by_name("/tracks/open")
+        else:
+            self._track_node("/tracks/open", ranges)
 
-    def _track(self, c: _Craft, s: dict, pos: np.ndarray) -> None:
-        if s["t"] - c.last_track_t < TRACK_DT_S:
-            return
-        c.last_track_t = s["t"]
-        p = pos + np.array([0.0, 0.0, 0.3])
-        c.track_points.append(p)
-        if len(c.track_points) < 2:
-            return
-        pts = np.array(c.track_points)
-        segs = np.stack([pts[:-1], pts[1:]], axis=1)
-        self.server.scene.add_line_segments(f"/tracks/{c.sid}/{c.track_chunks}", segs, (250, 250, 90),
-                                            thickness=3.0, thickness_units="screen")
-        if len(c.track_points) >= TRACK_CHUNK:
-            c.track_chunks += 1
-            c.track_points = [c.track_points[-1]]
+    def _track_node(self, name: str, ranges: dict) -> None:
+        segs = []
+        for sid, (a, b) in ranges.items():
+            c = self.crafts.get(sid)
+            if c is not None and b - a >= 2:
+                p = np.array(c.track[a:b])
+                segs.append(np.stack([p[:-1], p[1:]], axis=1))
+        if segs:
+            self.server.scene.add_line_segments(name, np.concatenate(segs), (250, 250, 90),
+                                                thickness=3.0, thickness_units="screen")
+        else:
+            self.server.scene.remove_by_name(name)
+
+    def _drop_track(self, sid: str) -> None:
+        """Re-send the frozen nodes that held the track of a craft that left."""
+        for name, ranges in list(self._frozen.items()):
+            if sid in ranges:
+                ranges.pop(sid)
+                self._track_node(name, ranges)

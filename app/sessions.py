@@ -126,7 +126,7 @@ def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, headin
                  control_token: str | None = None, created_at: float | None = None) -> Session:
     """A session at the origin with the given speed and heading, the trim pitch held, rudder 0."""
     x0 = initial_state(speed_kn, heading_deg)
-    p = trim_pitch(model, x0[3])
+    p = trim_pitch(model, x0[3], wind, x0[2])
     c0 = clip_command((0.0, p, p, 0.0))
     s = Session(id=session_id or secrets.token_hex(6), name=name, model_id=model_id, model=model,
                 control_token=control_token or secrets.token_urlsafe(18), x=tuple(map(float, x0)),

@@ -51,6 +51,7 @@ class Settings(BaseModel):
     switch_interval_s: float = Field(0.001, gt=0.0, le=0.1,
                                      description="Python thread switch interval (sys.setswitchinterval): "
                                                  "bounds how long the physics thread waits for the GIL")
+    static_dir: Path | None = Field(None, description="the pages' directory (default: static/ beside app/)")
     public_url: str | None = Field(None, description="base URL printed in the page links (default from host/port)")
 
     @model_validator(mode="after")

@@ -86,12 +86,14 @@ class Server:
 
 
 def start_server(data_dir: Path, viser: bool = True, tokens: tuple[str, str] | None = (TRAINEE, INSTRUCTOR),
-                 extra_args: tuple = (), env: dict | None = None, timeout: float = 60.0) -> Server:
+                 extra_args: tuple = (), env: dict | None = None, timeout: float = 60.0,
+                 prefix: tuple = ()) -> Server:
+    """Start ``python -m app`` (after ``prefix``, e.g. ("nice", "-n", "5")) and wait for /api/health."""
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     vport = free_port() if viser else None
-    args = [sys.executable, "-m", "app", "--port", str(port), "--data-dir", str(data_dir)]
+    args = [*map(str, prefix), sys.executable, "-m", "app", "--port", str(port), "--data-dir", str(data_dir)]
     args += ["--viser-port", str(vport)] if viser else ["--no-viser"]
     args += [str(a) for a in extra_args]
     e = {k: v for k, v in os.environ.items() if not k.startswith("ACV_")}

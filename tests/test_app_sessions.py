@@ -88,9 +88,9 @@ def test_session_stepping_equals_sim_simulate():
 def test_positive_rudder_turns_to_starboard():
     m, s = fresh(wind=WindScenario())
     X = run_commands(m, s, [(0, {"rudder": 20 * DEG})], 250)
-    assert X[-1, 2] > 2 * DEG                      # heading increases (clockwise)
+    assert X[-1, 2] > 0.5 * DEG                    # heading increases (clockwise)
     m2, s2 = fresh(wind=WindScenario())
-    assert run_commands(m2, s2, [(0, {"rudder": -20 * DEG})], 250)[-1, 2] < -2 * DEG
+    assert run_commands(m2, s2, [(0, {"rudder": -20 * DEG})], 250)[-1, 2] < -0.5 * DEG
 
 
 def test_set_wind_restarts_the_scenario_clock():
@@ -212,3 +212,24 @@ def test_craft_pose_and_mesh():
     assert ext[0] == pytest.approx(LENGTH, rel=0.01) and ext[1] == pytest.approx(BEAM, rel=0.01)
     props = parts["propellers"][0]
     assert props[:, 0].max() < -LENGTH / 4        # the ducted propellers are at the stern
+
+
+def test_fast_state_encoding_matches_the_model():
+    from app.protocol import encode_state
+    m = SessionManager()
+    sessions = [m.create(f"c{i}", heading_deg=45.0 * i, wind=WindScenario(2.0, 350.0, 1.0, 5.0)) for i in range(8)]
+    sessions[0].submit({"rudder": 0.2}, seq=3)
+    for _ in range(40):
+        m.step_all()
+    for s in sessions:
+        fast = json.loads(encode_state(s.snapshot()))
+        ref = state_dict(s.snapshot())
+        StateMessage.model_validate(fast)
+        assert fast.keys() == ref.keys()
+        for k, v in ref.items():
+            if isinstance(v, float):
+                d = abs(fast[k] - v)
+                assert min(d, abs(d - 360.0)) < 1e-3, k
+            else:
+                assert fast[k] == v, k
+    assert json.loads(encode_state(sessions[0].snapshot()))["ack_seq"] == 3

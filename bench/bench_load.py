@@ -1,0 +1,192 @@
+"""Load benchmark of the real-time service (not a test): N concurrent WebSocket clients.
+
+Starts a real server process (``python -m app``, 50 Hz physics, 20 Hz streams, the viser scene
+on) on free ports, creates N sessions, connects one WebSocket client per session (all in this
+process, asyncio), each sending a command with a sequence number every COMMAND_PERIOD_S, and
+measures for each phase:
+- tick lateness (start of tick - its deadline) p50/p99/max over the phase, from /api/health;
+- command-to-state latency: from sending a command (seq) to receiving the first state whose
+  ack_seq is that seq (the command's effect is in that state), p50/p99;
+- state messages received per second, overruns and skipped ticks in the phase.
+Phases: N = 10, 50, 100, 200, then N = 100 and 200 while a CPU-bound process runs (a busy
+loop standing in for an identification job in its worker process).  Bounded: every phase lasts
+PHASE_S seconds and the script stops by itself.
+
+    python bench/bench_load.py [--phase-s 15] [--sizes 10,50,100,200] [--job-sizes 100,200]
+
+The clients run on the same 2-core machine as the server (and any other work), so the figures
+include their CPU use.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import asyncio
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import websockets
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+
+from servers import start_server  # noqa: E402
+
+COMMAND_PERIOD_S = 0.5
+
+
+async def client(url: str, token: str, stop: asyncio.Event, lat: list, counts: list, idx: int):
+    seq = 0
+    sent: dict[int, float] = {}
+    rudder = 5.0 if idx % 2 else -5.0
+    async with websockets.connect(url, max_size=2**20, open_timeout=30) as ws:
+        await ws.send(json.dumps({"type": "auth", "token": token}))
+
+        async def sender():
+            nonlocal seq, rudder
+            await asyncio.sleep((idx % 50) * COMMAND_PERIOD_S / 50)    # spread the commands
+            while not stop.is_set():
+                seq += 1
+                rudder = -rudder
+                sent[seq] = time.perf_counter()
+                await ws.send(json.dumps({"type": "command", "seq": seq, "rudder_deg": rudder}))
+                await asyncio.sleep(COMMAND_PERIOD_S)
+
+        task = asyncio.create_task(sender())
+        try:
+            while not stop.is_set():
+                try:
+                    raw = await asyncio.wait_for(ws.recv(), 0.5)
+                except asyncio.TimeoutError:
+                    continue
+                now = time.perf_counter()
+                m = json.loads(raw)
+                if m.get("type") != "state":
+                    continue
+                counts[idx] += 1
+                a = m.get("ack_seq")
+                if a is not None and a in sent:
+                    lat.append(now - sent.pop(a))
+                    for k in [k for k in sent if k < a]:     # superseded before being seen
+                        sent.pop(k)
+        finally:
+            task.cancel()
+
+
+async def phase(srv, sessions: list[dict], seconds: float) -> dict:
+    stop = asyncio.Event()
+    lat: list[float] = []
+    counts = [0] * len(sessions)
+    tasks = [asyncio.create_task(client(srv.ws_url(f"/ws/sessions/{s['id']}"), s["control_token"], stop,
+                                        lat, counts, i)) for i, s in enumerate(sessions)]
+    await asyncio.sleep(2.0)                                   # connect and settle
+    async with httpx.AsyncClient() as hc:
+        h0 = (await hc.get(srv.url("/api/health"))).json()["loop"]
+        lat.clear()
+        c0 = sum(counts)
+        t0 = time.perf_counter()
+        await asyncio.sleep(seconds)
+        elapsed = time.perf_counter() - t0
+        h1 = (await hc.get(srv.url("/api/health"), params={"last_s": seconds})).json()
+    c1 = sum(counts)
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    loop = h1["loop"]
+    L = np.array(lat) * 1e3
+    return {"lateness_p50": loop["lateness_ms"]["p50"], "lateness_p99": loop["lateness_ms"]["p99"],
+            "lateness_max": loop["lateness_ms"]["max"], "overruns": loop["overruns"] - h0["overruns"],
+            "skipped": loop["skipped"] - h0["skipped"], "tick_p99": loop["tick_duration_ms"]["p99"],
+            "lat_p50": float(np.percentile(L, 50)) if len(L) else float("nan"),
+            "lat_p99": float(np.percentile(L, 99)) if len(L) else float("nan"),
+            "n_lat": len(L), "states_per_s": (c1 - c0) / elapsed,
+            "scene_ms": (h1.get("viser") or {}).get("update_ms_mean")}
+
+
+JOB_NICE = 10
+
+
+def busy_job(nice: int) -> subprocess.Popen:
+    """A CPU-bound process standing in for an identification worker (at the worker's niceness:
+    CPU-heavy workers run below the real-time loop's priority)."""
+    return subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()+600\nwhile time.time()<t: pass"],
+                            preexec_fn=(lambda: os.nice(nice)) if nice else None)
+
+
+def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0) -> list[tuple]:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
+        for with_job, ns in ((False, sizes), (True, job_sizes)):
+            for n in ns:
+                srv = start_server(Path(d) / f"n{n}{'j' if with_job else ''}", viser=True,
+                                   extra_args=("--max-sessions", str(max(n, 10))),
+                                   prefix=("nice", "-n", str(server_nice)) if server_nice else ())
+                job = None
+                try:
+                    hdr = srv.headers("instructor")
+                    sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"b{i}"}, headers=hdr,
+                                           timeout=30).json() for i in range(n)]
+                    job = busy_job(job_nice) if with_job else None
+                    r = asyncio.run(phase(srv, sessions, phase_s))
+                finally:
+                    if job is not None:
+                        job.kill()
+                        job.wait()
+                    srv.stop()
+                rows.append((n, with_job, r))
+                print(f"N={n:4d} job={'yes' if with_job else 'no ':3s} tick lateness p50 {r['lateness_p50']:.3f} "
+                      f"p99 {r['lateness_p99']:.3f} max {r['lateness_max']:.2f} ms, overruns {r['overruns']}, "
+                      f"skipped {r['skipped']}, tick p99 {r['tick_p99']:.2f} ms | cmd->state p50 "
+                      f"{r['lat_p50']:.1f} p99 {r['lat_p99']:.1f} ms (n={r['n_lat']}) | "
+                      f"{r['states_per_s']:.0f} states/s | scene update {r['scene_ms']} ms", flush=True)
+    return rows
+
+
+def markdown(rows, phase_s, job_nice, server_nice=0) -> str:
+    lines = ["N WebSocket clients (one session each), 50 Hz physics, 20 Hz streams, a command per client "
+             f"every {COMMAND_PERIOD_S} s, viser scene on (no viewer connected), {phase_s:g} s per phase; "
+             "the clients run in one process on the same machine. Goals: >= 100 sessions with p99 tick "
+             "lateness < 5 ms and p99 command-to-state latency < 60 ms, also with a CPU-bound job running "
+             f"(a busy-loop process at nice {job_nice}, standing in for an identification worker). "
+             f"Server niceness {server_nice}. Load average before the run: {os.getloadavg()[0]:.2f} (other work on the machine adds noise).",
+             "",
+             "| N | CPU job | tick lateness p50 / p99 / max [ms] | overruns | skipped | tick duration p99 [ms] "
+             "| command-to-state p50 / p99 [ms] | states/s received |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n, job, r in rows:
+        lines.append(f"| {n} | {'yes' if job else 'no'} | {r['lateness_p50']:.3f} / {r['lateness_p99']:.3f} / "
+                     f"{r['lateness_max']:.2f} | {r['overruns']} | {r['skipped']} | {r['tick_p99']:.2f} | "
+                     f"{r['lat_p50']:.1f} / {r['lat_p99']:.1f} | {r['states_per_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--phase-s", type=float, default=15.0)
+    p.add_argument("--sizes", default="10,50,100,200")
+    p.add_argument("--job-sizes", default="100,200")
+    p.add_argument("--job-nice", type=int, default=JOB_NICE, help="niceness of the CPU-bound job (default 10)")
+    p.add_argument("--server-nice", type=int, default=0, help="niceness of the server (negative needs CAP_SYS_NICE)")
+    p.add_argument("--no-record", action="store_true")
+    a = p.parse_args(argv)
+    if not (1.0 <= a.phase_s <= 120.0):
+        p.error("--phase-s must be within 1..120")
+    parse = lambda s: [int(x) for x in s.split(",") if x.strip()]  # noqa: E731
+    sizes, job_sizes = parse(a.sizes), parse(a.job_sizes)
+    if any(not 1 <= n <= 500 for n in sizes + job_sizes):
+        p.error("sizes must be within 1..500")
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice)
+    if not a.no_record:
+        from bench._record import record
+        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice), "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Browser test with Debian's Chromium (never a browser download) driven by playwright-python:
+the trainee page steers a craft with the keyboard, the HUD heading changes, and the viser 3D
+canvas is present inside the iframe; the instructor page lists the sessions.  Screenshots go to
+the test artifacts and to docs/img/ (for the README)."""
+from __future__ import annotations
+
+import re
+import shutil
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from servers import ROOT, running_server
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def srv(tmp_path_factory):
+    with running_server(tmp_path_factory.mktemp("acv-browser"), viser=True) as s:
+        yield s
+
+
+def heading(page) -> float:
+    return float(page.locator("#h-heading").inner_text())
+
+
+def wait_for(pred, timeout=30.0, step=0.2):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    raise AssertionError("condition not met in time")
+
+
+def canvas_in_viewer(page):
+    frame = page.frame_locator("#view")
+    try:
+        return frame.locator("canvas").count() > 0
+    except Exception:   # noqa: BLE001 -- the frame may still be loading
+        return False
+
+
+def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
+    page = browser.new_page(viewport={"width": 1280, "height": 760})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Trainee%201"))
+    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_for(lambda: page.locator("#h-heading").inner_text() not in ("–", ""))
+    sid = re.search(r"session=([0-9a-f]+)", page.url).group(1)
+    h0 = heading(page)
+    for _ in range(4):                               # 4 x 5 deg of starboard rudder
+        page.keyboard.press("ArrowRight")
+    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "20")
+    wait_for(lambda: (heading(page) - h0) % 360.0 > 1.0 and (heading(page) - h0) % 360.0 < 180.0, timeout=40)
+    # the server agrees: the session turned to starboard under the page's command
+    s = httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()
+    assert s["state"]["rudder_cmd_deg"] == 20.0 and s["state"]["r_degps"] > 0
+    page.keyboard.press("c")
+    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "0")
+    page.keyboard.press("ArrowUp")                   # pitch up/down change the pitch command
+    page.keyboard.press("ArrowDown")
+    page.keyboard.press("ArrowDown")
+    wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()
+             ["state"]["pitch_port_cmd"] < 1.0)
+    # the 3D view: viser's client inside the iframe draws on a canvas
+    wait_for(lambda: canvas_in_viewer(page), timeout=60)
+    assert srv.viser_url.rstrip("/").split(":")[-1] in page.locator("#view").get_attribute("src")
+    wait_for(lambda: httpx.get(srv.url("/api/health")).json()["viser"]["clients"] >= 1)
+    time.sleep(3.0)                                  # let the scene and camera settle for the picture
+    shot = artifacts_dir / "trainee.png"
+    page.screenshot(path=str(shot))
+    assert shot.stat().st_size > 10_000
+    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
+    shutil.copy(shot, ROOT / "docs" / "img" / "trainee.png")
+    assert not errors, errors
+    page.close()
+
+
+def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts_dir):
+    for name in ("Bravo", "Charlie"):
+        httpx.post(srv.url("/api/sessions"), json={"name": name}, headers=srv.headers("trainee")).raise_for_status()
+    page = browser.new_page(viewport={"width": 1400, "height": 800})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
+    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_for(lambda: "Charlie" in page.locator("#sessions").inner_text())
+    page.get_by_role("button", name="2 m/s from 90°").click()
+    wait_for(lambda: all(s["wind"]["speed_mps"] == 2.0 and s["wind"]["from_deg"] == 90.0
+                         for s in httpx.get(srv.url("/api/sessions"), headers=srv.headers()).json()))
+    wait_for(lambda: "2.0 m/s from 90°" in page.locator("#sessions").inner_text())
+    wait_for(lambda: canvas_in_viewer(page), timeout=60)
+    time.sleep(3.0)
+    shot = artifacts_dir / "instructor.png"
+    page.screenshot(path=str(shot))
+    shutil.copy(shot, ROOT / "docs" / "img" / "instructor.png")
+    assert not errors, errors
+    page.close()
