@@ -289,6 +289,9 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
                                               opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel,
                                               opts.control_delay_s)
         extra["oe"] = info
+        if info.get("segment_s"):
+            warnings.append(f"output error: the start does not fly open loop over whole trials; fitted on "
+                            f"{info['segment_s']:g} s segments, each with its own initial state")
         if info["status"] == 0:
             warnings.append(f"output error stopped at the evaluation limit ({opts.oe_max_nfev}); raise "
                             "oe_max_nfev for a converged fit")

@@ -12,6 +12,7 @@ solution, s^2 = 2 cost / (residuals - parameters) (close to 1 when the noise std
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -124,9 +125,27 @@ def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str 
 _FREE_CACHE: dict = {}
 
 
+def segments(trial: TrialData, seg_s: float) -> list:
+    """The trial cut into consecutive pieces of about seg_s seconds (a short tail joins the
+    last piece); each piece gets its own initial state in the fit (multiple shooting)."""
+    t = trial.t
+    if t[-1] - t[0] <= 1.5 * seg_s:
+        return [trial]
+    edges = list(np.searchsorted(t, np.arange(t[0], t[-1], seg_s)))[1:]
+    if t[-1] - t[edges[-1]] < 0.5 * seg_s:
+        edges = edges[:-1]
+    out, a = [], 0
+    for b in [*edges, len(t)]:
+        out.append(dataclasses.replace(trial, name=f"{trial.name}[{t[a]:.0f}-{t[b - 1]:.0f} s]",
+                                       t=t[a:b], meas=trial.meas[a:b], controls=trial.controls[a:b],
+                                       wind=trial.wind[a:b], warnings=[]))
+        a = b
+    return out
+
+
 def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, max_nfev: int = 30,
         hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None,
-        initial_std_factor: float = 10.0):
+        initial_std_factor: float = 10.0, segment_s: float | None = None):
     """Refine the free coefficients by output error.
 
     Parameters: the scaled coefficients z (theta = prior_mean + prior_std z, prior N(0, 1))
@@ -134,7 +153,33 @@ def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, 
     wide prior q ~ N(0, initial_std_factor^2) (a wrong initial state would otherwise be
     absorbed by the coefficients).  Jacobian: analytic forward sensitivities
     (simulate_sensitivities).  Returns (theta (n,), cov (nf, nf) of the free coefficients,
-    info dict: cost, cost_start, nfev, njev, status, message, s2, residual_rms)."""
+    info dict: cost, cost_start, nfev, njev, status, message, s2, residual_rms, segment_s).
+
+    segment_s: fit on pieces of this length, each with its own initial state (None: whole
+    trials).  When the start does not fly over whole trials (the open-loop simulation leaves
+    the physical range, as an unstable or extrapolating model does), the fit falls back to
+    segments of 120, 60, then 30 s and says so in info["segment_s"]."""
+    for seg in ([segment_s] if segment_s else [None, 120.0, 60.0, 30.0]):
+        pieces = list(trials) if seg is None else [p for tr in trials for p in segments(tr, seg)]
+        try:
+            th, cov, info = _fit(model, pieces, free, theta_start, prior_mean, prior_std, meas_std, max_nfev,
+                                 hold, max_substep, progress, cancel, delay, initial_std_factor)
+        except _StartDiverges:
+            if seg == 30.0 or segment_s:
+                raise IdentificationError("the starting coefficients give a diverging simulation even over "
+                                          f"{seg or 'whole'} s segments; output error needs a start that "
+                                          "flies (use method 'ekf' or 'ls' first)") from None
+            continue
+        info["segment_s"] = seg
+        return th, cov, info
+
+
+class _StartDiverges(Exception):
+    pass
+
+
+def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_nfev, hold, max_substep,
+         progress, cancel, delay, initial_std_factor):
     from .ekf import make_linearise
 
     free = np.asarray(free, dtype=int)
@@ -209,8 +254,7 @@ def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, 
     p0 = np.concatenate([z0, np.zeros(6 * nt)])
     r0, _ = evaluate(p0)
     if np.any(np.abs(r0[:n_data]) >= 1e6):
-        raise IdentificationError("the starting coefficients give a diverging simulation; output error "
-                                  "needs a start that flies (use method 'ekf' or 'ls' first)")
+        raise _StartDiverges()
     sol = least_squares(lambda p: evaluate(p)[0], p0, jac=lambda p: evaluate(p)[1], max_nfev=max_nfev,
                         method="trf", x_scale=1.0)
     res, J = evaluate(sol.x)
