@@ -238,3 +238,12 @@ def test_identifiability_is_attached_when_available(truth, logs):
     pytest.importorskip("ident.identifiability")
     res = identify(logs[1:], "ls", {"free": LINEAR}, base_model=truth)
     assert res.identifiability is not None and "names" in res.identifiability
+
+
+def test_segments_for_multiple_shooting(logs):
+    tr = prepare_trial(logs[0], 0)                    # 70 s
+    parts = output_error.segments(tr, 30.0)
+    assert len(parts) == 2                            # 0-30 s and 30-70 s (a 10 s tail joins)
+    assert sum(len(p) for p in parts) == len(tr)
+    np.testing.assert_array_equal(np.concatenate([p.t for p in parts]), tr.t)
+    assert output_error.segments(tr, 60.0) == [tr]
