@@ -160,24 +160,20 @@ def per_step(truth, log, reps=3):
     base = perturbed(truth)
     # prior std: 50 % of the guess; N_Hbeta is 0 in the default model: 5e4 N m/rad
     scale = np.where(base.theta != 0, 0.5 * np.abs(base.theta), 5e4)
-    res = {}
-    for mode in ("block", "dense"):
-        best, z = math.inf, None
-        for _ in range(reps):
+    res = {k: (math.inf, None, None, 35) for k in ("block", "dense", "filterpy")}
+    for _ in range(reps):               # interleaved repeats, best of each: less load noise
+        for mode in ("block", "dense"):
             ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings(covariance=mode))
             t0 = time.perf_counter()
             ekf.run_trial(trial)
-            best = min(best, time.perf_counter() - t0)
-            z, P = ekf.z.copy(), ekf.Pzz.copy()
-        res[mode] = (best / len(trial) * 1e6, z, P, ekf.nf + 4)
-    best = math.inf
-    for _ in range(reps):
+            dt = (time.perf_counter() - t0) / len(trial) * 1e6
+            res[mode] = (min(dt, res[mode][0]), ekf.z.copy(), ekf.Pzz.copy(), ekf.nf + 4)
         ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings())
         fpy = _FilterpyEKF(ekf, trial)
         t0 = time.perf_counter()
         zf, Pf = fpy.run()
-        best = min(best, time.perf_counter() - t0)
-    res["filterpy"] = (best / len(trial) * 1e6, zf, Pf, ekf.nf + 4)
+        dt = (time.perf_counter() - t0) / len(trial) * 1e6
+        res["filterpy"] = (min(dt, res["filterpy"][0]), zf, Pf, ekf.nf + 4)
     return res, len(trial)
 
 
@@ -220,12 +216,13 @@ def covariance_prediction_only(n=35, nd=4, reps=20000):
     def dense():
         return Phi @ P @ Phi.T + Q
 
-    out = {}
-    for name, fn in (("block", block), ("dense", dense)):
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        out[name] = (time.perf_counter() - t0) / reps * 1e6
+    out = {"block": math.inf, "dense": math.inf}
+    for _ in range(5):
+        for name, fn in (("block", block), ("dense", dense)):
+            t0 = time.perf_counter()
+            for _ in range(reps // 5):
+                fn()
+            out[name] = min(out[name], (time.perf_counter() - t0) / (reps // 5) * 1e6)
     return out
 
 
@@ -237,7 +234,10 @@ def main(argv=None):
     samples = sum(len(lg.t) for lg in logs)
     lines = [f"Standard set: 5/5, 15/15, 25/25 zig-zags, 10 Hz, default noise, {samples} samples; "
              "initial guess +20 %, every non-zero coefficient free, identifiability analysis off. "
-             "Figures measured on a shared 2-core machine while other jobs ran: noisy.", "",
+             "Figures measured on a shared 2-core machine while other jobs ran: noisy (per-step "
+             "figures: best of interleaved repeats).  The error column is over all 30 free coefficients, "
+             "many of them confounded in calm zig-zags (see ident.identifiability): not an accuracy "
+             "claim.", "",
              "| method | time [s] | free | median rel. error |", "|---|---|---|---|"]
     for method, t, nfree, med, _ in time_methods(truth, logs, repeat=1 if quick else 2):
         lines.append(f"| {method} | {t:.2f} | {nfree} | {100 * med:.2f} % |")
@@ -248,7 +248,7 @@ def main(argv=None):
     lines.append(f"\nEKF with the identifiability analysis (ident.identifiability) included: {t_ident:.2f} s.")
     print(f"ekf + identifiability: {t_ident:.2f} s")
 
-    res, nsteps = per_step(truth, logs[1], reps=1 if quick else 3)
+    res, nsteps = per_step(truth, logs[1], reps=1 if quick else 5)
     ours, dense, fpy = res["block"], res["dense"], res["filterpy"]
     dz = float(np.max(np.abs(ours[1] - fpy[1])) / max(1e-300, np.max(np.abs(ours[1]))))
     dP = float(np.max(np.abs(ours[2] - fpy[2])) / np.max(np.abs(ours[2])))

@@ -40,7 +40,6 @@ from .errors import Cancelled, IdentificationError
 from .result import IdentificationResult
 
 METHODS = ("ekf", "ls", "oe")
-NONLINEAR_FACTORS = {"av", "ava", "adelta", "beta_sq"}
 
 
 @dataclass

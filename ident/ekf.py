@@ -19,8 +19,12 @@ Discretisation (consistent with the simulator, ``sim.integrate``): the state is 
 by classical RK4 over each sample interval (split into sub-steps no longer than
 ``max_substep``), with the controls and the wind between two log samples either linearly
 interpolated (default: the logged controls are the actual, rate-limited actuator positions,
-which move linearly between samples) or held (zero-order hold), as the simulator holds them
-over its own step.  The covariance uses the analytic Jacobian A = d f / d s and
+which move linearly between samples) or held (zero-order hold).  The simulator itself holds
+the controls over its own step dt and logs the value at the start of each step, so between
+two log samples a rudder ramp is a staircase lagging the straight line by dt/2: when a log's
+meta says it was simulated with step dt, the interpolated controls are delayed by dt/2
+(``trial_delay``; without that, noise-free data generated at dt = 0.02 s and logged at 10 Hz
+biases weakly informed coefficients by a few per cent).  The covariance uses the analytic Jacobian A = d f / d s and
 B = d f / d z at the start of each sub-step (regressor_grad of the model):
 
     d f_e / d z_j = W[e, k_j] * phi_kj * scale_j / (Mx, My, Jz)_e
