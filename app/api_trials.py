@@ -7,7 +7,8 @@ The upload is streamed: the body is read chunk by chunk, parsed with python-mult
 parser and written to a temporary file while it is counted, so a body over
 ``settings.max_upload_bytes`` gets 413 without being held in memory (a Content-Length over the cap
 gets 413 before anything is read).  The file is validated with ``sim.triallog.read_trial_log`` in
-a thread (never on the event loop); a bad file gets 422 with the reader's row and column.
+the trial store's parser process (never on the event loop, nor in a thread of the server: numpy's
+parsing holds the GIL); a bad file gets 422 with the reader's row and column.
 """
 from __future__ import annotations
 
@@ -144,14 +145,17 @@ async def upload_trial(request: Request, role: Role = Depends(require_instructor
     except _BadUpload as e:
         return JSONResponse({"detail": e.detail}, status_code=e.status_code)
     try:
-        log = await asyncio.to_thread(ts.validate, upload, filename)
+        summary = await ts.validate(upload, filename)
     except TrialLogError as e:
         upload.discard()
         return JSONResponse(error_detail(e), status_code=422)
+    except RuntimeError as e:
+        upload.discard()
+        return JSONResponse({"detail": str(e)}, status_code=503)
     except BaseException:
         upload.discard()
         raise
-    rec = await asyncio.to_thread(ts.commit, upload, filename, log)
+    rec = await asyncio.to_thread(ts.commit, upload, filename, summary)
     return JSONResponse(rec, status_code=201, headers={"Location": f"/api/trials/{rec['id']}"})
 
 

@@ -75,6 +75,11 @@ def _watch_parent(parent_pid: int) -> None:
         time.sleep(0.5)
 
 
+def watch_parent_thread(parent_pid: int) -> None:
+    """Start a daemon thread that ends this (child) process when its parent has died."""
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+
+
 def _load_function(spec: str):
     import importlib
     mod, _, name = spec.partition(":")
@@ -86,7 +91,7 @@ def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
     [(trial_id, path, filename)], models_dir, function, base_model_path (or None).
     Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
     failed {error}, cancelled {}."""
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+    watch_parent_thread(parent_pid)
     jid = job["id"]
     tmp = None
     try:
@@ -243,6 +248,7 @@ class JobManager:
                                "WHERE id=? AND status='running'", ("queued again after a service stop", jid))
         for p in self.models.dir.glob(".tmp-*"):
             shutil.rmtree(p, ignore_errors=True)
+        self.trials.close()
         if self.events is not None:
             self.events.close()
             self.events.join_thread()

@@ -1,5 +1,8 @@
 """The trial store: uploaded trial logs, kept by content hash, validated with ``sim.triallog``.
 
+Uploads are parsed in a separate parser process (one, kept alive), never on the event loop nor
+in a thread of the server: numpy's parsing holds the GIL and would delay the real-time loop.
+
 A trial's file is ``<data_dir>/trials/<sha256>.csv`` (the original bytes); the uploaded file
 name is kept in the database for display only and never used as a path.  An upload is written
 to a temporary file in the same directory while it is counted and hashed, validated, fsynced,
@@ -12,7 +15,12 @@ trial (``put`` returns the stored record with ``duplicate`` true).
 """
 from __future__ import annotations
 
+import asyncio
 import hashlib
+import multiprocessing as mp
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 import json
 import os
 import re
@@ -41,6 +49,16 @@ def summary(log: TrialLog) -> dict:
             "channels": list(log.channels), "warnings": [str(w) for w in log.warnings],
             "meta": {str(k): (v if isinstance(v, (str, int, float, bool)) or v is None else str(v))
                      for k, v in (log.meta or {}).items()}}
+
+
+def parse_file(path: str, name: str) -> dict:
+    """Read and validate a trial log (runs in the parser process): {"summary": ...} or
+    {"error": {reason, row, column}}."""
+    try:
+        log = read_trial_log(Path(path).read_bytes(), name=name)
+    except TrialLogError as e:
+        return {"error": {"reason": e.reason, "row": e.row, "column": e.column}}
+    return {"summary": summary(log)}
 
 
 def error_detail(e: TrialLogError) -> dict:
@@ -95,6 +113,8 @@ class TrialStore:
         self.store = store
         self.dir = Path(data_dir) / "trials"
         self.dir.mkdir(parents=True, exist_ok=True)
+        self._pool: ProcessPoolExecutor | None = None
+        self._pool_lock = threading.Lock()
 
     # -- files ----------------------------------------------------------------------------
     def file_path(self, rec: dict) -> Path:
@@ -131,12 +151,37 @@ class TrialStore:
     def list(self) -> list[dict]:
         return [self._out(r) for r in self.store.query("SELECT * FROM trials ORDER BY created_at, id")]
 
-    def validate(self, upload: TrialUpload, filename: str) -> TrialLog:
-        """Parse the uploaded bytes (blocking: call it in a thread).  Raises TrialLogError."""
-        data = upload.path.read_bytes()
-        return read_trial_log(data, name=filename)
+    def _parser(self) -> ProcessPoolExecutor:
+        with self._pool_lock:
+            if self._pool is None:
+                from .jobs import watch_parent_thread
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                                 initializer=watch_parent_thread, initargs=(os.getpid(),))
+            return self._pool
 
-    def commit(self, upload: TrialUpload, filename: str, log: TrialLog) -> dict:
+    async def validate(self, upload: TrialUpload, filename: str) -> dict:
+        """Parse the uploaded file in the parser process (numpy parsing holds the GIL, so it stays
+        out of the server process and the real-time thread).  Returns the summary; raises
+        TrialLogError (rebuilt from the parser's answer)."""
+        loop = asyncio.get_running_loop()
+        try:
+            out = await loop.run_in_executor(self._parser(), parse_file, str(upload.path), filename)
+        except BrokenProcessPool:
+            with self._pool_lock:
+                self._pool = None
+            raise RuntimeError("the trial-log parser process died; try the upload again") from None
+        if "error" in out:
+            e = out["error"]
+            raise TrialLogError(e["reason"], e["row"], e["column"], name=filename)
+        return out["summary"]
+
+    def close(self) -> None:
+        with self._pool_lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def commit(self, upload: TrialUpload, filename: str, s: dict) -> dict:
         """Move a validated upload into place and insert its row (blocking: call it in a thread).
         Returns the record, with ``duplicate`` true when the same bytes were stored before."""
         upload.finish()
@@ -146,7 +191,6 @@ class TrialStore:
         if existing is not None and existing["sha256"] == sha and self.file_path(existing).exists():
             upload.discard()
             return {**existing, "duplicate": True}
-        s = summary(log)
         final = self.dir / f"{sha}.csv"
         try:
             with self.store.transaction() as db:
@@ -171,13 +215,6 @@ class TrialStore:
             db.execute("DELETE FROM trials WHERE id = ?", (trial_id,))
             self.file_path(rec).unlink(missing_ok=True)
         return True
-
-    def load(self, trial_id: str) -> TrialLog:
-        """The parsed log of a stored trial (blocking)."""
-        rec = self.get(trial_id)
-        if rec is None:
-            raise KeyError(trial_id)
-        return read_trial_log(self.file_path(rec).read_bytes(), name=rec["filename"])
 
 
 def _fsync_dir(d: Path) -> None:
