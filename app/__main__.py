@@ -22,12 +22,23 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--data-dir", help="data directory (default ./data)")
     p.add_argument("--physics-hz", type=float, help="physics rate (default 50)")
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
-    p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 10)")
+    p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 20)")
     p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
     p.add_argument("--public-url", help="base URL for the printed links")
     p.add_argument("--log-level", default="warning", help="uvicorn log level (default warning)")
     a = vars(p.parse_args(argv))
     return a
+
+
+def port_free(host: str, port: int) -> bool:
+    import socket
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
 
 
 def main(argv=None) -> int:
@@ -38,13 +49,19 @@ def main(argv=None) -> int:
     except SettingsError as e:
         print(f"acv-server: {e}", file=sys.stderr)
         return 2
+    for what, host, port in (("port", settings.host, settings.port),
+                             ("viser port", settings.viser_bind, settings.viser_port if settings.viser else 0)):
+        if port and not port_free(host, port):
+            print(f"acv-server: {what} {port} on {host} is busy; choose another with "
+                  f"--{what.replace(' ', '-')}", file=sys.stderr)
+            return 1
     import uvicorn
     from .main import create_app
     app = create_app(settings)
     # ws_max_size: frames above 64 KiB are refused by the protocol layer (1009) before they are
     # read; the app itself closes anything above settings.ws_max_message_bytes (4 KiB) with 1009.
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
-                            ws_max_size=64 * 1024, ws_ping_interval=20, ws_ping_timeout=20,
+                            ws=settings.ws_impl, ws_max_size=64 * 1024, ws_ping_interval=20, ws_ping_timeout=20,
                             timeout_graceful_shutdown=3, lifespan="on")
     server = uvicorn.Server(config)
     try:

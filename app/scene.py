@@ -37,6 +37,7 @@ LABEL_UP = np.array([0.0, 0.0, 12.0])
 TRACK_UP = np.array([0.0, 0.0, 0.3])
 WIND_UP = np.array([0.0, 0.0, 20.0])
 WIND_ARROW_M_PER_MPS = 4.0
+WIND_ARROW_M = 6.0
 TRACK_CHUNK = 30          # points per frozen track node
 CHASE_BACK_M, CHASE_UP_M = 90.0, 45.0
 NONE_LABEL = "(overview)"
@@ -81,7 +82,7 @@ class Scene:
         self._hulls: list = []          # one instanced mesh per hull part, all crafts
         self._arrows = None             # the wind arrows, all crafts
         self._batch_ids: tuple = ()
-        self._label_t = 0.0
+        self._label_next = 0
         self._track_t = -1e9
         self._track_n = 0
         self._frozen: dict[str, dict] = {}   # node name -> {session id: (first, end) point index}
@@ -97,7 +98,7 @@ class Scene:
             raise ViserPortBusy(f"viser port {want} is busy (viser would have moved to {self.port}); "
                                 f"free it or choose another with --viser-port")
         s = self.server
-        s.gui.configure_theme(show_share_button=False, control_layout="collapsible", dark_mode=False)
+        s.gui.configure_theme(show_share_button=False, dark_mode=False)
         s.scene.set_up_direction("+z")
         s.scene.add_grid("/water", width=6000.0, height=6000.0, cell_size=50.0, section_size=500.0,
                          plane_color=(70, 130, 180), plane_opacity=0.55, cell_color=(150, 190, 220),
@@ -196,7 +197,14 @@ class Scene:
         pos = np.array([world(s["x"], s["y"]) for s in snaps]).reshape(n, 3)
         wxyz = np.array([heading_wxyz(s["psi"]) for s in snaps]).reshape(n, 4)
         now = time.perf_counter()
-        label_due = now - self._label_t >= max(1.0 / self.settings.scene_hz, n / LABEL_BUDGET_HZ)
+        # Labels: a round-robin share of the crafts per update, within LABEL_BUDGET_HZ overall.
+        per_update = max(1, int(LABEL_BUDGET_HZ / self.settings.scene_hz))
+        if n <= per_update:
+            label_ids = set(ids)
+        else:
+            k0 = self._label_next % n
+            label_ids = {ids[(k0 + j) % n] for j in range(per_update)}
+            self._label_next = (k0 + per_update) % n
         with self.server.atomic():
             for sid in [k for k in self.crafts if k not in ids]:
                 self._remove(sid)
@@ -210,15 +218,13 @@ class Scene:
                 self._winds(snaps, pos)
             for s, p in zip(snaps, pos):
                 c = self.crafts.get(s["id"]) or self._add(s, p)
-                if label_due:
+                if s["id"] in label_ids:
                     c.label.position = p + LABEL_UP
                     text = f"{s['name']}  {s['speed'] / 0.514444:.0f} kn"
                     if text != c.label_text:
                         c.label.text = text
                         c.label_text = text
             self._tracks(ids, pos, now)
-        if label_due:
-            self._label_t = now
         self._cameras(snaps, pos)
 
     def _rebuild_batches(self, ids: tuple, pos: np.ndarray, wxyz: np.ndarray) -> None:
@@ -239,17 +245,26 @@ class Scene:
                 batched_colors=rgb, side="double", flat_shading=True, lod="off"))
 
     def _winds(self, snaps: list[dict], pos: np.ndarray) -> None:
-        """One arrow per craft, above it, pointing where the wind blows to, length with speed."""
-        pts = np.zeros((len(snaps), 2, 3))
-        for j, (s, p) in enumerate(zip(snaps, pos)):
+        """An arrow above each craft in wind, pointing where the wind blows to, its length
+        growing with the speed (one node for all crafts; none in calm)."""
+        pts = []
+        for s, p in zip(snaps, pos):
             spd, frm = s["wind"]
-            to = frm + math.pi                         # the direction the wind blows toward
-            d = np.array([math.sin(to), math.cos(to), 0.0]) * (WIND_ARROW_M_PER_MPS * spd)
-            c = p + WIND_UP if spd > 0.05 else p - WIND_UP      # calm: hidden under the water
-            pts[j, 0], pts[j, 1] = c - 0.5 * d, c + 0.5 * d
             if spd <= 0.05:
-                pts[j, 1, 0] += 0.01
-        if self._arrows is None:
+                continue
+            to = frm + math.pi                         # the direction the wind blows toward
+            d = np.array([math.sin(to), math.cos(to), 0.0]) * (WIND_ARROW_M + WIND_ARROW_M_PER_MPS * spd)
+            c = p + WIND_UP
+            pts.append((c - 0.5 * d, c + 0.5 * d))
+        if not pts:
+            if self._arrows is not None:
+                self._arrows.remove()
+                self._arrows = None
+            return
+        pts = np.array(pts)
+        if self._arrows is None or len(self._arrows.points) != len(pts):
+            if self._arrows is not None:
+                self._arrows.remove()
             self._arrows = self.server.scene.add_arrows("/wind", pts, (40, 70, 210), shaft_radius=0.5,
                                                         head_radius=1.4, head_length=3.0)
         else:

@@ -197,7 +197,9 @@ class SessionManager:
                 key = id(s.model) if self.batch and hasattr(s.model, "deriv_batch") else id(s)
                 groups.setdefault(key, []).append(s)
             for group in groups.values():
-                if len(group) == 1 or not (self.batch and hasattr(group[0].model, "deriv_batch")):
+                # Batched even when alone, so a session's trajectory does not depend on how many
+                # other sessions share its model.
+                if not (self.batch and hasattr(group[0].model, "deriv_batch")):
                     for s in group:
                         self._step_one(s)
                 else:

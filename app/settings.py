@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Mapping
+from typing import Literal, Mapping
 
 from fastapi import Request
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -31,7 +31,7 @@ class Settings(BaseModel):
     data_dir: Path = Field(Path("./data"), description="SQLite database, tokens, stored files")
     physics_hz: float = Field(50.0, ge=1.0, le=1000.0, description="physics step rate [Hz]")
     stream_hz: float = Field(20.0, ge=0.5, le=100.0, description="state stream rate [Hz]")
-    scene_hz: float = Field(10.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
+    scene_hz: float = Field(20.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
     max_catchup_ticks: int = Field(10, ge=1, le=1000,
                                    description="late ticks run back to back before the loop skips ahead")
     trainee_token: str | None = Field(None, min_length=8, description="trainee bearer token (ACV_TRAINEE_TOKEN)")
@@ -51,6 +51,8 @@ class Settings(BaseModel):
     switch_interval_s: float = Field(0.001, gt=0.0, le=0.1,
                                      description="Python thread switch interval (sys.setswitchinterval): "
                                                  "bounds how long the physics thread waits for the GIL")
+    ws_impl: Literal["websockets", "websockets-sansio"] = Field(
+        "websockets-sansio", description="uvicorn's WebSocket implementation")
     static_dir: Path | None = Field(None, description="the pages' directory (default: static/ beside app/)")
     public_url: str | None = Field(None, description="base URL printed in the page links (default from host/port)")
 

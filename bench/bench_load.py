@@ -148,6 +148,30 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
     return rows
 
 
+def step_cost(n: int, batch: bool, ticks: int = 200) -> float:
+    """Mean time of one SessionManager.step_all() for n default-model sessions [ms]."""
+    from app.sessions import SessionManager
+    m = SessionManager(batch=batch, max_sessions=n)
+    for i in range(n):
+        m.create(f"s{i}", heading_deg=(7.0 * i) % 360.0).submit({"rudder": 0.1 * ((-1) ** i)})
+    for _ in range(10):
+        m.step_all()
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        m.step_all()
+    return (time.perf_counter() - t0) / ticks * 1e3
+
+
+def step_table(sizes) -> str:
+    lines = ["", "Physics step of all sessions (SessionManager.step_all, no server), mean over 200 ticks:", "",
+             "| N | one vectorised RK4 step per model [ms] | session by session [ms] |", "|---|---|---|"]
+    for n in sizes:
+        b, u = step_cost(n, True), step_cost(n, False)
+        print(f"step_all N={n}: batched {b:.3f} ms, one by one {u:.3f} ms", flush=True)
+        lines.append(f"| {n} | {b:.3f} | {u:.3f} |")
+    return "\n".join(lines)
+
+
 def markdown(rows, phase_s, job_nice, server_nice=0) -> str:
     lines = ["N WebSocket clients (one session each), 50 Hz physics, 20 Hz streams, a command per client "
              f"every {COMMAND_PERIOD_S} s, viser scene on (no viewer connected), {phase_s:g} s per phase; "
@@ -181,10 +205,11 @@ def main(argv=None) -> int:
     sizes, job_sizes = parse(a.sizes), parse(a.job_sizes)
     if any(not 1 <= n <= 500 for n in sizes + job_sizes):
         p.error("sizes must be within 1..500")
+    steps = step_table(sorted(set(sizes + job_sizes)))
     rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice)
     if not a.no_record:
         from bench._record import record
-        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice), "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
+        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
     return 0
 
 

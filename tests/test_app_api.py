@@ -318,3 +318,19 @@ def test_generated_tokens_links_and_restart(tmp_path):
             assert recv(ws)["role"] == "control"
     finally:
         srv2.stop()
+
+
+def test_busy_viser_port_fails_clearly(tmp_path):
+    import socket
+    import subprocess
+    import sys
+
+    from servers import ROOT
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "app", "--port", "0", "--viser-port", str(port),
+                            "--data-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 1
+    assert f"viser port {port} on 127.0.0.1 is busy" in r.stderr

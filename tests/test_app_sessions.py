@@ -63,10 +63,13 @@ def test_a_command_takes_effect_at_the_next_tick():
 def test_batched_group_matches_the_session_stepped_alone():
     m1, s1 = fresh(batch=False)
     m2, s2 = fresh(n_extra=6, batch=True)
+    m3, s3 = fresh(n_extra=0, batch=True)
     assert len(m2.sessions) == 7
     a = run_commands(m1, s1, PLAN, 500)
     b = run_commands(m2, s2, PLAN, 500)
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    c = run_commands(m3, s3, PLAN, 500)
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)      # scalar and vectorised code agree
+    assert np.array_equal(b, c)     # and other sessions in the batch do not change a trajectory
 
 
 def test_session_stepping_equals_sim_simulate():

@@ -1,0 +1,66 @@
+"""The viser scene without a browser: a real ViserServer on a free port, updated by hand."""
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from app import scene as S
+from app.sessions import SessionManager
+from app.settings import load_settings
+from sim.wind import WindScenario
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def scene(monkeypatch):
+    monkeypatch.setattr(S, "TRACK_DT_S", 0.0)        # a track point every update
+    monkeypatch.setattr(S, "TRACK_CHUNK", 5)
+    m = SessionManager()
+    sc = S.Scene(m, load_settings({"viser_port": free_port(), "port": free_port()}, env={}))
+    sc.start()
+    sc._stop.set()                                   # drive updates by hand, not by the thread
+    sc._thread.join()
+    yield m, sc
+    sc.server.stop()
+
+
+def snaps(m):
+    return [s.snapshot() for s in m.list()]
+
+
+def test_scene_tracks_labels_winds_and_removal(scene):
+    m, sc = scene
+    a = m.create("alpha")
+    b = m.create("bravo", heading_deg=90.0, wind=WindScenario(5.0, 45.0))
+    for _ in range(12):
+        m.step_all()
+        sc.update(snaps(m))
+    assert set(sc.crafts) == {a.id, b.id}
+    assert len(sc._hulls) == len(sc.parts) and sc._batch_ids == (a.id, b.id)
+    assert sc._hulls[0].batched_positions.shape == (2, 3)
+    assert sc.crafts[b.id].label_text.startswith("bravo") and "kn" in sc.crafts[b.id].label_text
+    assert sc._arrows is not None and len(sc._arrows.points) == 1     # only bravo has wind
+    assert len(sc.crafts[a.id].track) == 12
+    assert sc._frozen_count == 2 and set(sc._frozen["/tracks/0"]) == {a.id, b.id}
+    m.remove(a.id)
+    m.step_all()
+    sc.update(snaps(m))
+    assert set(sc.crafts) == {b.id} and sc._batch_ids == (b.id,)
+    assert all(a.id not in r for r in sc._frozen.values())            # its track went with it
+    b.set_wind(WindScenario())
+    m.step_all()
+    sc.update(snaps(m))
+    assert sc._arrows is None                                          # calm: no arrow
+
+
+def test_busy_viser_port_is_an_error(scene):
+    m, sc = scene
+    other = S.Scene(m, load_settings({"viser_port": sc.port, "port": free_port()}, env={}))
+    with pytest.raises(S.ViserPortBusy, match=str(sc.port)):
+        other.start()
