@@ -11,12 +11,12 @@ and stops the run with ident.errors.Cancelled.  base_model: the MMGModel that gi
 structure, the constants, the initial guess and the values of the coefficients not freed
 (default: sim's default model file).
 
-EKF schedule (method "ekf"): with ``staged`` (default) and at least two trials, stage 1
+EKF schedule (method "ekf"): with ``staged`` (not the default) and at least two trials, stage 1
 estimates the linear coefficients (terms of degree one in the motion variables, no |.|) from
 the mildest excited trial (smallest rudder), stage 2 all free coefficients from the other
 trials, the linear ones starting from the stage-1 posterior (mean and covariance) -- the
-seed's batch scheme (section 3.2).  Without staging (or with one trial) one joint stage runs
-over all trials.  Each stage makes ``passes`` passes over its trials; between passes the
+seed's batch scheme (section 3.2).  Without staging (default; or with one trial) one joint
+stage runs over all trials.  Each stage makes ``passes`` passes over its trials; between passes the
 estimate is carried and the coefficient covariance is re-inflated to the stage's prior
 (``between_passes="reinflate"``, default: the last pass sees every sample once, so its
 covariance is not over-confident) or carried (``"carry"``: counts the data again each pass).
@@ -53,16 +53,21 @@ class IdentifyOptions:
         a coefficient whose initial guess is 0).
     initial: "base" (the base model's values, default) or "ls" (the least-squares estimate)
         as the initial guess of the EKF; the prior mean stays the base value for ls and oe.
-    passes: passes over the data per EKF stage (2).
+    passes: passes over the data per EKF stage (3).
     between_passes: "reinflate" (default) or "carry" (see the module docstring).
-    staged: EKF staging, linear coefficients from the mildest trial first (True).
+    staged: EKF staging as in the seed, linear coefficients from the mildest trial first (False:
+        one joint stage over all trials -- staging fixes the linear terms while the nonlinear
+        ones are still wrong and was measured worse: noise-free fit set, 30 free, 5 passes,
+        13 coefficients off by more than 1 % staged against 3 joint).
     smoother: Rauch-Tung-Striebel smoothing of the states on the last pass (False).
     meas_std: measurement noise std per channel (u, v [m/s], r [rad/s], psi [rad], x, y [m]);
         missing ones default to sim.noise.NoiseModel's defaults.
     state_q: continuous process noise std per state (per sqrt s), defaults ident.ekf.DEFAULT_STATE_Q.
     theta_q: random walk of the scaled coefficients (per sqrt s; 0: constant, seed eq. 18).
     max_substep: longest propagation sub-step [s] (0.1).
-    hold: "linear" (controls and wind interpolated between samples, default) or "zoh".
+    hold: "linear" (controls and wind interpolated between samples, default), "zoh", or
+        "staircase" (the simulator's own step from the log's meta "dt", controls held over each
+        and ramping between samples: exact for simulated logs; several times slower).
     control_delay_s: delay of the interpolated controls [s]; None (default): half the simulator
         step when a log's meta has "dt" (simulated logs), else 0 (ident.ekf.trial_delay).
     covariance: "block" (default) or "dense" covariance prediction.
@@ -79,9 +84,9 @@ class IdentifyOptions:
     prior_fraction: float = 0.5
     prior_std: dict = field(default_factory=dict)
     initial: str = "base"
-    passes: int = 2
+    passes: int = 3
     between_passes: str = "reinflate"
-    staged: bool = True
+    staged: bool = False
     smoother: bool = False
     meas_std: dict = field(default_factory=dict)
     state_q: dict = field(default_factory=dict)
@@ -120,7 +125,7 @@ class IdentifyOptions:
         if not (isinstance(self.passes, int) and 1 <= self.passes <= 50):
             bad(f"passes must be an integer 1..50, got {self.passes!r}")
         for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
-                              ("hold", ("linear", "zoh")), ("covariance", ("block", "dense")),
+                              ("hold", ("linear", "zoh", "staircase")), ("covariance", ("block", "dense")),
                               ("oe_start", ("ekf", "ls"))):
             if getattr(self, name) not in allowed:
                 bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")

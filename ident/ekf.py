@@ -79,6 +79,7 @@ except ImportError:             # pragma: no cover - sim.noise is part of sim
 # model's own discretisation error and keeps P well conditioned on noise-free data.
 DEFAULT_STATE_Q = {"u": 1e-3, "v": 1e-3, "r": 1e-5, "psi": 1e-6, "x": 1e-3, "y": 1e-3}
 STATE_LIMITS = {"u": 200.0, "v": 200.0, "r": 5.0}     # beyond these the filter has diverged
+HOLDS = ("linear", "zoh", "staircase")
 
 
 def wrap(a: float) -> float:
@@ -205,7 +206,10 @@ class FilterSettings:
     of the scaled coefficients z (per sqrt s; 0 = constant coefficients, eq. 18);
     max_substep: longest RK4 / linearisation sub-step [s]; hold: "linear" or "zoh" for the
     controls and wind between samples; control_delay: delay [s] of the interpolated controls
-    (None: half the simulator step when the log's meta has "dt", see trial_delay); covariance: "block" (default) or "dense" prediction;
+    (None: half the simulator step when the log's meta has "dt", see trial_delay);
+    hold "staircase": sub-steps of the simulator's own step (meta "dt") with the controls held
+    over each and ramping linearly between samples -- exactly the simulator's discretisation
+    for rate-limited actuators (for consistency studies; several times slower); covariance: "block" (default) or "dense" prediction;
     nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
     steps in a row; check_every: steps between Cholesky checks of P."""
 
@@ -259,8 +263,8 @@ class AugmentedEKF:
     def __init__(self, model, free, theta0, scale, settings: FilterSettings | None = None):
         self.model = model
         self.settings = settings or FilterSettings()
-        if self.settings.hold not in ("linear", "zoh"):
-            raise ValueError("hold must be 'linear' or 'zoh'")
+        if self.settings.hold not in HOLDS:
+            raise ValueError(f"hold must be one of {HOLDS}")
         if self.settings.covariance not in ("block", "dense"):
             raise ValueError("covariance must be 'block' or 'dense'")
         self.free = np.asarray(free, dtype=int)
@@ -345,7 +349,7 @@ class AugmentedEKF:
         limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
 
         # controls and wind at the start, middle and end of each interval (ident.ekf.hold_inputs)
-        delay = trial_delay(trial, st.control_delay)
+        delay = trial_delay(trial, st.control_delay) if st.hold == "linear" else 0.0
         ctrl, cmid, cend, wind, wmid, wend = hold_inputs(trial, st.hold, delay)
         C, Wd = trial.controls, trial.wind
         dfr = delay / max(float(np.median(np.diff(t))), 1e-9)
@@ -403,8 +407,7 @@ class AugmentedEKF:
             raise IdentificationError(reason, trial=name, time_s=float(t[k]))
 
         # per-interval sub-steps, measurement layout, scalar constants hoisted out of the loop
-        nsubs = [max(1, int(math.ceil((tl[k] - tl[k - 1]) / st.max_substep - 1e-9))) if k else 0
-                 for k in range(N)]
+        nsubs = substeps(trial, st.hold, st.max_substep)
         contiguous = idl == list(range(m))        # channels are the first m states: use views
         if contiguous:
             PCt = P[:, :m]
@@ -564,12 +567,25 @@ def trial_delay(trial: TrialData, delay: float | None) -> float:
     return 0.5 * dt if 0.0 < dt < 10.0 else 0.0
 
 
+def substeps(trial: TrialData, hold: str, max_substep: float) -> list:
+    """Sub-steps per interval (index k: interval k-1 -> k; 0 at k = 0): intervals no longer
+    than max_substep, or, for the "staircase" hold, the simulator's own step (meta "dt")."""
+    tl = trial.t.tolist()
+    step = max_substep
+    if hold == "staircase":
+        try:
+            step = float((trial.meta or {}).get("dt", max_substep))
+        except (TypeError, ValueError):
+            step = max_substep
+    return [max(1, int(math.ceil((tl[k] - tl[k - 1]) / step - 1e-6))) if k else 0 for k in range(len(tl))]
+
+
 def hold_inputs(trial: TrialData, hold: str, delay: float = 0.0):
     """Controls and wind (lists of tuples, one per interval k -> k+1) at the start, middle and
     end of each interval: held at the sample value ("zoh"), or on the straight line between the
     samples shifted by ``delay`` ("linear"); wind direction interpolated the short way."""
     C, W = trial.controls, trial.wind
-    if hold == "zoh":
+    if hold in ("zoh", "staircase"):
         ctrl = [tuple(r) for r in C[:-1].tolist()]
         wind = [tuple(r) for r in W[:-1].tolist()]
         return ctrl, ctrl, ctrl, wind, wind, wind
@@ -591,6 +607,11 @@ def _sub_inputs(c0, c1, w0, w1, j, nsub, hold, dfr=0.0):
     fraction of the interval)."""
     if hold == "zoh":
         c, w = tuple(c0), tuple(w0)
+        return c, c, c, w, w, w
+    if hold == "staircase":     # the simulator: held over each of its steps, ramping between samples
+        a = j / nsub
+        c = tuple(p + a * (q - p) for p, q in zip(c0, c1))
+        w = (w0[0] + a * (w1[0] - w0[0]), w0[1] + a * wrap(w1[1] - w0[1]))
         return c, c, c, w, w, w
     out = []
     for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .data import STATE_INDEX, TrialData
-from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, trial_delay
+from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
 from .errors import Cancelled, IdentificationError
 
 
@@ -51,15 +51,16 @@ def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_su
     EKF's propagation (same RK4, control hold and delay)."""
     th = list(theta)
     t = trial.t.tolist()
-    d = trial_delay(trial, delay)
+    d = trial_delay(trial, delay) if hold == "linear" else 0.0
     cs, cm, ce, ws, wm, we = hold_inputs(trial, hold, d)
     C, W = trial.controls, trial.wind
+    nsubs = substeps(trial, hold, max_substep)
     out = np.empty((len(t), 6))
     s = list(s0)
     out[0] = s
     for k in range(1, len(t)):
         h = t[k] - t[k - 1]
-        nsub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+        nsub = nsubs[k]
         if nsub == 1:
             s = rk4(fp, s, cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1], th, h)
         else:
@@ -86,8 +87,9 @@ def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str 
     th = list(theta)
     t = trial.t.tolist()
     N, nf = len(t), WsM.shape[1]
-    d = trial_delay(trial, delay)
+    d = trial_delay(trial, delay) if hold == "linear" else 0.0
     cs, cm, ce, ws, wm, we = hold_inputs(trial, hold, d)
+    nsubs = substeps(trial, hold, max_substep)
     C, W = trial.controls, trial.wind
     out = np.empty((N, 6))
     Sz = np.zeros((N, 6, nf))
@@ -99,7 +101,7 @@ def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str 
     B = np.zeros((6, nf))
     for k in range(1, N):
         h = t[k] - t[k - 1]
-        nsub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+        nsub = nsubs[k]
         hs = h / nsub
         sz, s0k = Sz[k - 1], S0[k - 1]
         for j in range(nsub):

@@ -99,7 +99,7 @@ def test_ekf_recovers_perturbed_subset(truth, logs):
 def test_staged_ekf_linear_first_then_nonlinear(truth, logs):
     free = SUBSET + ["Y_Hvv", "N_Hvrr"]
     base = perturbed(truth, free)
-    res = identify(logs, "ekf", {"free": free, "meas_std": TIGHT, "identifiability": False},
+    res = identify(logs, "ekf", {"free": free, "meas_std": TIGHT, "identifiability": False, "staged": True},
                    base_model=base)
     stages = [(h["stage"], sorted(h["theta"])) for h in res.history]
     assert stages[0] == ("linear", sorted(SUBSET))
@@ -183,3 +183,35 @@ def test_smoother_reduces_state_error_on_noisy_data(truth):
     err_smooth = np.sqrt(np.mean((np.array(sm["r"]) - r_true) ** 2))
     assert err_smooth < 0.5 * err_meas
     assert len(sm["r_std"]) == len(r_true)
+
+
+def test_control_holds_between_samples(logs):
+    """linear: on the line between samples, lagged by half the simulator step (meta dt);
+    staircase: the simulator's own sub-steps, held; zoh: the sample value."""
+    from ident.ekf import _sub_inputs, hold_inputs, substeps, trial_delay
+    tr = prepare_trial(logs[1], 1)
+    assert tr.meta["dt"] == 0.02 and trial_delay(tr, None) == pytest.approx(0.01)
+    assert trial_delay(tr, 0.0) == 0.0
+    k = int(np.argmax(np.abs(np.diff(tr.controls[:, 0]))))       # an interval on a rudder ramp
+    c0, c1 = tr.controls[k, 0], tr.controls[k + 1, 0]
+    cs, cm, ce, *_ = hold_inputs(tr, "linear", 0.01)
+    assert cs[k][0] == pytest.approx(c0 - 0.1 * (c1 - c0))
+    assert cm[k][0] == pytest.approx(c0 + 0.4 * (c1 - c0))
+    assert ce[k][0] == pytest.approx(c0 + 0.9 * (c1 - c0))
+    cz = hold_inputs(tr, "zoh")
+    assert cz[0][k] == cz[1][k] == cz[2][k] == tuple(tr.controls[k])
+    assert set(substeps(tr, "staircase", 0.1)[1:]) == {5} and set(substeps(tr, "linear", 0.1)[1:]) == {1}
+    a, b, c, *_ = _sub_inputs(tr.controls[k], tr.controls[k + 1], tr.wind[k], tr.wind[k + 1], 2, 5,
+                              "staircase")
+    assert a == b == c and a[0] == pytest.approx(c0 + 0.4 * (c1 - c0))
+
+
+@pytest.mark.parametrize("hold", ["zoh", "staircase"])
+def test_other_holds_run_and_recover(truth, logs, hold):
+    base = perturbed(truth, ["N_Hr", "C_R4"])
+    res = identify(logs[1:], "ekf", {"free": ["N_Hr", "C_R4"], "hold": hold, "meas_std": TIGHT,
+                                     "identifiability": False, "passes": 2}, base_model=base)
+    tol = 0.01 if hold == "staircase" else 0.05          # zoh lags the simulator's ramps
+    for n in ("N_Hr", "C_R4"):
+        i = truth.coefficient_names.index(n)
+        assert abs(res.theta[i] / truth.theta[i] - 1) < tol, (hold, n, res.theta[i] / truth.theta[i])
