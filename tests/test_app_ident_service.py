@@ -334,4 +334,7 @@ def test_failing_jobs_say_why(srv, trial_ids):
     assert final["status"] == "failed"
     assert "X_nonexistent" in final["error"], final
     assert final["model_id"] is None
+    diverging = {**EKF_OPTIONS, "nis_factor": 1e-6, "nis_steps": 1}     # the filter's divergence test trips
+    final = events(srv, start_job(srv, trial_ids, options=diverging))[-1]
+    assert final["status"] == "failed" and "NIS" in final["error"], final
     assert httpx.get(srv.url("/api/identifications/j-000000000000"), headers=srv.headers()).status_code == 404
