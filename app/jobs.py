@@ -10,8 +10,8 @@ Each running job is one ``multiprocessing`` process of the 'spawn' context (at m
 entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
 and a shared ``Event`` as ``cancel``, re-simulates the trials for validation, writes the model
 file, the result and the report into a temporary directory and renames it to
-``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through one
-``multiprocessing`` queue read by the monitor thread, which updates the database (the job row and
+``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the job's own
+pipe, read by the monitor thread, which updates the database (the job row and
 the model row in one transaction) and wakes the subscribers.  Nothing of this runs on the event
 loop or the real-time thread: the work is in other processes.
 
@@ -29,8 +29,8 @@ import json
 import logging
 import math
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
-import queue as queue_mod
 import secrets
 import shutil
 import threading
@@ -86,10 +86,10 @@ def _load_function(spec: str):
     return getattr(importlib.import_module(mod), name)
 
 
-def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
+def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job (child process).  ``job``: id, method, options, trials
-    [(trial_id, path, filename)], models_dir, function, base_model_path (or None).
-    Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
+    [(trial_id, path, filename)], models_dir, function, base_model_path (or None); ``out`` the
+    sending end of the job's own pipe.  Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
     failed {error}, cancelled {}."""
     watch_parent_thread(parent_pid)
     jid = job["id"]
@@ -105,12 +105,12 @@ def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
             f = min(1.0, max(0.0, float(fraction)))
             if now - last[0] >= 0.1 or f >= 1.0 or f - last[1] >= 0.05:
                 last[0], last[1] = now, f
-                out.put((jid, "progress", {"fraction": 0.9 * f, "message": str(message)[:300]}))
+                out.send((jid, "progress", {"fraction": 0.9 * f, "message": str(message)[:300]}))
 
         try:
             logs = [read_trial_log(Path(p).read_bytes(), name=name) for _, p, name in job["trials"]]
         except (OSError, TrialLogError) as e:
-            out.put((jid, "failed", {"error": f"a trial could not be read: {e}"}))
+            out.send((jid, "failed", {"error": f"a trial could not be read: {e}"}))
             return
         base = load_model(job["base_model_path"]) if job.get("base_model_path") else default_model()
         fn = _load_function(job["function"])
@@ -118,19 +118,19 @@ def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
             result = fn(logs, method=job["method"], options=job["options"], progress=progress,
                         cancel=cancel, base_model=base)
         except Cancelled:
-            out.put((jid, "cancelled", {}))
+            out.send((jid, "cancelled", {}))
             return
         except IdentificationError as e:
-            out.put((jid, "failed", {"error": f"identification failed: {e}"}))
+            out.send((jid, "failed", {"error": f"identification failed: {e}"}))
             return
         bad = [n for n, v in zip(result.names, result.theta) if not math.isfinite(float(v))]
         if bad:
-            out.put((jid, "failed", {"error": f"identification diverged: non-finite estimates of {bad}"}))
+            out.send((jid, "failed", {"error": f"identification diverged: non-finite estimates of {bad}"}))
             return
         if cancel.is_set():
-            out.put((jid, "cancelled", {}))
+            out.send((jid, "cancelled", {}))
             return
-        out.put((jid, "progress", {"fraction": 0.9, "message": "validating and writing the report"}))
+        out.send((jid, "progress", {"fraction": 0.9, "message": "validating and writing the report"}))
         mid = model_id_for(jid)
         models_dir = Path(job["models_dir"])
         tmp = models_dir / f".tmp-{mid}"
@@ -148,7 +148,7 @@ def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
             raise
         except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
             notes.append(f"validation failed: {type(e).__name__}: {e}")
-        out.put((jid, "progress", {"fraction": 0.95, "message": "writing the report"}))
+        out.send((jid, "progress", {"fraction": 0.95, "message": "writing the report"}))
         from ident.report import write_report
         write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
                      title=f"Identification report ({job['method']}, job {jid})", notes=notes)
@@ -156,26 +156,25 @@ def worker_main(job: dict, out: "mp.Queue", cancel, parent_pid: int) -> None:
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
         if cancel.is_set():
-            out.put((jid, "cancelled", {}))
+            out.send((jid, "cancelled", {}))
             return
         os.replace(tmp, models_dir / mid)
         tmp = None
         summary = {"method": job["method"], "free": list(result.free), "warnings": list(result.warnings)[:50],
                    "elapsed_s": float(getattr(result, "elapsed_s", 0.0) or 0.0), "notes": notes}
-        out.put((jid, "done", {"model_id": mid, "name": name, "summary": summary}))
+        out.send((jid, "done", {"model_id": mid, "name": name, "summary": summary}))
     except BaseException as e:  # noqa: BLE001 - every failure is reported, never a silent death
         from ident.errors import Cancelled
         if isinstance(e, Cancelled):
-            out.put((jid, "cancelled", {}))
+            out.send((jid, "cancelled", {}))
         else:
             traceback.print_exc()
-            out.put((jid, "failed", {"error": f"internal error in the identification worker: "
+            out.send((jid, "failed", {"error": f"internal error in the identification worker: "
                                               f"{type(e).__name__}: {e}"}))
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
         out.close()
-        out.join_thread()
 
 
 # -- the service side ------------------------------------------------------------------------
@@ -184,6 +183,7 @@ class _Running:
     proc: object
     cancel: object
     started: float
+    conn: object = None
     cancel_deadline: float | None = None
     dead_since: float | None = None
     final: bool = False
@@ -201,7 +201,6 @@ class JobManager:
     def __init__(self, store: Store, trials, models, settings):
         self.store, self.trials, self.models, self.settings = store, trials, models, settings
         self.ctx = mp.get_context("spawn")
-        self.events = None
         self.lock = threading.RLock()
         self.waiting: collections.deque[str] = collections.deque()
         self.running: dict[str, _Running] = {}
@@ -223,7 +222,6 @@ class JobManager:
 
     def start(self) -> dict:
         info = self.recover()
-        self.events = self.ctx.Queue()
         self._thread = threading.Thread(target=self._monitor, name="acv-jobs", daemon=True)
         self._thread.start()
         return info
@@ -249,9 +247,6 @@ class JobManager:
         for p in self.models.dir.glob(".tmp-*"):
             shutil.rmtree(p, ignore_errors=True)
         self.trials.close()
-        if self.events is not None:
-            self.events.close()
-            self.events.join_thread()
 
     # -- requests -------------------------------------------------------------------------
     def submit(self, trial_ids: list[str], method: str, options: dict) -> dict:
@@ -373,16 +368,23 @@ class JobManager:
                 time.sleep(0.5)
 
     def _drain(self, timeout: float) -> None:
-        try:
-            msg = self.events.get(timeout=timeout)
-        except queue_mod.Empty:
+        """Read what the workers sent (each job has its own pipe, so a worker terminated while
+        sending cannot block the others)."""
+        with self.lock:
+            conns = {r.conn: jid for jid, r in self.running.items() if r.conn is not None}
+        if not conns:
+            self._stop.wait(timeout)
             return
-        while True:
-            self._handle(*msg)
+        for c in mp_connection.wait(list(conns), timeout=timeout):
             try:
-                msg = self.events.get_nowait()
-            except queue_mod.Empty:
-                return
+                while c.poll():
+                    self._handle(*c.recv())
+            except (EOFError, OSError):        # the worker has closed its end (or died)
+                c.close()
+                with self.lock:
+                    r = self.running.get(conns[c])
+                    if r is not None:
+                        r.conn = None
 
     def _handle(self, jid: str, kind: str, payload: dict) -> None:
         with self.lock:
@@ -436,14 +438,14 @@ class JobManager:
 
     def _start_waiting(self) -> None:
         while True:
-            with self.lock:
+            with self.lock:               # held through the launch: a cancel sees the job queued or running
                 if len(self.running) >= self.settings.ident_workers or not self.waiting:
                     return
                 jid = self.waiting.popleft()
-            job = self.get(jid)
-            if job is None or job["status"] != "queued":
-                continue
-            self._launch(job)
+                job = self.get(jid)
+                if job is None or job["status"] != "queued":
+                    continue
+                self._launch(job)
 
     def _launch(self, job: dict) -> None:
         jid = job["id"]
@@ -468,10 +470,11 @@ class JobManager:
                 "models_dir": str(self.models.dir), "function": self.settings.ident_function,
                 "base_model_path": base_path}
         cancel = self.ctx.Event()
-        proc = self.ctx.Process(target=worker_main, args=(spec, self.events, cancel, os.getpid()),
+        reader, writer = self.ctx.Pipe(duplex=False)
+        proc = self.ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()),
                                 name=f"acv-ident-{jid}", daemon=True)
         with self.lock:
-            self.running[jid] = _Running(proc, cancel, time.monotonic())
+            self.running[jid] = _Running(proc, cancel, time.monotonic(), conn=reader)
             self.live.setdefault(jid, _Live()).progress = 0.0
         self.store.execute("UPDATE jobs SET status='running', started_at=?, progress=0, message=? WHERE id=?",
                            (time.time(), "starting a worker process", jid))
@@ -480,6 +483,9 @@ class JobManager:
         except Exception as e:  # noqa: BLE001
             with self.lock:
                 self.running.pop(jid, None)
+            reader.close()
             self._finish(jid, "failed", f"could not start a worker process: {e}", "failed")
             return
+        finally:
+            writer.close()                    # the child has its own copy
         self._notify(jid)
