@@ -4,7 +4,9 @@
                                  [--method ls] [--structure mmg-3dof-hump-v1]
 
 1. Trials of the physics model (sim.physics, the stand-in for the real craft): the standard fit set
-   (5/5, 15/15, 25/25 zig-zags and a 25 deg turning circle in a steady 10 m/s wind; 10 Hz logs).
+   (5/5, 15/15, 25/25 zig-zags and a 25 deg turning circle in a steady 10 m/s wind; 10 Hz logs)
+   and envelope trials (acceleration from rest, coasting, astern, a random identification input
+   with pitch and bow-thruster changes from 10 kn), so the model holds away from 30 kn.
 2. ``ident.identify`` from an initial guess (the seed structure's envelope fit to the physics
    forces, sim.fit_default; the variant's extra terms at 0 with priors EXTRA_PRIOR).
 3. Identifiability (inside identify), experiment advice (ident.advice), validation on held-out
@@ -41,6 +43,23 @@ def start_model(ph, structure: str = VARIANT) -> MMGModel:
     return MMGModel(base.coefficients, base.constants, name=f"start-{structure}", structure=structure)
 
 
+def envelope_trials(ph) -> list:
+    """Trials beyond the fit set so the default model also holds away from 30 kn: acceleration
+    from rest (through the hump), coasting down, going astern, and a random identification input
+    with pitch, differential pitch and bow-thruster changes from 10 kn (10 Hz logs)."""
+    from sim.manoeuvres import identification_input, run_schedule, straight_run
+    from sim.triallog import TrialLog
+    out = []
+    for name, tr in (("straight run 0 kn pitch 1", straight_run(ph, 0.0, 1.0, 300.0)),
+                     ("straight run 30 kn pitch 0", straight_run(ph, 30.0, 0.0, 120.0)),
+                     ("straight run 0 kn pitch -0.5", straight_run(ph, 0.0, -0.5, 120.0)),
+                     ("identification input from 10 kn",
+                      run_schedule(ph, identification_input(240.0, seed=7, pitch_range=(0.2, 1.0)), speed_kn=10.0,
+                                   duration_s=240.0))):
+        out.append(TrialLog.from_trajectory(tr, meta={"manoeuvre": name}))
+    return out
+
+
 def prior_options(model) -> dict:
     return {n: v for n, v in EXTRA_PRIOR.items() if n in model.coefficient_names}
 
@@ -60,7 +79,7 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     ph = PhysicsModel()
-    fit, held = fit_set(ph), held_out_set(ph)
+    fit, held = fit_set(ph) + envelope_trials(ph), held_out_set(ph)
     base = start_model(ph, a.structure)
     print(f"trials flown ({time.perf_counter() - t0:.1f} s); identifying {a.structure} with {a.method}", flush=True)
 
