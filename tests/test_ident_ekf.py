@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from sim.manoeuvres import zigzag
-from sim.modelfile import default_model
 from sim.noise import NoiseModel
 from sim.triallog import TrialLog
 from sim.units import DEG
@@ -22,7 +21,11 @@ TIGHT = {c: 1e-3 * s for c, s in DEFAULT_MEAS_STD.items()}   # noise-free data: 
 
 @pytest.fixture(scope="module")
 def truth():
-    return default_model()
+    # the seed-structure envelope fit (what sim's default file held before ident.make_default
+    # regenerated it with the hump variant)
+    from sim.fit_default import fit
+    from sim.physics import PhysicsModel
+    return fit(PhysicsModel())[0]
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import pytest
 
 from ident.identifiability import IdentifiabilityError, analyse, simulate_log
 from ident.trials import fit_set, reference_model, zigzag_set
-from ident.trials import reference_model
 
 FAST = {"stride": 2, "max_step_s": 0.2}
 

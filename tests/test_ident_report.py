@@ -7,7 +7,6 @@ import ident
 from ident.report import write_report
 from ident.trials import reference_model, zigzag_set, zigzag_trial
 from ident.validate import validate
-from ident.trials import reference_model
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ import pytest
 
 from ident.trials import reference_model, turning_trial, zigzag_trial
 from ident.validate import ValidationError, validate
-from ident.trials import reference_model
 
 
 @pytest.fixture(scope="module")

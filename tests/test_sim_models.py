@@ -66,7 +66,8 @@ def _close(a, b, rel=1e-9):
 # --------------------------------------------------------------------------------------
 
 def test_mmg_force_paths_agree_with_the_seed_equations():
-    m = MMG
+    # the seed's terms of the default model (which may be a variant with extra terms)
+    m = MMGModel({n: MMG.coefficients[n] for n in COEFFICIENT_NAMES}, MMG.constants)
     assert len(m.theta) == len(COEFFICIENT_NAMES) == 31
     X, C, W = _random_inputs(200, seed=1)
     Phi, F0 = m.regressor_batch(X, C, W)
