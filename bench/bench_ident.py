@@ -3,8 +3,8 @@ block-wise against dense covariance prediction.
 
     python bench/bench_ident.py [--quick]
 
-Standard set: 5/5, 15/15 and 25/25 zig-zags at 30 kn, 10 Hz logs, generated with the default
-MMG model, default measurement noise (sim.noise.NoiseModel()), all 30 non-zero coefficients
+Standard set: 5/5, 15/15 and 25/25 zig-zags at 30 kn, 10 Hz logs, generated with the seed's
+MMG structure (mmg-3dof-v1) carrying the default model's values, default measurement noise (sim.noise.NoiseModel()), all 30 non-zero coefficients
 free, initial guess +20 %.  One core: BLAS threads are set to 1 before numpy is imported.
 
 filterpy comparison (same problem: 35 states = u, v, r, psi + 31 coefficients, 4
@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sim.manoeuvres import zigzag  # noqa: E402
+from sim.mmg import STRUCTURE, STRUCTURES, MMGModel  # noqa: E402
 from sim.modelfile import default_model  # noqa: E402
 from sim.noise import NoiseModel  # noqa: E402
 from sim.triallog import TrialLog  # noqa: E402
@@ -40,6 +41,15 @@ from ident import identify  # noqa: E402
 from ident.data import STATE_INDEX, initial_dynamic_state, prepare_trial  # noqa: E402
 from ident.ekf import (AugmentedEKF, FilterSettings, hold_inputs, rk4, trial_delay,  # noqa: E402
                        wrap)
+
+
+def seed_model():
+    """The seed's structure (31 coefficients: 35 filter states with u, v, r, psi) with the
+    default model's constants and values (the default model file may use a variant)."""
+    d = default_model()
+    names = [t.name for t in STRUCTURES[STRUCTURE]]
+    co = d.coefficients
+    return MMGModel({n: co.get(n, 0.0) for n in names}, d.constants, name="seed-structure", structure=STRUCTURE)
 
 
 def standard_set(truth, noise=True):
@@ -229,10 +239,11 @@ def covariance_prediction_only(n=35, nd=4, reps=20000):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     quick = "--quick" in argv
-    truth = default_model()
+    truth = seed_model()
     logs = standard_set(truth)
     samples = sum(len(lg.t) for lg in logs)
-    lines = [f"Standard set: 5/5, 15/15, 25/25 zig-zags, 10 Hz, default noise, {samples} samples; "
+    lines = [f"Standard set: 5/5, 15/15, 25/25 zig-zags, 10 Hz, default noise, {samples} samples, "
+             f"model structure {truth.structure} ({len(truth.theta)} coefficients); "
              "initial guess +20 %, every non-zero coefficient free, identifiability analysis off. "
              "Figures measured on a shared 2-core machine while other jobs ran: noisy (per-step "
              "figures: best of interleaved repeats).  The error column is over all 30 free coefficients, "

@@ -179,6 +179,47 @@ def make_linearise(model, nd: int):
     return scope["lin"]
 
 
+def rk4_source(model) -> str:
+    """Source of ``step(s, c0, cm, c1, w0, wm, w1, th, h, k1)``: one RK4 step (the same
+    arithmetic as ``rk4`` with ``param_deriv_source``'s derivative) with the three remaining
+    stages inlined, saving the per-stage call overhead in the filter's inner loop."""
+    W = model.W
+    Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
+    sums = []
+    for e in range(3):
+        parts = [("" if W[e, k] == 1.0 else f"{float(W[e, k])!r}*") + f"th[{k}]*q[{k}]"
+                 for k in range(W.shape[1]) if W[e, k] != 0.0]
+        sums.append(" + ".join(parts) or "0.0")
+
+    def stage(name, prev, frac, c, w):
+        hv = "h" if frac == 1.0 else "hh"
+        return f"""
+    U = u + {hv}*{prev}0; V = v + {hv}*{prev}1; R = r + {hv}*{prev}2; Q = p + {hv}*{prev}3
+    q, f0 = regressor((0.0, 0.0, Q, U, V, R), {c}, {w})
+    cq = cos(Q); sq = sin(Q)
+    {name}0 = ({sums[0]} + f0[0] + {My!r}*V*R)/{Mx!r}
+    {name}1 = ({sums[1]} + f0[1] - {Mx!r}*U*R)/{My!r}
+    {name}2 = ({sums[2]} + f0[2])/{Jz!r}
+    {name}3 = R; {name}4 = U*cq - V*sq; {name}5 = U*sq + V*cq"""
+
+    return f'''
+def step(s, c0, cm, c1, w0, wm, w1, th, h, k1):
+    u, v, r, p, x, y = s
+    a0, a1, a2, a3, a4, a5 = k1
+    hh = 0.5*h{stage("b", "a", 0.5, "cm", "wm")}{stage("g", "b", 0.5, "cm", "wm")}{stage("d", "g", 1.0, "c1", "w1")}
+    h6 = h/6.0
+    return [u + h6*(a0 + 2.0*(b0 + g0) + d0), v + h6*(a1 + 2.0*(b1 + g1) + d1),
+            r + h6*(a2 + 2.0*(b2 + g2) + d2), p + h6*(a3 + 2.0*(b3 + g3) + d3),
+            x + h6*(a4 + 2.0*(b4 + g4) + d4), y + h6*(a5 + 2.0*(b5 + g5) + d5)]
+'''
+
+
+def make_rk4_step(model):
+    scope = {"regressor": model.regressor, "cos": math.cos, "sin": math.sin}
+    exec(compile(rk4_source(model), "<ident rk4 step>", "exec"), scope)  # noqa: S102
+    return scope["step"]
+
+
 def rk4(fp, s, c0, cm, c1, w0, wm, w1, th, h, k1=None):
     """One RK4 step of the dynamic state s = (u, v, r, psi, x, y) over h, controls and wind
     at the start, the middle and the end of the step (equal for a zero-order hold); k1, if
@@ -276,6 +317,7 @@ class AugmentedEKF:
         self.z = np.zeros(self.nf)
         self.Pzz = np.eye(self.nf)            # prior: z ~ N(0, I), theta std = scale
         self._fp = make_param_deriv(model)
+        self._step = make_rk4_step(model)
         self._lin = {4: make_linearise(model, 4), 6: make_linearise(model, 6)}
         self._grad = model.regressor_grad
         Mx, My, Jz = model.mass_matrix_diag()
@@ -399,7 +441,7 @@ class AugmentedEKF:
         z_hist = np.empty((len(hist_k), nf))
         hi = 0
         over = 0
-        fp, lin, all_free = self._fp, self._lin[nd], self._all_free
+        rk4s, lin, all_free = self._step, self._lin[nd], self._all_free
         tick_every = tick_every or N
         name = trial.name
 
@@ -446,7 +488,7 @@ class AugmentedEKF:
                     np.multiply(AtopA, 0.5 * hs * hs, out=Hd)
                     Hd += hI
                     if j == 0:
-                        np.matmul(Hd, Atop, out=Ftot)
+                        np.dot(Hd, Atop, out=Ftot)
                         Ftot += E
                     else:   # compose sub-steps: [F2 F1, F2 G1 + G2]
                         np.matmul(Hd, Atop, out=Ftop_sub)
@@ -454,7 +496,7 @@ class AugmentedEKF:
                         np.matmul(Ftop_sub[:, :nd], Ftot, out=Mbuf)
                         Mbuf[:, nd:] += Ftop_sub[:, nd:]
                         Ftot[...] = Mbuf
-                    s = rk4(fp, s, ca, cm, cb, wa, wmm, wb, th, hs, f)
+                    s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
                 if store:
                     Fs[k - 1] = Ftot
                 if dense:
@@ -465,8 +507,8 @@ class AugmentedEKF:
                     P[...] = Phi @ P @ Phi.T + Qd
                 else:
                     # block-wise: M = [F G] P;  Pss = M [F G]^T + Qss;  Psz = M[:, nd:];  Pzz += Qzz
-                    np.matmul(Ftot, P, out=Mbuf)
-                    np.matmul(Mbuf, Ftot.T, out=Pss)
+                    np.dot(Ftot, P, out=Mbuf)
+                    np.dot(Mbuf, Ftot.T, out=Pss)
                     Pss += Qss
                     P[:nd, :nd] = Pss
                     P[:nd, nd:] = Mbuf[:, nd:]
@@ -492,13 +534,13 @@ class AugmentedEKF:
                 fail("the innovation covariance C P C^T + R is not positive definite", k)
             Kt, info = dpotrs(L, PCt.T, lower=1)        # K^T = S^-1 (P C^T)^T
             K = Kt.T
-            np.matmul(K, yv, out=dx)
+            np.dot(K, yv, out=dx)
             dxl = dx.tolist()
             # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
-            np.matmul(K, S, out=U)
+            np.dot(K, S, out=U)
             U *= 0.5
             U -= PCt
-            np.matmul(K, U.T, out=V)
+            np.dot(K, U.T, out=V)
             P += V
             P += V.T
             for i in range(nd):
