@@ -23,6 +23,11 @@ from .auth import Role, require_any, require_instructor
 from .jobs import TERMINAL, JobStateError, QueueFull
 from .pages import HEADERS, STATIC, TYPES
 
+try:                                 # imported at start, not on the first request
+    from ident.api import IdentifyOptions
+except Exception:  # noqa: BLE001 - without ident the workers report the error of each job
+    IdentifyOptions = None
+
 router = APIRouter(tags=["identifications"])
 
 KEEPALIVE_S = 15.0
@@ -42,7 +47,8 @@ class IdentificationCreate(BaseModel):
 
 def check_options(options: dict) -> None:
     """422 for options ``ident`` would refuse, before the job is queued."""
-    from ident.api import IdentifyOptions
+    if IdentifyOptions is None:
+        return
     opts = {k: v for k, v in options.items() if k != "base_model_id"}
     try:
         IdentifyOptions.from_any(opts).validate()

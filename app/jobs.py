@@ -297,6 +297,9 @@ class JobManager:
                "finished_at": r["finished_at"]}
         if live is not None and r["status"] == "running":
             out["progress"], out["message"] = live.progress, live.message
+        run = self.running.get(r["id"])
+        if run is not None and r["status"] == "running":
+            out["worker_pid"] = run.proc.pid
         if r["status"] == "queued":
             with self.lock:
                 w = list(self.waiting)
@@ -423,6 +426,7 @@ class JobManager:
             if not r.final and now - r.dead_since < DEAD_GRACE_S:
                 continue
             r.proc.join(0.1)
+            shutil.rmtree(self.models.dir / f".tmp-{model_id_for(jid)}", ignore_errors=True)   # what a killed worker left
             if not r.final:
                 r.final = True
                 if r.cancel.is_set():

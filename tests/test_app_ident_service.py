@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -316,6 +318,17 @@ def test_cancel_running_job_and_bounded_queue(srv, trial_ids):
     assert 0 < final["progress"] < 1
     again = httpx.post(srv.url(f"/api/identifications/{jid}/cancel"), headers=srv.headers())
     assert again.status_code == 409
+    assert not list((srv.data_dir / "models").glob(".tmp-*"))
+
+
+def test_a_worker_that_dies_fails_its_job(srv, trial_ids):
+    jid = start_job(srv, trial_ids, options={**EKF_OPTIONS, "passes": 20})
+    ev = events(srv, jid, until=lambda j: j["status"] == "running" and j["progress"] > 0)
+    pid = ev[-1]["worker_pid"]
+    os.kill(pid, signal.SIGKILL)
+    final = events(srv, jid)[-1]
+    assert final["status"] == "failed", final
+    assert "exit code -9" in final["error"], final
     assert not list((srv.data_dir / "models").glob(".tmp-*"))
 
 
