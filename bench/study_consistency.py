@@ -62,6 +62,27 @@ def judge(res, truth):
     return rows, combos
 
 
+def structural_facts(truth, logs) -> list:
+    """The issue's quick check, redone: posterior/prior std (prior 20% of each coefficient, default
+    noise) from the three calm zig-zags, and with the turning circle in wind added."""
+    from ident.identifiability import analyse
+    from ident.trials import zigzag_set
+    calm = analyse(truth, zigzag_set(truth))
+    wind = analyse(truth, logs)
+    lines = ["### Structural facts (ident.identifiability, prior 20% of each coefficient, default noise)", "",
+             "| coefficient | post./prior std, 3 calm zig-zags | status | + turning circle in wind | status |"
+             " posterior std / value (with wind) |", "|---|---:|---|---:|---|---:|"]
+    for k, n in enumerate(calm.names):
+        lines.append(f"| {n} | {calm.ratio[k]:.3f} | {calm.status[n]} | {wind.ratio[k]:.3f} | {wind.status[n]} | "
+                     f"{100 * wind.posterior_std[k] / abs(wind.theta[k]):.2f}% |")
+    for lab, a in (("calm zig-zags", calm), ("+ turning circle in wind", wind)):
+        lines += ["", f"Confounded groups, {lab}: " + "; ".join(
+            f"{' + '.join(g['members'])} ({g['note']}; combination {'informed' if g['informed'] else 'NOT informed'})"
+            for g in a.groups)]
+    print("\n".join(lines), flush=True)
+    return lines + [""]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
@@ -75,6 +96,7 @@ def main(argv=None):
            "25/25 zig-zags and a 25 deg turning circle in a steady 10 m/s wind from 45 deg, 10 Hz; initial "
            "guess: every coefficient off by +-20%; statuses from ident.identifiability on the result.", ""]
     logs = fit_set(truth)
+    out += structural_facts(truth, logs)
     # 1. noise-free
     out += ["### Noise-free", "", "| method | time [s] | identified | within 1% | combinations informed | "
             "within 1% | confounded flagged | worst identified |", "|---|---:|---:|---:|---:|---:|---|---|"]

@@ -98,8 +98,7 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
     summary = (f"The given trials leave {len(todo)} of {len(free)} coefficients not identified on their own "
                f"({len(base.groups)} confounded groups). "
                + (f"The most informative extra trial is: {rows[0]['name']} "
-                  f"({rows[0]['improved']} statuses improved; {rows[0]['resolved']} of {rows[0]['unresolved']} "
-                  f"unresolved directions resolved)." if rows else "No candidate given.")
+                  f"({rows[0]['improved']} statuses improved)." if rows else "No candidate given.")
                + (" Still confounded after it: " + "; ".join(f"{', '.join(m)} ({note})" for m, note in left) + "."
                   if left else ""))
     return {"summary": summary, "candidates": rows, "demonstration": demo}

@@ -236,7 +236,10 @@ def _advice_md(advice) -> list:
     lines = ["## Experiment advice", "", advice.get("summary", ""), ""]
     cands = advice.get("candidates", [])
     if cands:
-        lines += ["| candidate trial | unresolved directions resolved | min. gain on them | statuses changed |",
+        lines += ["Per candidate: how many of the given trials' unresolved directions it alone informs to "
+                  "s >= 3.2 (prior units: posterior/prior <= 0.3 along that direction), the least information "
+                  "it adds to any of them, and the net number of coefficient statuses improved when it is added.", "",
+                  "| candidate trial | unresolved directions informed | least information on them | statuses improved |",
                   "|---|---:|---:|---:|"]
         for c in cands:
             lines.append(f"| {c['name']} | {c['resolved']} / {c['unresolved']} | {c['min_gain']:.3g} | "

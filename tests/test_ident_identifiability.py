@@ -106,3 +106,17 @@ def test_bad_input_is_a_clear_error(model):
         analyse(model, logs, free=["X_Nope"])
     with pytest.raises(IdentifiabilityError, match="no trials"):
         analyse(model, [], free=["X_Hu"])
+
+
+def test_advice_finds_the_trial_that_separates_the_calm_water_twins(model):
+    from ident.advice import advise
+    from ident.trials import STEADY_WIND, turning_trial, zigzag_trial
+    calm = [zigzag_trial(model, 15.0, duration_s=100.0)]
+    cands = [("turning circle in wind", turning_trial(model, 25.0, wind=STEADY_WIND, duration_s=150.0)),
+             ("turning circle calm", turning_trial(model, 25.0, duration_s=150.0))]
+    adv = advise(model, calm, candidates=cands)
+    assert [c["name"] for c in adv["candidates"]][0] == "turning circle in wind"
+    demo = {r["name"]: r for r in adv["demonstration"]["rows"]}
+    assert demo["X_Au"]["before"] == "combination" and demo["X_Au"]["after"] == "identified"
+    calm_row = next(c for c in adv["candidates"] if c["name"] == "turning circle calm")
+    assert adv["candidates"][0]["improved"] > calm_row["improved"]
