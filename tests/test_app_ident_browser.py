@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from servers import ROOT, running_server
+from sim.modelfile import default_model
 from test_app_browser import ARGS, CHROMIUM
 from test_app_ident_service import make_logs, set_cell
 
@@ -72,9 +73,10 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     page.wait_for_function("document.querySelectorAll('#coef tbody tr').length > 0", timeout=30000)
     coef = page.locator("#coef tbody tr")
     n_coef = coef.count()
-    assert n_coef == 31
+    names = list(default_model().coefficients)
+    assert n_coef == len(names)
     first = coef.nth(0).locator("td").all_inner_texts()
-    assert first[0] == "X_Au" and first[2] not in ("", "–") and first[3] not in ("", "–")
+    assert first[0] == names[0] and first[2] not in ("", "–") and first[3] not in ("", "–")
     assert first[6] in ("yes", "no")
     identified = page.locator("#coef tbody tr.identified").count()
     counts = page.locator("#counts").inner_text()
