@@ -256,6 +256,16 @@ def main(argv=None):
     t0 = time.perf_counter()
     identify(logs, "ekf", {}, base_model=perturbed(truth))
     t_ident = time.perf_counter() - t0
+    dm = default_model()
+    if dm.structure != truth.structure:       # the default model file's own (variant) structure
+        dlogs = standard_set(dm)
+        t0 = time.perf_counter()
+        identify(dlogs, "ekf", {"identifiability": False}, base_model=perturbed(dm))
+        t_def = time.perf_counter() - t0
+        lines.append(f"\nEKF on the standard set generated with the default model file's structure "
+                     f"{dm.structure} ({len(dm.theta)} coefficients): {t_def:.2f} s (its generated "
+                     "regressor code is several times slower per call than the seed structure's).")
+        print(f"ekf, {dm.structure}: {t_def:.2f} s")
     lines.append(f"\nEKF with the identifiability analysis (ident.identifiability) included: {t_ident:.2f} s.")
     print(f"ekf + identifiability: {t_ident:.2f} s")
 

@@ -393,8 +393,10 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                                     hist_every=max(1, len(tr) // 100))
                 total_done += len(tr)
                 prog.report(total_done, msg)
+                ev = max(1, len(tr) // 100)
                 rec["trials"].append({
                     "name": tr.name, "nis_mean": run.nis_mean, "channels": list(tr.channels),
+                    "nis_t": tr.t[1::ev].tolist(), "nis": run.nis[::ev].tolist(),
                     "t": run.t_hist.tolist(),
                     "theta": {names[i]: (theta[i] + scale[j] * run.z_hist[:, j]).tolist()
                               for j, i in enumerate(sfree)}})
