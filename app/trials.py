@@ -17,15 +17,15 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import multiprocessing as mp
-import threading
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 import json
+import multiprocessing as mp
 import os
 import re
 import secrets
+import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from sim.triallog import TrialLog, TrialLogError, read_trial_log

@@ -5,7 +5,6 @@ read the coefficient table and the validation plots, start a session with the mo
 click.  Screenshot to the test artifacts and docs/img/identify.png (for the README)."""
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
