@@ -7,11 +7,11 @@ A trial's file is ``<data_dir>/trials/<sha256>.csv`` (the original bytes); the u
 name is kept in the database for display only and never used as a path.  An upload is written
 to a temporary file in the same directory while it is counted and hashed, validated, fsynced,
 renamed into place, and its row inserted; an upload that fails at any step leaves nothing
-behind.  A crash between the rename and the insert leaves a file without a row, which
+behind.  A crash between the rename and the commit of the insert leaves a file without a row, which
 ``cleanup()`` (run at start) removes together with stale temporary files.
 
 Ids are the first 16 hex digits of the sha256: uploading the same bytes twice gives the same
-trial (``put`` returns the stored record with ``duplicate`` true).
+trial (``commit`` returns the stored record with ``duplicate`` true).
 """
 from __future__ import annotations
 
@@ -204,6 +204,8 @@ class TrialStore:
                 _fsync_dir(self.dir)
         except BaseException:
             upload.discard()
+            if self.get(tid) is None:                # rolled back: the renamed file goes too
+                final.unlink(missing_ok=True)
             raise
         return {**self.get(tid), "duplicate": False}
 
