@@ -351,3 +351,28 @@ def test_failing_jobs_say_why(srv, trial_ids):
     final = events(srv, start_job(srv, trial_ids, options=diverging))[-1]
     assert final["status"] == "failed" and "NIS" in final["error"], final
     assert httpx.get(srv.url("/api/identifications/j-000000000000"), headers=srv.headers()).status_code == 404
+
+
+def test_a_failed_insert_leaves_no_file(tmp_path, logs):
+    """In-process: the database refuses the row (a trigger stands in for a full disk): no file stays."""
+    import sqlite3
+
+    from app.store import Store
+    from app.trials import TrialStore, summary
+    from sim.triallog import read_trial_log
+
+    store = Store(tmp_path / "db.sqlite")
+    ts = TrialStore(store, tmp_path)
+    store.execute("CREATE TRIGGER refuse BEFORE INSERT ON trials BEGIN SELECT RAISE(ABORT, 'disk full'); END")
+    data = logs[0].read_bytes()
+    up = ts.new_upload(10**7)
+    up.write(data)
+    with pytest.raises(sqlite3.IntegrityError):
+        ts.commit(up, "x.csv", summary(read_trial_log(data)))
+    assert list(ts.dir.iterdir()) == [] and ts.list() == []
+    store.execute("DROP TRIGGER refuse")
+    up = ts.new_upload(10**7)
+    up.write(data)
+    rec = ts.commit(up, "x.csv", summary(read_trial_log(data)))
+    assert [p.name for p in ts.dir.iterdir()] == [f"{rec['sha256']}.csv"] and ts.list()[0]["id"] == rec["id"]
+    store.close()
