@@ -67,7 +67,8 @@ class IdentifyOptions:
     max_substep: longest propagation sub-step [s] (0.1).
     hold: "linear" (controls and wind interpolated between samples, default), "zoh", or
         "staircase" (the simulator's own step from the log's meta "dt", controls held over each
-        and ramping between samples: exact for simulated logs; several times slower).
+        at the rate-limited actuator's position rebuilt from the samples: exactly the
+        simulator's discretisation, for noise-free consistency studies; about 5x slower).
     control_delay_s: delay of the interpolated controls [s]; None (default): half the simulator
         step when a log's meta has "dt" (simulated logs), else 0 (ident.ekf.trial_delay).
     covariance: "block" (default) or "dense" covariance prediction.

@@ -80,6 +80,11 @@ except ImportError:             # pragma: no cover - sim.noise is part of sim
 DEFAULT_STATE_Q = {"u": 1e-3, "v": 1e-3, "r": 1e-5, "psi": 1e-6, "x": 1e-3, "y": 1e-3}
 STATE_LIMITS = {"u": 200.0, "v": 200.0, "r": 5.0}     # beyond these the filter has diverged
 HOLDS = ("linear", "zoh", "staircase")
+try:                            # actuator rates (1/s or rad/s) of the simulator, for "staircase"
+    from sim.integrate import DEFAULT_ACTUATORS as _ACT
+    RATES = tuple(float(r) for r in _ACT.rates())
+except ImportError:             # pragma: no cover
+    RATES = (12.0 * DEG, 0.5, 0.5, 1.0)
 
 
 def wrap(a: float) -> float:
@@ -249,8 +254,9 @@ class FilterSettings:
     controls and wind between samples; control_delay: delay [s] of the interpolated controls
     (None: half the simulator step when the log's meta has "dt", see trial_delay);
     hold "staircase": sub-steps of the simulator's own step (meta "dt") with the controls held
-    over each and ramping linearly between samples -- exactly the simulator's discretisation
-    for rate-limited actuators (for consistency studies; several times slower); covariance: "block" (default) or "dense" prediction;
+    over each at the position the rate-limited actuator had (sim.integrate.actuate rebuilt
+    from the samples: ``_rate_limited``) -- exactly the simulator's discretisation (for
+    consistency studies on simulated logs; about 5 times slower); covariance: "block" (default) or "dense" prediction;
     nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
     steps in a row; check_every: steps between Cholesky checks of P."""
 
@@ -473,7 +479,7 @@ class AugmentedEKF:
                         wa, wmm, wb = wind[k - 1], wmid[k - 1], wend[k - 1]
                     else:
                         ca, cm, cb, wa, wmm, wb = _sub_inputs(C[k - 1], C[k], Wd[k - 1], Wd[k], j, nsub,
-                                                               st.hold, dfr)
+                                                               st.hold, dfr, C[max(0, k - 2)], h)
                     f, A, phi = lin(s[0], s[1], s[2], s[3], ca, wa, th)
                     # continuous [A | B] (eq. 11/16), then the top block row of Phi (eq. 16):
                     # [F | G] = [I 0] + h [A B] + h^2/2 A [A B] = [I 0] + (h I + h^2/2 A) [A B]
@@ -644,15 +650,17 @@ def hold_inputs(trial: TrialData, hold: str, delay: float = 0.0):
     return cs, cm, ce, ws, wm, we
 
 
-def _sub_inputs(c0, c1, w0, w1, j, nsub, hold, dfr=0.0):
+def _sub_inputs(c0, c1, w0, w1, j, nsub, hold, dfr=0.0, cprev=None, h=0.0):
     """Controls and wind at the start, middle and end of sub-step j of nsub (dfr: delay as a
-    fraction of the interval)."""
+    fraction of the interval; cprev: the controls one sample before c0 and h the interval, for
+    "staircase")."""
     if hold == "zoh":
         c, w = tuple(c0), tuple(w0)
         return c, c, c, w, w, w
-    if hold == "staircase":     # the simulator: held over each of its steps, ramping between samples
+    if hold == "staircase":     # the simulator: held over each of its steps
+        c = tuple(_rate_limited(p, q, cprev[i] if cprev is not None else p, RATES[i] * h / nsub, j, nsub)
+                  for i, (p, q) in enumerate(zip(c0, c1)))
         a = j / nsub
-        c = tuple(p + a * (q - p) for p, q in zip(c0, c1))
         w = (w0[0] + a * (w1[0] - w0[0]), w0[1] + a * wrap(w1[1] - w0[1]))
         return c, c, c, w, w, w
     out = []
@@ -662,6 +670,23 @@ def _sub_inputs(c0, c1, w0, w1, j, nsub, hold, dfr=0.0):
     for a in (j / nsub, (j + 0.5) / nsub, (j + 1.0) / nsub):
         ws.append((w0[0] + (a - dfr) * (w1[0] - w0[0]), w0[1] + (a - dfr) * wrap(w1[1] - w0[1])))
     return out[0], out[1], out[2], ws[0], ws[1], ws[2]
+
+
+def _rate_limited(c0: float, c1: float, cp: float, step: float, j: int, n: int) -> float:
+    """The actuator position over simulator step j of n between two samples c0 -> c1, for an
+    actuator that moves at most ``step`` per simulator step, as sim.integrate.actuate moves it: a ramp that was already running at the previous sample
+    (cp -> c0 the same way) runs on and stops at c1 ("ramp, then hold"); otherwise the ramp
+    starts inside the interval and is still running at c1 ("hold, then ramp")."""
+    d = c1 - c0
+    if d == 0.0:
+        return c0
+    m = abs(d) / step                 # simulator steps spent moving
+    sg = 1.0 if d > 0 else -1.0
+    dp = c0 - cp
+    if dp * d > 0 and abs(dp) > 0.5 * step:            # ongoing ramp: ramp, then hold
+        return c0 + sg * min(j * step, abs(d))
+    j0 = n + 1 - math.ceil(m - 1e-9)                   # ramp starts at simulator step j0
+    return c0 + sg * min(max(0.0, (j - j0 + 1) * step), abs(d))
 
 
 def _check_pd(P, fail, k):

@@ -65,7 +65,7 @@ def simulate_trial(fp, theta, trial: TrialData, s0, hold: str = "linear", max_su
             s = rk4(fp, s, cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1], th, h)
         else:
             for j in range(nsub):
-                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h)
+                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h, C[max(0, k - 2)], h)
                 s = rk4(fp, s, a, b, c, wa, wb, wc, th, h / nsub)
         if not (abs(s[0]) < 1e3 and abs(s[1]) < 1e3 and abs(s[2]) < 50.0):
             out[k:] = np.nan
@@ -108,7 +108,7 @@ def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str 
             if nsub == 1:
                 a, b, c, wa, wb, wc = cs[k - 1], cm[k - 1], ce[k - 1], ws[k - 1], wm[k - 1], we[k - 1]
             else:
-                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h)
+                a, b, c, wa, wb, wc = _sub_inputs(C[k - 1], C[k], W[k - 1], W[k], j, nsub, hold, d / h, C[max(0, k - 2)], h)
             f, A, phi = lin(s[0], s[1], s[2], s[3], a, wa, th)
             A = np.array(A).reshape(6, 6)
             np.multiply(WsM, np.asarray(phi)[_FREE_CACHE[id(WsM)]], out=B[:3])

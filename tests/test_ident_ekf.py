@@ -205,8 +205,29 @@ def test_control_holds_between_samples(logs):
     assert cz[0][k] == cz[1][k] == cz[2][k] == tuple(tr.controls[k])
     assert set(substeps(tr, "staircase", 0.1)[1:]) == {5} and set(substeps(tr, "linear", 0.1)[1:]) == {1}
     a, b, c, *_ = _sub_inputs(tr.controls[k], tr.controls[k + 1], tr.wind[k], tr.wind[k + 1], 2, 5,
-                              "staircase")
-    assert a == b == c and a[0] == pytest.approx(c0 + 0.4 * (c1 - c0))
+                              "staircase", 0.0, tr.controls[k - 1], 0.1)
+    assert a == b == c and a[0] == pytest.approx(c0 + 0.4 * (c1 - c0))     # a full-rate ramp
+
+
+def test_rate_limited_reconstruction_matches_the_simulator_actuator():
+    """Commands switching inside log intervals: the reconstructed positions at every
+    simulator step equal sim.integrate.actuate's (ramp starts and stops between samples)."""
+    from sim.integrate import DEFAULT_ACTUATORS, actuate
+    from ident.ekf import _rate_limited
+    dt, n = 0.02, 5
+    cmd = [(0.0, 0.5, 0.5, 0.0)] * 7 + [(30 * DEG, 0.5, 0.5, 0.0)] * 200 + [(-10 * DEG, 0.9, 0.2, 0.0)] * 300
+    act, seq = (0.0, 0.5, 0.5, 0.0), []
+    for c in cmd:
+        act = actuate(act, c, dt)
+        seq.append(act)
+    seq = np.array(seq)
+    rates = DEFAULT_ACTUATORS.rates()
+    for k in range(1, (len(seq) - 1) // n):
+        for i in range(4):
+            c0, c1, cp = seq[n * k, i], seq[n * (k + 1), i], seq[n * (k - 1), i]
+            for j in range(n):
+                got = _rate_limited(c0, c1, cp, rates[i] * dt, j, n)
+                assert got == pytest.approx(seq[n * k + j, i], abs=1e-12), (k, i, j)
 
 
 @pytest.mark.parametrize("hold", ["zoh", "staircase"])
