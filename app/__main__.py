@@ -19,6 +19,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--viser-host", help="3D view address (default: --host)")
     p.add_argument("--viser-port", type=int, help="3D view port (default 8081)")
     p.add_argument("--no-viser", dest="viser", action="store_const", const=False, help="no 3D view")
+    p.add_argument("--physics-thread", dest="physics_process", action="store_const", const=False,
+                   help="run the real-time loop in a thread of the server (default: its own process)")
     p.add_argument("--data-dir", help="data directory (default ./data)")
     p.add_argument("--physics-hz", type=float, help="physics rate (default 50)")
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
@@ -66,6 +68,8 @@ def main(argv=None) -> int:
     server = uvicorn.Server(config)
     try:
         server.run()
+    except KeyboardInterrupt:          # uvicorn re-raises the interrupt after a clean shutdown
+        return 0
     except RuntimeError as e:          # e.g. the viser port was busy
         print(f"acv-server: {e}", file=sys.stderr)
         return 1

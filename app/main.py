@@ -19,6 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from . import __doc__ as _pkg_doc  # noqa: F401
 from .auth import load_or_create_tokens
+from .physics_process import RemoteSessions
 from .realtime import RealtimeLoop
 from .sessions import SessionError, SessionManager, UnknownModel
 from .settings import Settings, load_settings
@@ -77,12 +78,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         models.cleanup()
         jobs = JobManager(store, trials, models, settings)
         app.state.trials, app.state.models, app.state.jobs = trials, models, jobs
-        manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
-                                 model_resolver=models.resolver())
         hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
-        loop = RealtimeLoop(manager, settings.physics_hz, on_tick=hub.on_tick,
-                            max_catchup=settings.max_catchup_ticks,
-                            switch_interval_s=settings.switch_interval_s)
+        if settings.physics_process:        # the loop in a process of its own (the default)
+            manager = loop = RemoteSessions(settings, model_resolver=models.resolver(),
+                                            on_frame=hub.on_frame)
+        else:                               # the loop in a thread of this process
+            manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
+                                     model_resolver=models.resolver())
+            loop = RealtimeLoop(manager, settings.physics_hz, on_tick=hub.on_tick,
+                                max_catchup=settings.max_catchup_ticks,
+                                switch_interval_s=settings.switch_interval_s)
         app.state.store, app.state.tokens, app.state.sessions = store, tokens, manager
         app.state.hub, app.state.loop, app.state.started = hub, loop, time.time()
         app.state.scene = None

@@ -63,11 +63,13 @@ def schedule(now: float, t0: float, k: int, dt: float, max_catchup: int) -> tupl
 class RealtimeLoop:
     def __init__(self, manager: SessionManager, hz: float = 50.0,
                  on_tick: Callable[[int, list], None] | None = None, max_catchup: int = 10,
-                 switch_interval_s: float | None = 0.001, clock: Callable[[], float] = time.perf_counter):
+                 switch_interval_s: float | None = 0.001, clock: Callable[[], float] = time.perf_counter,
+                 before_tick: Callable[[], None] | None = None):
         self.manager = manager
         self.dt = 1.0 / hz
         self.hz = hz
         self.on_tick = on_tick
+        self.before_tick = before_tick      # e.g. take the queued operations (commands, new sessions)
         self.max_catchup = max_catchup
         self.switch_interval_s = switch_interval_s
         self.clock = clock
@@ -113,6 +115,8 @@ class RealtimeLoop:
             st.skipped += skipped
             deadline = t0 + k * dt
             try:
+                if self.before_tick is not None:
+                    self.before_tick()
                 sessions = self.manager.step_all()
                 if self.on_tick is not None:
                     self.on_tick(self.tick, sessions)

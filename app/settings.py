@@ -32,6 +32,8 @@ class Settings(BaseModel):
     physics_hz: float = Field(50.0, ge=1.0, le=1000.0, description="physics step rate [Hz]")
     stream_hz: float = Field(20.0, ge=0.5, le=100.0, description="state stream rate [Hz]")
     scene_hz: float = Field(20.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
+    physics_process: bool = Field(True, description="run the real-time loop in a process of its own "
+                                                    "(its own GIL); else in a thread of the server")
     max_catchup_ticks: int = Field(10, ge=1, le=1000,
                                    description="late ticks run back to back before the loop skips ahead")
     trainee_token: str | None = Field(None, min_length=8, description="trainee bearer token (ACV_TRAINEE_TOKEN)")

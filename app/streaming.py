@@ -56,6 +56,14 @@ class StateHub:
         if out:
             self.loop.call_soon_threadsafe(self._publish, out)
 
+    # reader thread of the physics process (app/physics_process.py)
+    def on_frame(self, frame: list) -> None:
+        """(session id, snapshot) pairs from the physics process: encode the watched ones."""
+        subs = self.subscribers
+        out = [(sid, encode_state(snap)) for sid, snap in frame if subs.get(sid)]
+        if out:
+            self.loop.call_soon_threadsafe(self._publish, out)
+
     # event loop
     def _publish(self, out: list) -> None:
         self.frames += 1

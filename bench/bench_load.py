@@ -119,7 +119,61 @@ def busy_job(nice: int) -> subprocess.Popen:
                             preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
 
-def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0) -> list[tuple]:
+class IdentJobs:
+    """Keeps an EKF identification running in the server's worker process during a phase: three
+    60 s acv-sim zig-zag logs uploaded once, a new job started whenever the last one ended."""
+
+    ZIGZAGS = (("10",), ("20",), ("15", "5"))
+
+    def __init__(self, srv, logs_dir: Path):
+        import contextlib
+        import io
+        import threading
+        from sim.cli import main as acv_sim
+        self.srv, self.stop_event, self.jobs, self.done = srv, threading.Event(), [], 0
+        self.ids, self.errors = [], []
+        for i, args in enumerate(self.ZIGZAGS):
+            p = logs_dir / f"zigzag_{'_'.join(args)}.csv"
+            if not p.exists():
+                with contextlib.redirect_stdout(io.StringIO()):
+                    acv_sim(["zigzag", *args, "--duration-s", "60", "--seed", str(i), "--out", str(p)])
+            r = httpx.post(srv.url("/api/trials"), files={"file": (p.name, p.read_bytes(), "text/csv")},
+                           headers=srv.headers(), timeout=60)
+            r.raise_for_status()
+            self.ids.append(r.json()["id"])
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        hdr = self.srv.headers()
+        while not self.stop_event.is_set():
+            r = httpx.post(self.srv.url("/api/identifications"), headers=hdr, timeout=30,
+                           json={"trial_ids": self.ids, "method": "ekf",
+                                 "options": {"prior_std": {"N_Hbeta": 1e-3}}})
+            r.raise_for_status()
+            jid = r.json()["id"]
+            self.jobs.append(jid)
+            while not self.stop_event.wait(0.5):
+                st = httpx.get(self.srv.url(f"/api/identifications/{jid}"), headers=hdr, timeout=30).json()
+                if st["status"] in ("done", "failed", "cancelled"):
+                    self.done += st["status"] == "done"
+                    if st["status"] == "failed":
+                        self.errors.append(st.get("error"))
+                    break
+            else:
+                httpx.post(self.srv.url(f"/api/identifications/{jid}/cancel"), headers=hdr, timeout=30)
+
+    def __enter__(self):
+        self.thread.start()
+        time.sleep(1.0)          # the worker process is up and computing
+        return self
+
+    def __exit__(self, *exc):
+        self.stop_event.set()
+        self.thread.join(30)
+
+
+def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
+        job_kind: str = "ident") -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
@@ -127,13 +181,22 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                 srv = start_server(Path(d) / f"n{n}{'j' if with_job else ''}", viser=True,
                                    extra_args=("--max-sessions", str(max(n, 10))),
                                    prefix=("nice", "-n", str(server_nice)) if server_nice else ())
-                job = None
+                job = ident = None
                 try:
                     hdr = srv.headers("instructor")
                     sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"b{i}"}, headers=hdr,
                                            timeout=30).json() for i in range(n)]
-                    job = busy_job(job_nice) if with_job else None
-                    r = asyncio.run(phase(srv, sessions, phase_s))
+                    if with_job and job_kind == "busy":
+                        job = busy_job(job_nice)
+                    if with_job and job_kind == "ident":
+                        ident = IdentJobs(srv, Path(d))
+                        with ident:
+                            r = asyncio.run(phase(srv, sessions, phase_s))
+                        r["jobs"] = f"{len(ident.jobs)} started, {ident.done} done"
+                        if ident.errors:
+                            print("identification errors:", ident.errors[:3], flush=True)
+                    else:
+                        r = asyncio.run(phase(srv, sessions, phase_s))
                 finally:
                     if job is not None:
                         job.kill()
@@ -144,7 +207,8 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                       f"p99 {r['lateness_p99']:.3f} max {r['lateness_max']:.2f} ms, overruns {r['overruns']}, "
                       f"skipped {r['skipped']}, tick p99 {r['tick_p99']:.2f} ms | cmd->state p50 "
                       f"{r['lat_p50']:.1f} p99 {r['lat_p99']:.1f} ms (n={r['n_lat']}) | "
-                      f"{r['states_per_s']:.0f} states/s | scene update {r['scene_ms']} ms", flush=True)
+                      f"{r['states_per_s']:.0f} states/s | scene update {r['scene_ms']} ms"
+                      + (f" | ident jobs: {r['jobs']}" if "jobs" in r else ""), flush=True)
     return rows
 
 
@@ -172,19 +236,22 @@ def step_table(sizes) -> str:
     return "\n".join(lines)
 
 
-def markdown(rows, phase_s, job_nice, server_nice=0) -> str:
+def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=float("nan")) -> str:
     lines = ["N WebSocket clients (one session each), 50 Hz physics, 20 Hz streams, a command per client "
              f"every {COMMAND_PERIOD_S} s, viser scene on (no viewer connected), {phase_s:g} s per phase; "
              "the clients run in one process on the same machine. Goals: >= 100 sessions with p99 tick "
-             "lateness < 5 ms and p99 command-to-state latency < 60 ms, also with a CPU-bound job running "
-             f"(a busy-loop process at nice {job_nice}, standing in for an identification worker). "
-             f"Server niceness {server_nice}. Load average before the run: {os.getloadavg()[0]:.2f} (other work on the machine adds noise).",
+             "lateness < 5 ms and p99 command-to-state latency < 60 ms, also while an identification runs: "
+             + ("EKF identifications of three 60 s zig-zag logs, one after the other, in the server's "
+                "worker process (POST /api/identifications). " if job_kind == "ident" else
+                f"a busy-loop process at nice {job_nice}, standing in for an identification worker. ")
+             + 
+             f"Server niceness {server_nice}. Load average before the run: {load0:.2f} (other work on the machine adds noise).",
              "",
-             "| N | CPU job | tick lateness p50 / p99 / max [ms] | overruns | skipped | tick duration p99 [ms] "
+             "| N | identification running | tick lateness p50 / p99 / max [ms] | overruns | skipped | tick duration p99 [ms] "
              "| command-to-state p50 / p99 [ms] | states/s received |",
              "|---|---|---|---|---|---|---|---|"]
     for n, job, r in rows:
-        lines.append(f"| {n} | {'yes' if job else 'no'} | {r['lateness_p50']:.3f} / {r['lateness_p99']:.3f} / "
+        lines.append(f"| {n} | {r.get('jobs', 'yes') if job else 'no'} | {r['lateness_p50']:.3f} / {r['lateness_p99']:.3f} / "
                      f"{r['lateness_max']:.2f} | {r['overruns']} | {r['skipped']} | {r['tick_p99']:.2f} | "
                      f"{r['lat_p50']:.1f} / {r['lat_p99']:.1f} | {r['states_per_s']:.0f} |")
     return "\n".join(lines)
@@ -195,7 +262,10 @@ def main(argv=None) -> int:
     p.add_argument("--phase-s", type=float, default=15.0)
     p.add_argument("--sizes", default="10,50,100,200")
     p.add_argument("--job-sizes", default="100,200")
-    p.add_argument("--job-nice", type=int, default=JOB_NICE, help="niceness of the CPU-bound job (default 10)")
+    p.add_argument("--job", choices=("ident", "busy"), default="ident",
+                   help="the CPU-heavy work of the job phases: EKF identifications through the server's "
+                        "job API (default) or a busy-loop process")
+    p.add_argument("--job-nice", type=int, default=JOB_NICE, help="niceness of the busy-loop job (default 10)")
     p.add_argument("--server-nice", type=int, default=0, help="niceness of the server (negative needs CAP_SYS_NICE)")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
@@ -205,11 +275,12 @@ def main(argv=None) -> int:
     sizes, job_sizes = parse(a.sizes), parse(a.job_sizes)
     if any(not 1 <= n <= 500 for n in sizes + job_sizes):
         p.error("sizes must be within 1..500")
+    load0 = os.getloadavg()[0]
     steps = step_table(sorted(set(sizes + job_sizes)))
-    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice)
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job)
     if not a.no_record:
         from bench._record import record
-        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
+        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
     return 0
 
 

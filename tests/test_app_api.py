@@ -334,3 +334,16 @@ def test_busy_viser_port_fails_clearly(tmp_path):
                             "--data-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 1
     assert f"viser port {port} on 127.0.0.1 is busy" in r.stderr
+
+
+def test_thread_mode_steers_too(tmp_path):
+    """--physics-thread: the real-time loop in a thread of the server instead of its own process."""
+    with running_server(tmp_path, viser=False, extra_args=("--physics-thread",)) as srv:
+        h = httpx.get(srv.url("/api/health")).json()
+        assert h["loop"]["running"]
+        s = create(srv)
+        with ws_connect(srv, s["id"], s["control_token"]) as ws:
+            h0 = until(ws, lambda m: m["type"] == "state")["heading_deg"]
+            ws.send(json.dumps({"type": "command", "seq": 1, "rudder_deg": 20}))
+            st = states_for(ws, 6.0)
+        assert any(m["ack_seq"] == 1 for m in st) and dheading(h0, st[-1]["heading_deg"]) > 1.0
