@@ -70,6 +70,7 @@ def main(argv=None):
     ap.add_argument("--docs", default="docs/identification")
     ap.add_argument("--method", default="ls", choices=("ekf", "ls", "oe"))
     ap.add_argument("--structure", default=VARIANT)
+    ap.add_argument("--compare", default="ekf,oe", help="other methods shown side by side in the report")
     a = ap.parse_args(argv)
     import ident
     from ident.advice import advise
@@ -88,7 +89,18 @@ def main(argv=None):
 
     res = ident.identify(fit, method=a.method, base_model=base, options={"prior_std": prior_options(base)},
                          progress=progress)
-    print(f"\nidentified in {res.elapsed_s:.1f} s; advice and validation ...", flush=True)
+    print(f"\nidentified in {res.elapsed_s:.1f} s", flush=True)
+    others = []
+    for m in a.compare.split(",") if a.compare else []:
+        if m == a.method:
+            continue
+        try:
+            others.append(ident.identify(fit, method=m, base_model=base, progress=progress,
+                                         options={"prior_std": prior_options(base), "identifiability": False}))
+            print(f"\n{m}: {others[-1].elapsed_s:.1f} s", flush=True)
+        except Exception as e:  # noqa: BLE001 - the comparison is optional; say why it is missing
+            print(f"\n{m} failed: {type(e).__name__}: {e}", flush=True)
+    print("advice and validation ...", flush=True)
     ps = {n: float(res.prior_std[list(res.names).index(n)]) for n in res.free}
     adv = advise(res.model, fit, list(res.free), ps)
     val = validate(res.model, held, truth=ph)
@@ -104,7 +116,8 @@ def main(argv=None):
              "model, so there is no coefficient truth column.",
              "Held-out validation against the physics model: " + "; ".join(summary)]
     write_report(res, docs / "report.md", docs / "report.json", figures_dir=docs / "figures", validation=val,
-                 advice=adv, title="Identification of the default MMG model from physics-model trials", notes=notes)
+                 advice=adv, title="Identification of the default MMG model from physics-model trials", notes=notes,
+                 compare=others)
     prov = {"method": f"ident.identify(method={a.method!r}) on physics-model trials",
             "command": "python -m ident.make_default", "truth": "lcac-physics-v1 (default parameters)",
             "trials": [str(lg.meta.get("manoeuvre")) for lg in fit], "structure": a.structure,

@@ -256,9 +256,36 @@ def _advice_md(advice) -> list:
     return lines + [""]
 
 
+def _compare_md(result, others, truth) -> tuple[list, list]:
+    """Side-by-side estimates of several methods on the same data (identified coefficients of the
+    main result; combinations and not-identified ones show no value)."""
+    status = (getattr(result, "identifiability", None) or {}).get("status", {})
+    res_all = [result] + list(others)
+    head = "| coefficient | " + " | ".join(f"{r.method} estimate (std)" for r in res_all)
+    head += (" | truth |" if truth is not None else " |")
+    lines = [head, "|---|" + "---:|" * (len(res_all) + (truth is not None))]
+    rows = []
+    tr = _truth_dict(truth)
+    for n in result.free:
+        vals = []
+        for r in res_all:
+            k = list(r.names).index(n) if n in r.names else None
+            vals.append(None if k is None or status.get(n) != "identified"
+                        else (float(r.theta[k]), float(r.std[k])))
+        rows.append({"name": n, "status": status.get(n), "methods": {r.method: v for r, v in zip(res_all, vals)}})
+        cells = [("—" if v is None else f"{v[0]:.5g} ({v[1]:.2g})") for v in vals]
+        if truth is not None:
+            cells.append(_num(tr.get(n)))
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    times = ", ".join(f"{r.method} {getattr(r, 'elapsed_s', 0.0):.1f} s" for r in res_all)
+    return ["## Methods side by side on the same data", "", f"Time: {times}.", ""] + lines + [""], rows
+
+
 def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
-                 advice=None, title: str = "Identification report", notes: list | None = None) -> dict:
-    """Write the report (markdown; JSON and figures when asked); returns the JSON-able dict."""
+                 advice=None, title: str = "Identification report", notes: list | None = None,
+                 compare: list | None = None) -> dict:
+    """Write the report (markdown; JSON and figures when asked); returns the JSON-able dict.
+    ``compare``: other results on the same data (e.g. the other methods), shown side by side."""
     out_md = Path(out_md)
     rows = coefficient_rows(result, truth)
     combos = combination_rows(result, truth)
@@ -296,6 +323,10 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
             ex = "; ".join(c["expression"] for c in g.get("combinations", [])) or "none"
             md.append(f"- confounded: {', '.join(g['members'])}: {g.get('note', '')}; identifiable: {ex}"
                       + ("" if g.get("informed", True) else " (but not informed by these trials)"))
+    compare_rows = None
+    if compare:
+        cm, compare_rows = _compare_md(result, compare, truth)
+        md += [""] + cm
     md += [""] + _advice_md(advice)
     figs = []
     if validation:
@@ -310,6 +341,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
            "warnings": list(getattr(result, "warnings", []) or []),
            "identifiability": {k: v for k, v in ident.items() if k not in ("singular_vectors", "correlation")},
            "advice": advice, "validation": strip_series(validation) if validation else None,
+           "compare": compare_rows,
            "figures": [p for _, p in figs]}
     doc = _jsonable(doc)
     if out_json is not None:
