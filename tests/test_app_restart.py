@@ -47,6 +47,7 @@ def test_sigkill_during_a_job_loses_nothing_accepted(tmp_path):
         done = start_job(srv, ids)
         assert events(srv, done)[-1]["status"] == "done"
         model_id = httpx.get(srv.url(f"/api/identifications/{done}"), headers=srv.headers()).json()["model_id"]
+        flown = httpx.post(srv.url("/api/sessions"), json={"model_id": model_id}, headers=srv.headers()).json()["id"]
         running = start_job(srv, ids, options={**EKF_OPTIONS, "passes": 20})
         ev = events(srv, running, until=lambda j: j["status"] == "running" and j["progress"] > 0)
         assert ev[-1]["status"] == "running"
@@ -71,6 +72,8 @@ def test_sigkill_during_a_job_loses_nothing_accepted(tmp_path):
         assert models == ["default", model_id]
         model_from_dict(httpx.get(srv.url(f"/api/models/{model_id}"), headers=h).json())
         assert httpx.get(srv.url(f"/api/models/{model_id}/report"), headers=h).json()["coefficients"]
+        restored = {x["id"]: x["model_id"] for x in httpx.get(srv.url("/api/sessions"), headers=h).json()}
+        assert restored.get(flown) == model_id          # the session flying the stored model is back
         j = httpx.get(srv.url(f"/api/identifications/{running}"), headers=h).json()
         assert j["status"] == "failed" and "interrupted by a restart" in j["error"], j
         assert httpx.get(srv.url(f"/api/identifications/{done}"), headers=h).json()["status"] == "done"
