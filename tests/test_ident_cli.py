@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.manoeuvres import zigzag
-from sim.modelfile import default_model, load_model, save_model
+from sim.modelfile import load_model, save_model
 from sim.triallog import TrialLog, write_trial_log
 from ident.cli import TerminalProgress, main
 
@@ -19,7 +19,8 @@ FREE = "Y_Hv,N_Hv,N_Hr,C_R4"
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    truth = default_model()
+    from ident.trials import reference_model
+    truth = reference_model()
     th = truth.theta.copy()
     for n in FREE.split(","):
         th[truth.coefficient_names.index(n)] *= 1.2

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim.manoeuvres import straight_run, turning_circle, zigzag
-from sim.modelfile import default_model, model_from_dict
+from sim.modelfile import model_from_dict
 from sim.triallog import TrialLog
 from sim.wind import WindScenario
 from ident import Cancelled, IdentificationError, identify
@@ -23,7 +23,9 @@ FAST = {"identifiability": False}
 
 @pytest.fixture(scope="module")
 def truth():
-    return default_model()
+    # fixed seed-structure coefficients (ident.trials), not sim's regenerated default file
+    from ident.trials import reference_model
+    return reference_model()
 
 
 @pytest.fixture(scope="module")
@@ -204,8 +206,9 @@ def test_mixed_sample_rates(truth, logs):
     ({"free": []}, "no free coefficients"), ({"free": ["N_Hbeta"]}, "prior_std"),
 ])
 def test_bad_options(truth, logs, opts, match):
+    base = truth.with_coefficients(np.where(np.array(truth.coefficient_names) == "N_Hbeta", 0.0, truth.theta))
     with pytest.raises(IdentificationError, match=match):
-        identify(logs[:1], "ekf", {**opts, **FAST}, base_model=truth)
+        identify(logs[:1], "ekf", {**opts, **FAST}, base_model=base)
 
 
 def test_bad_method_and_trials(truth, logs):
