@@ -225,6 +225,11 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
         res, jac = [], np.zeros((n_res, npar))
         row = 0
         for i, (tr, c, sg, ip) in enumerate(zip(trials, cols, sig, ipsi)):
+            if i and progress is not None:            # finer steps: within one evaluation, per piece
+                if cancel is not None and cancel.is_set():
+                    raise Cancelled("output-error fit cancelled")
+                progress(min(1.0, (calls["n"] - 1 + i / nt) / expected),
+                         f"output error: simulation {calls['n']}, {tr.name}")
             q = p[nf + 6 * i: nf + 6 * i + 6]
             s0 = s_est[i] + s_scale * q
             sim, Sz, S0 = simulate_sensitivities(lin, fp, WsM, th, tr, s0, hold, max_substep, delay)

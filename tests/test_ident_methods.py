@@ -250,3 +250,20 @@ def test_segments_for_multiple_shooting(logs):
     assert sum(len(p) for p in parts) == len(tr)
     np.testing.assert_array_equal(np.concatenate([p.t for p in parts]), tr.t)
     assert output_error.segments(tr, 60.0) == [tr]
+
+
+def test_cancel_during_output_error(truth, logs):
+    ev = threading.Event()
+    seen = []
+
+    def progress(f, m):
+        seen.append((f, m))
+        if m.startswith("output error"):
+            ev.set()
+
+    with pytest.raises(Cancelled):
+        identify(logs, "oe", {"free": ["N_Hr", "C_R4"], "oe_start": "ls", **FAST}, progress=progress,
+                 cancel=ev, base_model=truth)
+    assert any(m.startswith("output error") for _, m in seen)
+    fr = [f for f, _ in seen]
+    assert all(b >= a for a, b in zip(fr, fr[1:]))
