@@ -2,8 +2,9 @@
 
 The lifespan opens the store, loads (or makes) the role tokens, restores the accepted sessions,
 starts the real-time loop and the viser 3D scene, prints the page links, and stops them all in
-reverse order.  Live objects are in ``app.state``: settings, store, tokens, sessions (the
-SessionManager), hub (StateHub), loop (RealtimeLoop), scene (Scene or None).
+reverse order.  Live objects are in ``app.state``: settings, store, tokens, sessions (a
+RemoteSessions mirror of the physics process, or with --physics-thread the SessionManager),
+hub (StateHub), loop (the RemoteSessions again, or the RealtimeLoop), scene (Scene or None).
 """
 from __future__ import annotations
 

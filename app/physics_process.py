@@ -65,8 +65,13 @@ def _unpack(sid: str, name: str, row, ack) -> dict:
 
 # -- child ----------------------------------------------------------------------------------
 def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_interval_s: float,
-                 batch: bool = True) -> None:
+                 batch: bool = True, nice: int = 0) -> None:
     """Entry point of the physics process."""
+    if nice:
+        try:
+            os.nice(nice)        # a negative value needs CAP_SYS_NICE
+        except OSError as e:
+            print(f"acv-physics: could not change the niceness by {nice}: {e}", flush=True)
     from sim.modelfile import model_from_dict
     models: dict[str, object] = {}
     manager = SessionManager(dt=1.0 / hz, max_sessions=1_000_000, batch=batch,
@@ -218,7 +223,7 @@ class RemoteSessions:
         s = self.settings
         self._proc = ctx.Process(target=physics_main, name="acv-physics", daemon=True,
                                  args=(child, s.physics_hz, s.stream_hz, s.max_catchup_ticks,
-                                       s.switch_interval_s))
+                                       s.switch_interval_s, True, s.physics_nice))
         self._proc.start()
         child.close()
         self._conn = parent
