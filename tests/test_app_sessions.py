@@ -236,3 +236,22 @@ def test_fast_state_encoding_matches_the_model():
             else:
                 assert fast[k] == v, k
     assert json.loads(encode_state(sessions[0].snapshot()))["ack_seq"] == 3
+
+
+def test_physics_process_frame_round_trip():
+    """The packed frame the physics process sends gives back the session's snapshot."""
+    from app.physics_process import _pack, _unpack
+    m, s = fresh(n_extra=2)
+    s.submit({"rudder": 0.1}, seq=11)
+    for _ in range(30):
+        m.step_all()
+    ids, a, acks = _pack(m.list())
+    for sid, row, ack in zip(ids, a, acks):
+        ref = m.get(sid).snapshot()
+        got = _unpack(sid, ref["name"], row, ack)
+        assert got.keys() == ref.keys()
+        for k, v in ref.items():
+            if isinstance(v, tuple):
+                assert got[k] == pytest.approx(v, abs=0, rel=0)
+            else:
+                assert got[k] == v, k
