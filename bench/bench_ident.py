@@ -1,7 +1,8 @@
 """Identification speed: the standard set per method, the EKF per step against filterpy,
 block-wise against dense covariance prediction.
 
-    python bench/bench_ident.py [--quick]
+    python bench/bench_ident.py [--quick]      # speed (section ident-speed)
+    python bench/bench_ident.py --checks       # noise-free recovery and coverage (ident-ekf-checks)
 
 Standard set: 5/5, 15/15 and 25/25 zig-zags at 30 kn, 10 Hz logs, generated with the seed's
 MMG structure (mmg-3dof-v1) carrying the default model's values, default measurement noise (sim.noise.NoiseModel()), all 30 non-zero coefficients
@@ -236,8 +237,60 @@ def covariance_prediction_only(n=35, nd=4, reps=20000):
     return out
 
 
+def checks(seeds=5):
+    """Two checks of the EKF itself (not the statistical studies, which are ident's B2 scripts):
+    noise-free recovery with the simulator's own discretisation, and interval coverage."""
+    from sim.manoeuvres import turning_circle
+    from sim.wind import WindScenario
+    from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q
+    from ident.trials import fit_set
+    truth = seed_model()
+    names = truth.coefficient_names
+    base = perturbed(truth)
+    confounded = ("N_Ar", "N_Hr", "N_Arrr", "N_Hrrr")        # identical regressors: only the sums
+    lines = []
+    for dt, hold in ((0.1, "zoh"), (0.02, "staircase"), (0.02, "linear")):
+        logs = [TrialLog.from_trajectory(zigzag(truth, a, dt=dt)) for a in (5, 15, 25)]
+        logs.append(TrialLog.from_trajectory(turning_circle(truth, 25, wind=WindScenario(10, 45), dt=dt)))
+        tight = {"meas_std": {c: 1e-3 * v for c, v in DEFAULT_MEAS_STD.items()},
+                 "state_q": {c: 1e-3 * v for c, v in DEFAULT_STATE_Q.items()}}
+        r = identify(logs, "ekf", {**tight, "hold": hold, "identifiability": False}, base_model=base)
+        err = {n: abs(r.theta[names.index(n)] / truth.theta[names.index(n)] - 1) for n in r.free
+               if n not in confounded}
+        sums = [abs((r.theta[names.index(a)] + r.theta[names.index(b)])
+                    / (truth.theta[names.index(a)] + truth.theta[names.index(b)]) - 1)
+                for a, b in (("N_Ar", "N_Hr"), ("N_Arrr", "N_Hrrr"))]
+        worst = max(err, key=err.get)
+        lines.append(f"| {dt:g} s | {hold} | {max(err.values()):.1e} ({worst}) | "
+                     f"{sum(e > 0.01 for e in err.values())} | {sums[0]:.1e}, {sums[1]:.1e} |")
+        print(lines[-1])
+    zs = []
+    for seed in range(seeds):
+        logs = fit_set(truth, noise=NoiseModel(), seed=100 * seed)
+        r = identify(logs, "ekf", {"identifiability": False}, base_model=base)
+        zs += [(r.theta[names.index(n)] - truth.theta[names.index(n)]) / r.std[names.index(n)] for n in r.free]
+    zs = np.array(zs)
+    cover = float(np.mean(np.abs(zs) < 1.96))
+    body = "\n".join([
+        "Noise-free trials (5/5, 15/15, 25/25 zig-zags, 25 deg turning circle in 10 m/s from 45 deg; "
+        "seed structure, 30 free, +20 % start, meas_std and state_q 1e-3 of the defaults, 3 passes), "
+        "by simulator step and control hold:", "",
+        "| sim step | hold | worst rel. error of the 26 non-confounded | > 1 % | N_r, N_rrr sums |",
+        "|---|---|---|---|---|", *lines, "",
+        f"Default noise, ident.trials.fit_set, default EKF options, {seeds} seeds: the 95 % intervals "
+        f"cover the truth for {100 * cover:.1f} % of {len(zs)} coefficient estimates; rms of "
+        f"(estimate - truth)/std = {np.sqrt(np.mean(zs ** 2)):.2f}."])
+    print(body)
+    return body
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if "--checks" in argv:
+        body = checks()
+        from bench._record import record
+        record("ident-ekf-checks", body, "python bench/bench_ident.py --checks")
+        return 0
     quick = "--quick" in argv
     truth = seed_model()
     logs = standard_set(truth)
