@@ -239,3 +239,28 @@ def test_other_holds_run_and_recover(truth, logs, hold):
     for n in ("N_Hr", "C_R4"):
         i = truth.coefficient_names.index(n)
         assert abs(res.theta[i] / truth.theta[i] - 1) < tol, (hold, n, res.theta[i] / truth.theta[i])
+
+
+def test_divergence_by_persistent_innovations(truth, logs):
+    """NIS far above its chi-square range for nis_steps updates in a row stops the run."""
+    base = perturbed(truth, ["N_Hr"], 3.0)
+    with pytest.raises(IdentificationError, match="NIS above") as ei:
+        identify(logs[1:2], "ekf", {"free": ["C_R4"], "meas_std": TIGHT, "nis_factor": 1.0, "nis_steps": 5,
+                                    "identifiability": False}, base_model=base)
+    assert ei.value.time_s is not None and ei.value.time_s > 0
+
+
+def test_nan_inside_the_filter_is_caught(truth, logs):
+    """A NaN that gets past the input checks (TrialData built by hand) stops the filter with
+    where and why instead of returning NaN estimates."""
+    tr = prepare_trial(logs[1], 1)
+    ctrl = tr.controls.copy()
+    ctrl[200:, 0] = np.nan
+    bad = TrialData(name="poisoned", t=tr.t, channels=tr.channels, meas=tr.meas, controls=ctrl,
+                    wind=tr.wind, meta=tr.meta)
+    free = [truth.coefficient_names.index("C_R4")]
+    ekf = AugmentedEKF(truth, free, truth.theta, [1.0])
+    with pytest.raises(IdentificationError) as ei:
+        ekf.run_trial(bad)
+    assert ei.value.trial == "poisoned" and 19.0 < ei.value.time_s < 20.5
+    assert "NaN" in ei.value.reason or "positive definite" in ei.value.reason
