@@ -442,7 +442,6 @@ class AugmentedEKF:
             Ps_f = np.empty((N, n, n)); Ps_p = np.empty((N, n, n)); Fs = np.empty((N, nd, n))
 
         nis = np.empty(N - 1)
-        states = np.empty((N, nd))
         hist_k = list(range(0, N, max(1, hist_every)))
         z_hist = np.empty((len(hist_k), nf))
         hi = 0
@@ -465,6 +464,10 @@ class AugmentedEKF:
         theta0, scale = self.theta0, self.scale
         thv = self._theta
         Ftop_sub = np.empty((nd, n))
+        # views used every step (slicing once here, not in the loop)
+        Pss_v, Psz_v, Pzs_v, Pmm_v = P[:nd, :nd], P[:nd, nd:], P[nd:, :nd], P[:m, :m]
+        Mz, MzT, dz = Mbuf[:, nd:], Mbuf[:, nd:].T, dx[nd:]
+        slist = []
 
         th = self._set_theta(z)
         for k in range(N):
@@ -516,9 +519,9 @@ class AugmentedEKF:
                     np.dot(Ftot, P, out=Mbuf)
                     np.dot(Mbuf, Ftot.T, out=Pss)
                     Pss += Qss
-                    P[:nd, :nd] = Pss
-                    P[:nd, nd:] = Mbuf[:, nd:]
-                    P[nd:, :nd] = Mbuf[:, nd:].T
+                    Pss_v[...] = Pss
+                    Psz_v[...] = Mz
+                    Pzs_v[...] = MzT
                     if qz:
                         P.flat[diag_z] += qz * h
                 if store:
@@ -530,7 +533,7 @@ class AugmentedEKF:
                 yl[ipsi] = wrap(yl[ipsi])
             yv[:] = yl
             if contiguous:                              # P C^T is the view P[:, :m]
-                np.add(P[:m, :m], Rm, out=S)
+                np.add(Pmm_v, Rm, out=S)
             else:
                 P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
                 PCt.take(idx, axis=0, out=S)            # C P C^T
@@ -551,7 +554,7 @@ class AugmentedEKF:
             P += V.T
             for i in range(nd):
                 s[i] += dxl[i]
-            z += dx[nd:]
+            z += dz
             if k > 0:
                 # NIS = y^T S^-1 y, with S^-1 y = R^-1 (y - C K y) (C K = I - R S^-1; R diagonal)
                 e = 0.0
@@ -581,7 +584,7 @@ class AugmentedEKF:
             else:
                 thv[free] = theta0[free] + scale * z
             th = thv.tolist()
-            states[k] = s[:nd]
+            slist.append(s[:nd])
             if hi < len(hist_k) and hist_k[hi] == k:
                 z_hist[hi] = z
                 hi += 1
@@ -589,6 +592,7 @@ class AugmentedEKF:
                 xs_f[k, :nd] = s[:nd]; xs_f[k, nd:] = z; Ps_f[k] = P
             if tick is not None and (k + 1) % tick_every == 0:
                 tick(k + 1)
+        states = np.array(slist)
         self.z = z
         self.Pzz = 0.5 * (P[nd:, nd:] + P[nd:, nd:].T)
         run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, z_hist=z_hist,
