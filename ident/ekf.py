@@ -467,6 +467,7 @@ class AugmentedEKF:
         # views used every step (slicing once here, not in the loop)
         Pss_v, Psz_v, Pzs_v, Pmm_v = P[:nd, :nd], P[:nd, nd:], P[nd:, :nd], P[:m, :m]
         Mz, MzT, dz = Mbuf[:, nd:], Mbuf[:, nd:].T, dx[nd:]
+        FtotT, UT, VT, PCtT = Ftot.T, U.T, V.T, PCt.T
         slist = []
 
         th = self._set_theta(z)
@@ -493,8 +494,8 @@ class AugmentedEKF:
                         np.array(phi).take(free, out=phif)
                         np.multiply(WsM, phif, out=Gview)
                     if h_last is None or abs(h - h_last) > 1e-12 * h:      # new interval length
-                        h_last, hI, Qss = h, hs * np.eye(nd), np.diag(qs * h)
-                    np.multiply(AtopA, 0.5 * hs * hs, out=Hd)
+                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
+                    np.multiply(AtopA, h2, out=Hd)
                     Hd += hI
                     if j == 0:
                         np.dot(Hd, Atop, out=Ftot)
@@ -517,7 +518,7 @@ class AugmentedEKF:
                 else:
                     # block-wise: M = [F G] P;  Pss = M [F G]^T + Qss;  Psz = M[:, nd:];  Pzz += Qzz
                     np.dot(Ftot, P, out=Mbuf)
-                    np.dot(Mbuf, Ftot.T, out=Pss)
+                    np.dot(Mbuf, FtotT, out=Pss)
                     Pss += Qss
                     Pss_v[...] = Pss
                     Psz_v[...] = Mz
@@ -541,7 +542,7 @@ class AugmentedEKF:
             L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
             if info != 0:
                 fail("the innovation covariance C P C^T + R is not positive definite", k)
-            Kt, info = dpotrs(L, PCt.T, lower=1)        # K^T = S^-1 (P C^T)^T
+            Kt, info = dpotrs(L, PCtT, lower=1)         # K^T = S^-1 (P C^T)^T
             K = Kt.T
             np.dot(K, yv, out=dx)
             dxl = dx.tolist()
@@ -549,9 +550,9 @@ class AugmentedEKF:
             np.dot(K, S, out=U)
             U *= 0.5
             U -= PCt
-            np.dot(K, U.T, out=V)
+            np.dot(K, UT, out=V)
             P += V
-            P += V.T
+            P += VT
             for i in range(nd):
                 s[i] += dxl[i]
             z += dz
