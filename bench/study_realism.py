@@ -193,7 +193,7 @@ def main(argv=None):
                 "in prior units; bench/_gn.py)", "",
                 "| terms added to the seed | 20/20 1st overshoot diff [deg] | 2nd [deg] | tactical diameter [m] | goal met "
                 "| steady turn speed (id. / physics) [kn] |", "|---|---:|---:|---|---|---|"]
-        seed_start = start_model(ph)
+        seed_start = start_model(ph, mmg.STRUCTURE)
         for label, extra in sets.items():
             name = "ablation-" + "-".join(extra) if extra else mmg.STRUCTURE
             if extra:

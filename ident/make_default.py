@@ -114,7 +114,10 @@ def main(argv=None):
              f"trials (sim.physics, default parameters), structure `{a.structure}`, method `{a.method}`, "
              "initial guess the envelope fit of sim.fit_default; the truth is the physics model, not an MMG "
              "model, so there is no coefficient truth column.",
-             "Held-out validation against the physics model: " + "; ".join(summary)]
+             "Held-out validation against the physics model: " + "; ".join(summary),
+             "The standard deviations are statistical (the measurement-noise model) and say nothing of the "
+             "structural error: the physics model is not an MMG model, so methods that all reproduce the "
+             "held-out manoeuvres can still disagree on single coefficients (see the side-by-side table)."]
     write_report(res, docs / "report.md", docs / "report.json", figures_dir=docs / "figures", validation=val,
                  advice=adv, title="Identification of the default MMG model from physics-model trials", notes=notes,
                  compare=others)
