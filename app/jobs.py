@@ -86,11 +86,18 @@ def _load_function(spec: str):
     return getattr(importlib.import_module(mod), name)
 
 
+WORKER_NICE = 10   # identification workers run at a lower CPU priority than the server
+
+
 def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job (child process).  ``job``: id, method, options, trials
     [(trial_id, path, filename)], models_dir, function, base_model_path (or None); ``out`` the
     sending end of the job's own pipe.  Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
     failed {error}, cancelled {}."""
+    try:
+        os.nice(WORKER_NICE)   # (helper C) below the real-time loop and the server: see bench_load
+    except OSError:
+        pass
     watch_parent_thread(parent_pid)
     jid = job["id"]
     tmp = None

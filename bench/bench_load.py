@@ -173,13 +173,14 @@ class IdentJobs:
 
 
 def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
-        job_kind: str = "ident") -> list[tuple]:
+        job_kind: str = "ident", physics_nice: int = 0) -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
             for n in ns:
                 srv = start_server(Path(d) / f"n{n}{'j' if with_job else ''}", viser=True,
-                                   extra_args=("--max-sessions", str(max(n, 10))),
+                                   extra_args=("--max-sessions", str(max(n, 10)),
+                                               "--physics-nice", str(physics_nice)),
                                    prefix=("nice", "-n", str(server_nice)) if server_nice else ())
                 job = ident = None
                 try:
@@ -236,7 +237,8 @@ def step_table(sizes) -> str:
     return "\n".join(lines)
 
 
-def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=float("nan")) -> str:
+def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=float("nan"),
+             physics_nice=0) -> str:
     lines = ["N WebSocket clients (one session each), 50 Hz physics, 20 Hz streams, a command per client "
              f"every {COMMAND_PERIOD_S} s, viser scene on (no viewer connected), {phase_s:g} s per phase; "
              "the clients run in one process on the same machine. Goals: >= 100 sessions with p99 tick "
@@ -245,7 +247,7 @@ def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=flo
                 "worker process (POST /api/identifications). " if job_kind == "ident" else
                 f"a busy-loop process at nice {job_nice}, standing in for an identification worker. ")
              + 
-             f"Server niceness {server_nice}. Load average before the run: {load0:.2f} (other work on the machine adds noise).",
+             f"Server niceness {server_nice}, physics process niceness change {physics_nice}. Load average before the run: {load0:.2f} (other work on the machine adds noise).",
              "",
              "| N | identification running | tick lateness p50 / p99 / max [ms] | overruns | skipped | tick duration p99 [ms] "
              "| command-to-state p50 / p99 [ms] | states/s received |",
@@ -267,6 +269,8 @@ def main(argv=None) -> int:
                         "job API (default) or a busy-loop process")
     p.add_argument("--job-nice", type=int, default=JOB_NICE, help="niceness of the busy-loop job (default 10)")
     p.add_argument("--server-nice", type=int, default=0, help="niceness of the server (negative needs CAP_SYS_NICE)")
+    p.add_argument("--physics-nice", type=int, default=0,
+                   help="the server's --physics-nice (negative needs CAP_SYS_NICE)")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
     if not (1.0 <= a.phase_s <= 120.0):
@@ -277,10 +281,10 @@ def main(argv=None) -> int:
         p.error("sizes must be within 1..500")
     load0 = os.getloadavg()[0]
     steps = step_table(sorted(set(sizes + job_sizes)))
-    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job)
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice)
     if not a.no_record:
         from bench._record import record
-        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
+        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
     return 0
 
 
