@@ -606,15 +606,18 @@ class AugmentedEKF:
 
 def trial_delay(trial: TrialData, delay: float | None) -> float:
     """Delay [s] of the interpolated controls: the option if given; else half the simulator
-    step when the log says it was simulated with step ``dt`` (meta), else 0.
+    step when the log says it was simulated (meta "model") with step ``dt`` (meta), else 0.
 
     The simulator holds the actual controls over its own step dt (sim.integrate) and logs the
     value at the start of each step, so between two log samples a rate-limited rudder is a
     staircase whose mean lags the straight line between the samples by dt/2."""
     if delay is not None:
         return float(delay)
+    meta = trial.meta or {}
+    if "model" not in meta:          # sim.integrate.simulate writes both "model" and "dt"
+        return 0.0
     try:
-        dt = float((trial.meta or {}).get("dt", 0.0))
+        dt = float(meta.get("dt", 0.0))
     except (TypeError, ValueError):
         dt = 0.0
     return 0.5 * dt if 0.0 < dt < 10.0 else 0.0
