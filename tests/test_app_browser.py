@@ -116,3 +116,56 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     shutil.copy(shot, ROOT / "docs" / "img" / "instructor.png")
     assert not errors, errors
     page.close()
+
+
+FAKE_GAMEPAD = """
+window.__axes = [0, 0, 0, 0];
+navigator.getGamepads = () => [{connected: true, id: "test pad", axes: window.__axes,
+                                 buttons: [0, 1, 2, 3, 4, 5].map(() => ({pressed: false}))}];
+"""
+
+
+def test_trainee_gamepad_steers(browser, srv):
+    page = browser.new_page()
+    page.add_init_script(FAKE_GAMEPAD)               # the Gamepad API, as a connected pad reports it
+    page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Pad"))
+    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() not in ("–", ""))
+    page.evaluate("window.__axes = [0.5, 0, 0, -0.6]")      # stick right, right stick up
+    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "15")
+    sid = re.search(r"session=([0-9a-f]+)", page.url).group(1)
+    st = httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()["state"]
+    assert st["rudder_cmd_deg"] == 15.0 and st["pitch_port_cmd"] == pytest.approx(0.6)
+    assert "test pad" in page.locator("#gamepad").inner_text()
+    page.close()
+
+
+def test_instructor_creates_and_deletes_a_session(browser, srv):
+    page = browser.new_page(viewport={"width": 1400, "height": 800})
+    page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
+    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    page.fill("#n-name", "Delta")
+    page.fill("#n-heading", "90")
+    page.click("#create")
+    link = page.locator("#created a")
+    link.wait_for(timeout=15000)
+    href = link.get_attribute("href")
+    assert "/trainee?session=" in href and "control=" in href
+    sid = re.search(r"session=([0-9a-f]+)", href).group(1)
+    s = httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()
+    assert s["name"] == "Delta" and s["initial"]["heading_deg"] == 90.0
+    wait_for(lambda: "Delta" in page.locator("#sessions").inner_text())
+    page.locator("#sessions tr", has_text="Delta").get_by_role("button", name="delete").click()
+    wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).status_code == 404)
+    wait_for(lambda: "Delta" not in page.locator("#sessions").inner_text())
+    page.close()
+    # a trainee link the instructor hands out opens its session without the trainee token
+    s = httpx.post(srv.url("/api/sessions"), json={"name": "Echo"}, headers=srv.headers()).json()
+    page = browser.new_page()
+    page.goto(srv.url(f"/trainee?session={s['id']}&control={s['control_token']}"))
+    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    assert page.locator("#craft").inner_text() == "Echo"
+    page.keyboard.press("d")
+    wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).json()
+             ["state"]["rudder_cmd_deg"] == 5.0)
+    page.close()
