@@ -36,11 +36,13 @@ LABEL_BUDGET_HZ = 300.0   # label updates per second, all crafts together (label
 LABEL_UP = np.array([0.0, 0.0, 12.0])
 TRACK_UP = np.array([0.0, 0.0, 0.3])
 WIND_UP = np.array([0.0, 0.0, 20.0])
-WIND_ARROW_M_PER_MPS = 4.0
-WIND_ARROW_M = 6.0
+WIND_ARROW_M_PER_MPS = 6.0
+WIND_ARROW_M = 12.0
 TRACK_CHUNK = 30          # points per frozen track node
 CHASE_BACK_M, CHASE_UP_M = 90.0, 45.0
-NONE_LABEL = "(overview)"
+NONE_LABEL = "(free camera)"
+ALL_LABEL = "(all craft)"
+ALL = "*"                 # follow value: frame all the crafts
 
 
 class ViserPortBusy(RuntimeError):
@@ -136,7 +138,7 @@ class Scene:
 
     def _on_connect(self, client) -> None:
         sid = self._requested_follow(client)
-        self.follow[client.client_id] = sid if sid in self.manager.sessions else None
+        self.follow[client.client_id] = sid if sid in self.manager.sessions else ALL
         options = self._options()
         current = self._label_of(self.follow[client.client_id])
         dd = client.gui.add_dropdown("Follow", options=options, initial_value=current)
@@ -151,17 +153,21 @@ class Scene:
         self._dropdowns.pop(client.client_id, None)
 
     def _label_of(self, sid: str | None) -> str:
+        if sid == ALL:
+            return ALL_LABEL
         s = self.manager.sessions.get(sid) if sid else None
         return f"{s.name} [{s.id[:6]}]" if s else NONE_LABEL
 
     def _sid_of(self, label: str) -> str | None:
+        if label == ALL_LABEL:
+            return ALL
         for s in self.manager.list():
             if self._label_of(s.id) == label:
                 return s.id
         return None
 
     def _options(self) -> tuple:
-        return (NONE_LABEL, *[self._label_of(s.id) for s in self.manager.list()])
+        return (ALL_LABEL, NONE_LABEL, *[self._label_of(s.id) for s in self.manager.list()])
 
     # -- updates ----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -265,8 +271,8 @@ class Scene:
         if self._arrows is None or len(self._arrows.points) != len(pts):
             if self._arrows is not None:
                 self._arrows.remove()
-            self._arrows = self.server.scene.add_arrows("/wind", pts, (40, 70, 210), shaft_radius=0.5,
-                                                        head_radius=1.4, head_length=3.0)
+            self._arrows = self.server.scene.add_arrows("/wind", pts, (235, 60, 40), shaft_radius=1.2,
+                                                        head_radius=3.2, head_length=7.0)
         else:
             self._arrows.points = pts
 
@@ -274,6 +280,16 @@ class Scene:
         index = {s["id"]: j for j, s in enumerate(snaps)}
         clients = None
         for cid, sid in list(self.follow.items()):
+            if sid == ALL and len(pos):
+                clients = clients or self.server.get_clients()
+                client = clients.get(cid)
+                if client is not None:
+                    c = pos.mean(axis=0)
+                    r = max(80.0, float(np.max(np.linalg.norm(pos - c, axis=1))))
+                    with client.atomic():
+                        client.camera.look_at = c
+                        client.camera.position = c + np.array([0.0, -1.3 * r - 40.0, 1.0 * r + 40.0])
+                continue
             j = index.get(sid) if sid else None
             if j is None:
                 continue

@@ -51,6 +51,14 @@ def wait_for(pred, timeout=30.0, step=0.2):
     raise AssertionError("condition not met in time")
 
 
+def dismiss_viewer_notices(page):
+    """Close viser's 'software WebGL' notice (headless Chromium has no GPU) before a screenshot."""
+    try:
+        page.frame_locator("#view").locator(".mantine-Notification-closeButton").first.click(timeout=2000)
+    except Exception:   # noqa: BLE001 -- no notice: nothing to close
+        pass
+
+
 def canvas_in_viewer(page):
     frame = page.frame_locator("#view")
     try:
@@ -87,6 +95,7 @@ def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
     assert srv.viser_url.rstrip("/").split(":")[-1] in page.locator("#view").get_attribute("src")
     wait_for(lambda: httpx.get(srv.url("/api/health")).json()["viser"]["clients"] >= 1)
     time.sleep(3.0)                                  # let the scene and camera settle for the picture
+    dismiss_viewer_notices(page)
     shot = artifacts_dir / "trainee.png"
     page.screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
@@ -97,8 +106,9 @@ def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
 
 
 def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts_dir):
-    for name in ("Bravo", "Charlie"):
-        httpx.post(srv.url("/api/sessions"), json={"name": name}, headers=srv.headers("trainee")).raise_for_status()
+    for name, heading in (("Bravo", 300.0), ("Charlie", 60.0)):
+        httpx.post(srv.url("/api/sessions"), json={"name": name, "heading_deg": heading},
+                   headers=srv.headers("trainee")).raise_for_status()
     page = browser.new_page(viewport={"width": 1400, "height": 800})
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
@@ -111,6 +121,7 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     wait_for(lambda: "2.0 m/s from 90°" in page.locator("#sessions").inner_text())
     wait_for(lambda: canvas_in_viewer(page), timeout=60)
     time.sleep(3.0)
+    dismiss_viewer_notices(page)
     shot = artifacts_dir / "instructor.png"
     page.screenshot(path=str(shot))
     shutil.copy(shot, ROOT / "docs" / "img" / "instructor.png")
