@@ -35,7 +35,8 @@ TRACK_DT_S = 1.0          # s between track points
 LABEL_BUDGET_HZ = 300.0   # label updates per second, all crafts together (labels lag when many)
 LABEL_UP = np.array([0.0, 0.0, 12.0])
 TRACK_UP = np.array([0.0, 0.0, 0.3])
-WIND_UP = np.array([0.0, 0.0, 20.0])
+WIND_UP = np.array([0.0, 0.0, 4.0])
+WIND_GAP_M = 22.0        # from the craft's centre to the arrow's tip
 WIND_ARROW_M_PER_MPS = 6.0
 WIND_ARROW_M = 12.0
 TRACK_CHUNK = 30          # points per frozen track node
@@ -251,17 +252,18 @@ class Scene:
                 batched_colors=rgb, side="double", flat_shading=True, lod="off"))
 
     def _winds(self, snaps: list[dict], pos: np.ndarray) -> None:
-        """An arrow above each craft in wind, pointing where the wind blows to, its length
-        growing with the speed (one node for all crafts; none in calm)."""
+        """An arrow beside each craft in wind, on the side the wind comes from, pointing where
+        it blows to, its length growing with the speed (one node for all crafts; none in calm)."""
         pts = []
         for s, p in zip(snaps, pos):
             spd, frm = s["wind"]
             if spd <= 0.05:
                 continue
             to = frm + math.pi                         # the direction the wind blows toward
-            d = np.array([math.sin(to), math.cos(to), 0.0]) * (WIND_ARROW_M + WIND_ARROW_M_PER_MPS * spd)
-            c = p + WIND_UP
-            pts.append((c - 0.5 * d, c + 0.5 * d))
+            u = np.array([math.sin(to), math.cos(to), 0.0])
+            length = WIND_ARROW_M + WIND_ARROW_M_PER_MPS * spd
+            tip = p - u * WIND_GAP_M + WIND_UP
+            pts.append((tip - u * length, tip))
         if not pts:
             if self._arrows is not None:
                 self._arrows.remove()
