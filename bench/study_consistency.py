@@ -128,6 +128,7 @@ def main(argv=None):
     lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
     t0 = time.perf_counter()
     per_seed = []
+    misses = {}
     for s in range(a.seeds):
         noisy = fit_set(truth, noise=NoiseModel(), seed=100 * s)
         res = ident.identify(noisy, method=m, base_model=guess)
@@ -135,12 +136,15 @@ def main(argv=None):
         c1 = c2 = 0
         for r in rows:
             if r["status"] == "identified":
+                good = abs(r["rel"]) <= (0.03 if r["linear"] else 0.15)
                 if r["linear"]:
                     lin_n += 1
-                    lin_ok += abs(r["rel"]) <= 0.03
+                    lin_ok += good
                 else:
                     nl_n += 1
-                    nl_ok += abs(r["rel"]) <= 0.15
+                    nl_ok += good
+                if not good:
+                    misses.setdefault(r["name"], []).append(f"{100 * float(r['rel']):+.1f}")
                 cov_n += 1
                 cov_ok += bool(r["cover"])
                 c1 += 1
@@ -160,7 +164,9 @@ def main(argv=None):
             f"- identified nonlinear coefficients within 15%: {nl_ok}/{nl_n}",
             f"- 95% intervals covering the truth (identified coefficients and informed combinations): "
             f"**{100 * cover:.1f}%** ({cov_ok}/{cov_n}); per seed min {100 * min(per_seed):.0f}%, "
-            f"max {100 * max(per_seed):.0f}%", f"- time for {a.seeds} identifications: {dt:.0f} s", ""]
+            f"max {100 * max(per_seed):.0f}%", f"- time for {a.seeds} identifications: {dt:.0f} s",
+            "- outside their bound (coefficient: errors in % over the seeds where it was identified): "
+            + ("; ".join(f"{n}: {', '.join(v)}" for n, v in sorted(misses.items())) or "none"), ""]
     body = "\n".join(out)
     print(body)
     try:
