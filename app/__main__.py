@@ -22,7 +22,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--physics-thread", dest="physics_process", action="store_const", const=False,
                    help="run the real-time loop in a thread of the server (default: its own process)")
     p.add_argument("--physics-nice", type=int,
-                   help="niceness change of the physics process (default 0; negative needs CAP_SYS_NICE)")
+                   help="niceness change of the physics process (default -10: a higher priority "
+                        "when allowed (CAP_SYS_NICE); 0 to keep the priority)")
     p.add_argument("--data-dir", help="data directory (default ./data)")
     p.add_argument("--physics-hz", type=float, help="physics rate (default 50)")
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")

@@ -24,5 +24,6 @@ def health(request: Request,
             "watchers": sum(len(v) for v in st.hub.subscribers.values()),
             "physics_hz": st.settings.physics_hz, "stream_hz": st.settings.stream_hz,
             "loop": {**loop.stats.summary(int(last_s * st.settings.physics_hz)), "running": loop.running,
+                     "process_nice": getattr(loop, "nice", None),
                      "error": repr(loop.error) if loop.error else None},
             "viser": scene.info() if scene else None}

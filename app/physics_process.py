@@ -71,7 +71,8 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
         try:
             os.nice(nice)        # a negative value needs CAP_SYS_NICE
         except OSError as e:
-            print(f"acv-physics: could not change the niceness by {nice}: {e}", flush=True)
+            print(f"  (the physics process keeps its priority: niceness {nice} needs CAP_SYS_NICE: {e.strerror})",
+                  flush=True)
     from sim.modelfile import model_from_dict
     models: dict[str, object] = {}
     manager = SessionManager(dt=1.0 / hz, max_sessions=1_000_000, batch=batch,
@@ -153,7 +154,7 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
                         switch_interval_s=switch_interval_s, before_tick=before_tick)
     t = threading.Thread(target=sender, name="acv-physics-sender", daemon=True)
     loop.start()
-    conn.send(("ready", os.getpid()))
+    conn.send(("ready", os.getpid(), os.nice(0)))
     t.start()
     while loop.running and not stopping.is_set():
         time.sleep(0.2)
@@ -215,6 +216,7 @@ class RemoteSessions:
         self._pending_create: dict = {}        # created before start(): sent by start()
         self._ready = threading.Event()
         self.pid: int | None = None
+        self.nice: int | None = None          # the physics process's niceness
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -319,7 +321,7 @@ class RemoteSessions:
                     log.error("the physics process ended")
                 return
             if msg[0] == "ready":
-                self.pid = msg[1]
+                self.pid, self.nice = msg[1], msg[2]
             elif msg[0] == "frame":
                 _, tick, ids, a, acks = msg
                 frame = []

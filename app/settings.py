@@ -34,8 +34,10 @@ class Settings(BaseModel):
     scene_hz: float = Field(20.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
     physics_process: bool = Field(True, description="run the real-time loop in a process of its own "
                                                     "(its own GIL); else in a thread of the server")
-    physics_nice: int = Field(0, ge=-20, le=19, description="niceness change of the physics process "
-                                                            "(negative: higher priority; needs CAP_SYS_NICE)")
+    physics_nice: int = Field(-10, ge=-20, le=19,
+                              description="niceness change of the physics process (negative: a higher "
+                                          "priority, granted only with CAP_SYS_NICE, e.g. as root; "
+                                          "without it the process keeps its priority)")
     max_catchup_ticks: int = Field(10, ge=1, le=1000,
                                    description="late ticks run back to back before the loop skips ahead")
     trainee_token: str | None = Field(None, min_length=8, description="trainee bearer token (ACV_TRAINEE_TOKEN)")

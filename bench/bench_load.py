@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 from servers import start_server  # noqa: E402
 
 COMMAND_PERIOD_S = 0.5
+PHYSICS_NICE_SEEN: set = set()      # niceness of the physics process, as /api/health reports it
 
 
 async def client(url: str, token: str, stop: asyncio.Event, lat: list, counts: list, idx: int):
@@ -95,6 +96,7 @@ async def phase(srv, sessions: list[dict], seconds: float) -> dict:
         await asyncio.sleep(seconds)
         elapsed = time.perf_counter() - t0
         h1 = (await hc.get(srv.url("/api/health"), params={"last_s": seconds})).json()
+        PHYSICS_NICE_SEEN.add(h1["loop"].get("process_nice"))
     c1 = sum(counts)
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
@@ -173,14 +175,15 @@ class IdentJobs:
 
 
 def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
-        job_kind: str = "ident", physics_nice: int = 0) -> list[tuple]:
+        job_kind: str = "ident", physics_nice: int | None = None) -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
             for n in ns:
                 srv = start_server(Path(d) / f"n{n}{'j' if with_job else ''}", viser=True,
                                    extra_args=("--max-sessions", str(max(n, 10)),
-                                               "--physics-nice", str(physics_nice)),
+                                               *(("--physics-nice", str(physics_nice))
+                                                 if physics_nice is not None else ())),
                                    prefix=("nice", "-n", str(server_nice)) if server_nice else ())
                 job = ident = None
                 try:
@@ -247,7 +250,8 @@ def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=flo
                 "worker process (POST /api/identifications). " if job_kind == "ident" else
                 f"a busy-loop process at nice {job_nice}, standing in for an identification worker. ")
              + 
-             f"Server niceness {server_nice}, physics process niceness change {physics_nice}. Load average before the run: {load0:.2f} (other work on the machine adds noise).",
+             f"Server niceness {server_nice}, physics process niceness "
+             f"{', '.join(str(v) for v in sorted(PHYSICS_NICE_SEEN, key=str))} (from /api/health). Load average before the run: {load0:.2f} (other work on the machine adds noise).",
              "",
              "| N | identification running | tick lateness p50 / p99 / max [ms] | overruns | skipped | tick duration p99 [ms] "
              "| command-to-state p50 / p99 [ms] | states/s received |",
@@ -269,8 +273,9 @@ def main(argv=None) -> int:
                         "job API (default) or a busy-loop process")
     p.add_argument("--job-nice", type=int, default=JOB_NICE, help="niceness of the busy-loop job (default 10)")
     p.add_argument("--server-nice", type=int, default=0, help="niceness of the server (negative needs CAP_SYS_NICE)")
-    p.add_argument("--physics-nice", type=int, default=0,
-                   help="the server's --physics-nice (negative needs CAP_SYS_NICE)")
+    p.add_argument("--physics-nice", type=int, default=None,
+                   help="the server's --physics-nice (default: the server's default, -10 when allowed)")
+    p.add_argument("--record-name", default="service-load", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
     if not (1.0 <= a.phase_s <= 120.0):
@@ -284,7 +289,7 @@ def main(argv=None) -> int:
     rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice)
     if not a.no_record:
         from bench._record import record
-        record("service-load", markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
+        record(a.record_name, markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))
     return 0
 
 
