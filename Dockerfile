@@ -4,6 +4,9 @@
 # Inside the container the service binds 0.0.0.0, so the viser 3D view is reachable by anybody
 # who can reach port 8081 (viser has no authentication); publish the ports on 127.0.0.1 as above
 # or behind a proxy that authenticates.
+# The physics process asks for a higher CPU priority (niceness -10); as the non-root user here it
+# is not granted and keeps its priority (the server prints a note): on a busy host, run the
+# service as a user with CAP_SYS_NICE for the best tick timing (docs/benchmarks.md, service-load).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
