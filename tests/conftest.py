@@ -13,3 +13,14 @@ def artifacts_dir() -> Path:
     """Where tests save screenshots and other artifacts (git-ignored)."""
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+def publish_screenshot(shot: Path, name: str) -> None:
+    """Copy a test screenshot to docs/img/ for the README, only when ACV_UPDATE_SCREENSHOTS=1
+    (a plain test run must not modify tracked files)."""
+    import os
+    import shutil
+    if os.environ.get("ACV_UPDATE_SCREENSHOTS") == "1":
+        dest = Path(__file__).resolve().parent.parent / "docs" / "img"
+        dest.mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, dest / name)

@@ -1,18 +1,18 @@
 """Browser test with Debian's Chromium (never a browser download) driven by playwright-python:
 the trainee page steers a craft with the keyboard, the HUD heading changes, and the viser 3D
 canvas is present inside the iframe; the instructor page lists the sessions.  Screenshots go to
-the test artifacts and to docs/img/ (for the README)."""
+the test artifacts (and to docs/img/ for the README when ACV_UPDATE_SCREENSHOTS=1)."""
 from __future__ import annotations
 
 import re
-import shutil
 import time
 from pathlib import Path
 
 import httpx
 import pytest
 
-from servers import ROOT, running_server
+from conftest import publish_screenshot
+from servers import running_server
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -99,8 +99,7 @@ def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
     shot = artifacts_dir / "trainee.png"
     page.screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
-    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
-    shutil.copy(shot, ROOT / "docs" / "img" / "trainee.png")
+    publish_screenshot(shot, "trainee.png")
     assert not errors, errors
     page.close()
 
@@ -124,7 +123,7 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     dismiss_viewer_notices(page)
     shot = artifacts_dir / "instructor.png"
     page.screenshot(path=str(shot))
-    shutil.copy(shot, ROOT / "docs" / "img" / "instructor.png")
+    publish_screenshot(shot, "instructor.png")
     assert not errors, errors
     page.close()
 

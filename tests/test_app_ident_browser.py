@@ -2,16 +2,16 @@
 executable_path; never a browser download): upload trial logs (file chooser and drag and drop),
 see a bad file refused with its line and column, run an EKF job to done with the progress bar,
 read the coefficient table and the validation plots, start a session with the model in one
-click.  Screenshot to the test artifacts and docs/img/identify.png (for the README)."""
+click.  Screenshot to the test artifacts (docs/img/identify.png with ACV_UPDATE_SCREENSHOTS=1)."""
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import httpx
 import pytest
 
-from servers import ROOT, running_server
+from conftest import publish_screenshot
+from servers import running_server
 from sim.modelfile import default_model
 from test_app_browser import ARGS, CHROMIUM
 from test_app_ident_service import make_logs, set_cell
@@ -86,8 +86,7 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     assert page.locator("#bar").evaluate("b => b.value") == 1
 
     page.screenshot(path=str(artifacts_dir / "identify.png"), full_page=True)
-    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
-    shutil.copy(artifacts_dir / "identify.png", ROOT / "docs" / "img" / "identify.png")
+    publish_screenshot(artifacts_dir / "identify.png", "identify.png")
 
     model_id = page.locator("#result-id").inner_text()
     with page.context.expect_page() as popup:
