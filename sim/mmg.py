@@ -19,6 +19,7 @@ not, so this model uses Y_Avv v|v|, Y_Hvv v|v|, X_Auv u|v| and X_Huv u|v| (docs/
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Mapping, NamedTuple
 
@@ -148,8 +149,31 @@ def _pow(e: str, p: int) -> str:
     return e if p == 1 else "*".join([f"({e})"] * p)
 
 
+# Shared subexpressions that factor expressions may use by name (emitted once, when used).
+HELPERS: dict[str, str] = {}
+
+
+def _fval(f: str) -> str:
+    """A factor's value in generated code: the plain name, or the local F_<name> it is kept in."""
+    e = FACTORS[f][0]
+    return e if e.isidentifier() else f"F_{f}"
+
+
+def _factor_locals(terms: tuple[Term, ...]) -> str:
+    """Lines that compute each used helper and compound factor once (common subexpressions)."""
+    used = list(dict.fromkeys(f for t in terms for f, _p in t.factors))
+    text = " ".join([FACTORS[f][0] for f in used] + [d for f in used for d in FACTORS[f][1].values()])
+    lines = []
+    for name, expr in reversed(list(HELPERS.items())):        # helpers may use earlier helpers
+        if re.search(rf"\b{name}\b", text):
+            text += " " + expr
+    lines += [f"    {n} = {e}" for n, e in HELPERS.items() if re.search(rf"\b{n}\b", text)]
+    lines += [f"    F_{f} = {FACTORS[f][0]}" for f in used if not FACTORS[f][0].isidentifier()]
+    return "\n".join(lines) + "\n"
+
+
 def _term_expr(t: Term) -> str:
-    return "*".join(_pow(FACTORS[f][0], p) for f, p in t.factors)
+    return "*".join(_pow(_fval(f), p) for f, p in t.factors)
 
 
 def _term_grad(t: Term, var: str) -> str | None:
@@ -158,8 +182,8 @@ def _term_grad(t: Term, var: str) -> str | None:
         d = FACTORS[f][1].get(var)
         if d is None:
             continue
-        rest = [_pow(FACTORS[g][0], q) for j, (g, q) in enumerate(t.factors) if j != i]
-        head = [f"{float(p)!r}*{_pow(FACTORS[f][0], p - 1)}" if p > 1 else None, f"({d})"]
+        rest = [_pow(_fval(g), q) for j, (g, q) in enumerate(t.factors) if j != i]
+        head = [f"{float(p)!r}*{_pow(_fval(f), p - 1)}" if p > 1 else None, f"({d})"]
         parts.append("*".join([h for h in head if h] + rest))
     return " + ".join(parts) if parts else None
 
@@ -219,6 +243,7 @@ def generate_source(c: MMGConstants, theta: np.ndarray, terms: tuple[Term, ...] 
         parts = [f"{float(theta[k] * W[i, k])!r}*{_term_expr(t)}" for k, t in enumerate(terms)
                  if W[i, k] != 0.0 and theta[k] != 0.0]
         sums[eq] = " + ".join(parts) if parts else "0.0"
+    locals_ = _factor_locals(terms)
     Mx, My, Jz = (float(a) for a in (c.mass + c.m_x, c.mass + c.m_y, c.Iz + c.J_z))
     phis = ",\n        ".join(_term_expr(t) for t in terms)
     grads = []
@@ -228,7 +253,7 @@ def generate_source(c: MMGConstants, theta: np.ndarray, terms: tuple[Term, ...] 
     return f'''
 def deriv(x, c, w):
     """State derivative (6,) for state x, control c, wind w (model {structure})."""
-{_HEAD}{_preamble(c)}{_known_forces(c)}
+{_HEAD}{_preamble(c)}{locals_}{_known_forces(c)}
     X = {sums["X"]} + X0
     Y = {sums["Y"]} + Y0
     N = {sums["N"]} + N0
@@ -239,7 +264,7 @@ def deriv(x, c, w):
 
 def regressor(x, c, w):
     """phi (n terms,) and the known forces (X0, Y0, N0)."""
-{_HEAD}{_preamble(c)}{_known_forces(c)}
+{_HEAD}{_preamble(c)}{locals_}{_known_forces(c)}
     return (
         {phis},
     ), (X0, Y0, N0)
@@ -247,7 +272,7 @@ def regressor(x, c, w):
 
 def regressor_grad(x, c, w):
     """phi, d phi / d(u, v, r, psi), known forces and their derivatives d/d(u, psi)."""
-{_HEAD}{_preamble(c)}{_known_forces(c)}{_preamble_grad(c)}
+{_HEAD}{_preamble(c)}{locals_}{_known_forces(c)}{_preamble_grad(c)}
     zero = 0.0*u
     phi = (
         {phis},
@@ -361,23 +386,27 @@ def coefficient_units(structure: str = STRUCTURE) -> dict:
 # drag along the water velocity (u/V, v/V) and its growth with drift (|v|/V, the wider beam).
 # Also two yaw-moment terms the seed's N equation lacks: N_Auv ua va and N_Hvv v|v|.
 # ----------------------------------------------------------------------------------------
-_V = "sqrt(u*u + v*v + 1e-6)"
-_V2 = "(u*u + v*v + 1e-6)"
-_V3 = f"({_V2}*{_V})"
+HELPERS.update({
+    "Vh2": "(u*u + v*v + 1e-6)",     # water speed squared (regularised at rest)
+    "Vh": "sqrt(Vh2)",
+    "Vh3": "(Vh2*Vh)",
+    "lnVh": "log(Vh)",
+})
 
 
-def _hump(v_peak: float, width: float):
-    h = f"exp(-0.5*(log({_V}/{v_peak!r})/{width!r})**2)"
-    dh = f"(-({h})*log({_V}/{v_peak!r})/{width * width!r}/{_V2})"
+def _hump(name: str, v_peak: float, width: float):
+    z = f"(lnVh - {math.log(v_peak)!r})"
+    h = f"exp(-0.5*({z}/{width!r})**2)"
+    dh = f"(-F_{name}*{z}/{width * width!r}/Vh2)"
     return h, {"u": f"{dh}*u", "v": f"{dh}*v"}
 
 
 FACTORS.update({
-    "hump1": _hump(8.5027, 0.3),       # main hump, Fr 0.56 (V = 8.50 m/s)
-    "hump2": _hump(5.0105, 0.2),       # secondary hump, Fr 0.33 (V = 5.01 m/s)
-    "cu": (f"u/{_V}", {"u": f"v*v/{_V3}", "v": f"-u*v/{_V3}"}),
-    "cv": (f"v/{_V}", {"u": f"-u*v/{_V3}", "v": f"u*u/{_V3}"}),
-    "scv": (f"abs(v)/{_V}", {"u": f"-u*abs(v)/{_V3}", "v": f"sgn(v)*u*u/{_V3}"}),
+    "hump1": _hump("hump1", 8.5027, 0.3),   # main hump, Fr 0.56 (V = 8.50 m/s)
+    "hump2": _hump("hump2", 5.0105, 0.2),   # secondary hump, Fr 0.33 (V = 5.01 m/s)
+    "cu": ("u/Vh", {"u": "v*v/Vh3", "v": "-u*v/Vh3"}),
+    "cv": ("v/Vh", {"u": "-u*v/Vh3", "v": "u*u/Vh3"}),
+    "scv": ("abs(v)/Vh", {"u": "-u*abs(v)/Vh3", "v": "sgn(v)*u*u/Vh3"}),
 })
 _SCALAR_NS.update(exp=math.exp, log=math.log, sqrt=math.sqrt)
 _ARRAY_NS.update(exp=np.exp, log=np.log, sqrt=np.sqrt)
