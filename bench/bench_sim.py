@@ -73,23 +73,31 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--no-record", action="store_true", help="print only; do not write docs/benchmarks.md")
     a = ap.parse_args(argv)
-    mmg, phys = default_model(), PhysicsModel()
-    one = bench_scalar(mmg, a.seconds)
-    ph = bench_scalar(phys, a.seconds)
-    bat = bench_batch(mmg, a.batch, a.seconds)
-    pbat = bench_batch(phys, a.batch, a.seconds)
-    rows = [("one MMG craft, scalar generated deriv + sim.integrate.rk4_step", one, f">= {GOAL_ONE:,}"),
-            ("one physics-model craft, scalar deriv + rk4_step", ph, "-"),
-            (f"batch of {a.batch} MMG craft, deriv_batch + rk4_step_batch (craft-steps/s)", bat, f">= {GOAL_BATCH:,}"),
-            (f"batch of {a.batch} physics-model craft, deriv_batch + rk4_step_batch (craft-steps/s)", pbat, "-")]
+    import os
+
+    from sim.fit_default import fit
+    phys = PhysicsModel()
+    seed_mmg, _ = fit(phys, 5000)           # the seed's structure (mmg-3dof-v1), envelope fit
+    dflt = default_model()                  # the default model file (its own structure)
+    load0 = os.getloadavg()[0]
+    rows = []
+    for label, model in ((f"MMG {seed_mmg.structure} (seed structure)", seed_mmg),
+                         (f"MMG {dflt.structure} (default model file)", dflt)):
+        rows.append((f"one craft, {label}, scalar generated deriv + sim.integrate.rk4_step",
+                     bench_scalar(model, a.seconds), GOAL_ONE))
+        rows.append((f"batch of {a.batch} craft, {label}, deriv_batch + rk4_step_batch (craft-steps/s)",
+                     bench_batch(model, a.batch, a.seconds), GOAL_BATCH))
+    rows.append(("one physics-model craft, scalar deriv + rk4_step", bench_scalar(phys, a.seconds), None))
+    rows.append((f"batch of {a.batch} physics-model craft, deriv_batch + rk4_step_batch (craft-steps/s)",
+                 bench_batch(phys, a.batch, a.seconds), None))
     body = ["| case | RK4 steps/s | goal | met |", "|---|---|---|---|"]
     for name, rate, goal in rows:
-        met = "-" if goal == "-" else ("yes" if rate >= (GOAL_ONE if "one MMG" in name else GOAL_BATCH) else "NO")
-        body.append(f"| {name} | {rate:,.0f} | {goal} | {met} |")
+        met = "-" if goal is None else ("yes" if rate >= goal else "NO")
+        body.append(f"| {name} | {rate:,.0f} | {'-' if goal is None else f'>= {goal:,}'} | {met} |")
         print(f"{name}: {rate:,.0f} steps/s")
     body.append("")
-    body.append("Best of 5 repeats, dt = 0.02 s, wind 3 m/s. Measured while other jobs share the machine, "
-                "so the figures are noisy (lower than on an idle machine).")
+    body.append(f"Best of 5 repeats, dt = 0.02 s, wind 3 m/s; load average {load0:.2f} at the start "
+                f"(2 cores: above about 0.3 other work was running and the figures are low).")
     if not a.no_record:
         from bench._record import record
         record("sim", "\n".join(body), "python bench/bench_sim.py")
