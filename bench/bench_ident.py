@@ -298,8 +298,9 @@ def main(argv=None):
     lines = [f"Standard set: 5/5, 15/15, 25/25 zig-zags, 10 Hz, default noise, {samples} samples, "
              f"model structure {truth.structure} ({len(truth.theta)} coefficients); "
              "initial guess +20 %, every non-zero coefficient free, identifiability analysis off. "
-             "Figures measured on a shared 2-core machine while other jobs ran: noisy (per-step "
-             "figures: best of interleaved repeats).  The error column is over all 30 free coefficients, "
+             f"Load average {os.getloadavg()[0]:.2f} at the start (2 cores; above about 0.3 other work "
+             "was running and the figures are noisy); per-step figures: best of interleaved repeats.  "
+             "The error column is over all 30 free coefficients, "
              "many of them confounded in calm zig-zags (see ident.identifiability): not an accuracy "
              "claim.", "",
              "| method | time [s] | free | median rel. error |", "|---|---|---|---|"]
@@ -316,8 +317,7 @@ def main(argv=None):
         identify(dlogs, "ekf", {"identifiability": False}, base_model=perturbed(dm))
         t_def = time.perf_counter() - t0
         lines.append(f"\nEKF on the standard set generated with the default model file's structure "
-                     f"{dm.structure} ({len(dm.theta)} coefficients): {t_def:.2f} s (its generated "
-                     "regressor code is several times slower per call than the seed structure's).")
+                     f"{dm.structure} ({len(dm.theta)} coefficients): {t_def:.2f} s.")
         print(f"ekf, {dm.structure}: {t_def:.2f} s")
     lines.append(f"\nEKF with the identifiability analysis (ident.identifiability) included: {t_ident:.2f} s.")
     print(f"ekf + identifiability: {t_ident:.2f} s")
