@@ -14,13 +14,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_
 RUN useradd --create-home --uid 10001 acv && mkdir -p /data && chown acv:acv /data
 WORKDIR /opt/acv
 
-# The same install steps as the README: pip install .
+# The same install step as the README: pip install -e . (from the checkout, so static/ is found)
 COPY pyproject.toml README.md ./
 COPY sim ./sim
 COPY ident ./ident
 COPY app ./app
 COPY static ./static
-RUN pip install .
+RUN pip install -e .
 # The pages are plain files, read from here (not part of the Python package).
 ENV ACV_STATIC_DIR=/opt/acv/static
 

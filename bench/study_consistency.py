@@ -120,9 +120,9 @@ def main(argv=None):
         out.append(f"| {method} | {dt:.1f} | {len(idn)} | {len(ok)} | {len(ci)} | {len(cok)} | "
                    f"{', '.join(flagged)} | {worst['name'] if worst else '—'} {100 * worst['rel']:+.2f}% |"
                    if worst else f"| {method} | {dt:.1f} | 0 | 0 | {len(ci)} | {len(cok)} | {', '.join(flagged)} | — |")
-        out.append("")
         if a.report and method == a.methods.split(",")[0]:
             write_report(res, a.report, truth=truth, title=f"Consistency (noise-free, {method})")
+    out.append("")
     # 2. noise, seeds
     m = a.noisy_method
     lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
