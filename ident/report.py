@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .result import _jsonable
+
 Z95 = 1.959963984540054
 
 
@@ -350,15 +352,3 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     return doc
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o

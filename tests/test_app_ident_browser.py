@@ -10,22 +10,12 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import publish_screenshot
+from conftest import CHROMIUM, publish_screenshot
 from servers import running_server
 from sim.modelfile import default_model
-from test_app_browser import ARGS, CHROMIUM
 from test_app_ident_service import make_logs, set_cell
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
