@@ -24,6 +24,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--physics-nice", type=int,
                    help="niceness change of the physics process (default -10: a higher priority "
                         "when allowed (CAP_SYS_NICE); 0 to keep the priority)")
+    p.add_argument("--no-physics-realtime", dest="physics_realtime", action="store_const", const=False,
+                   help="do not ask for real-time (SCHED_FIFO) scheduling of the physics process")
     p.add_argument("--data-dir", help="data directory (default ./data)")
     p.add_argument("--physics-hz", type=float, help="physics rate (default 50)")
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")

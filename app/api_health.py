@@ -25,5 +25,6 @@ def health(request: Request,
             "physics_hz": st.settings.physics_hz, "stream_hz": st.settings.stream_hz,
             "loop": {**loop.stats.summary(int(last_s * st.settings.physics_hz)), "running": loop.running,
                      "process_nice": getattr(loop, "nice", None),
+                     "process_policy": getattr(loop, "policy", None),
                      "error": repr(loop.error) if loop.error else None},
             "viser": scene.info() if scene else None}

@@ -65,7 +65,7 @@ def _unpack(sid: str, name: str, row, ack) -> dict:
 
 # -- child ----------------------------------------------------------------------------------
 def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_interval_s: float,
-                 batch: bool = True, nice: int = 0) -> None:
+                 batch: bool = True, nice: int = 0, realtime: bool = False) -> None:
     """Entry point of the physics process."""
     if nice:
         try:
@@ -73,6 +73,17 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
         except OSError as e:
             print(f"  (the physics process keeps its priority: niceness {nice} needs CAP_SYS_NICE: {e.strerror})",
                   flush=True)
+    policy = "normal"
+    if realtime:
+        # SCHED_FIFO: the tick preempts the server, the clients and identification workers at
+        # once.  The loop sleeps between ticks (it spins at most ~0.3 ms before a deadline and a
+        # tick takes a few ms), and the kernel's real-time throttling bounds it in any case.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            policy = "fifo"
+        except (OSError, AttributeError) as e:
+            print(f"  (the physics process keeps normal scheduling: SCHED_FIFO needs CAP_SYS_NICE: "
+                  f"{getattr(e, 'strerror', e)})", flush=True)
     from sim.modelfile import model_from_dict
     models: dict[str, object] = {}
     manager = SessionManager(dt=1.0 / hz, max_sessions=1_000_000, batch=batch,
@@ -154,7 +165,7 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
                         switch_interval_s=switch_interval_s, before_tick=before_tick)
     t = threading.Thread(target=sender, name="acv-physics-sender", daemon=True)
     loop.start()
-    conn.send(("ready", os.getpid(), os.nice(0)))
+    conn.send(("ready", os.getpid(), os.nice(0), policy))
     t.start()
     while loop.running and not stopping.is_set():
         time.sleep(0.2)
@@ -217,6 +228,7 @@ class RemoteSessions:
         self._ready = threading.Event()
         self.pid: int | None = None
         self.nice: int | None = None          # the physics process's niceness
+        self.policy: str | None = None        # its scheduling policy: "fifo" or "normal"
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -225,7 +237,7 @@ class RemoteSessions:
         s = self.settings
         self._proc = ctx.Process(target=physics_main, name="acv-physics", daemon=True,
                                  args=(child, s.physics_hz, s.stream_hz, s.max_catchup_ticks,
-                                       s.switch_interval_s, True, s.physics_nice))
+                                       s.switch_interval_s, True, s.physics_nice, s.physics_realtime))
         self._proc.start()
         child.close()
         self._conn = parent
@@ -321,7 +333,7 @@ class RemoteSessions:
                     log.error("the physics process ended")
                 return
             if msg[0] == "ready":
-                self.pid, self.nice = msg[1], msg[2]
+                self.pid, self.nice, self.policy = msg[1], msg[2], msg[3]
             elif msg[0] == "frame":
                 _, tick, ids, a, acks = msg
                 frame = []

@@ -38,6 +38,9 @@ class Settings(BaseModel):
                               description="niceness change of the physics process (negative: a higher "
                                           "priority, granted only with CAP_SYS_NICE, e.g. as root; "
                                           "without it the process keeps its priority)")
+    physics_realtime: bool = Field(True, description="ask for real-time scheduling (SCHED_FIFO, priority 10) "
+                                                     "of the physics process; granted only with CAP_SYS_NICE, "
+                                                     "else it keeps normal scheduling")
     max_catchup_ticks: int = Field(10, ge=1, le=1000,
                                    description="late ticks run back to back before the loop skips ahead")
     trainee_token: str | None = Field(None, min_length=8, description="trainee bearer token (ACV_TRAINEE_TOKEN)")

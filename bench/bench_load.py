@@ -96,7 +96,7 @@ async def phase(srv, sessions: list[dict], seconds: float) -> dict:
         await asyncio.sleep(seconds)
         elapsed = time.perf_counter() - t0
         h1 = (await hc.get(srv.url("/api/health"), params={"last_s": seconds})).json()
-        PHYSICS_NICE_SEEN.add(h1["loop"].get("process_nice"))
+        PHYSICS_NICE_SEEN.add(f'{h1["loop"].get("process_nice")}, scheduling {h1["loop"].get("process_policy")}')
     c1 = sum(counts)
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
