@@ -18,7 +18,6 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from . import __doc__ as _pkg_doc  # noqa: F401
 from .auth import load_or_create_tokens
 from .physics_process import RemoteSessions
 from .realtime import RealtimeLoop

@@ -5,7 +5,6 @@ thruster settings (-1..1) at this edge; SI inside.  Heading is 0-360 deg from no
 """
 from __future__ import annotations
 
-import json
 import math
 from typing import Annotated, Literal, Union
 

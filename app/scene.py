@@ -198,7 +198,6 @@ class Scene:
 
     def update(self, snaps: list[dict]) -> None:
         """One scene update from the sessions' snapshots (scene thread)."""
-        sc = self.server.scene
         ids = tuple(s["id"] for s in snaps)
         n = len(snaps)
         pos = np.array([world(s["x"], s["y"]) for s in snaps]).reshape(n, 3)

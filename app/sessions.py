@@ -26,7 +26,6 @@ import numpy as np
 
 from sim.integrate import DEFAULT_ACTUATORS, Actuators, actuate, clip_command, rk4_step, rk4_step_batch
 from sim.manoeuvres import initial_state, trim_pitch
-from sim.units import DEG, KNOT
 from sim.wind import CALM, WindScenario
 
 DEFAULT_MODEL_ID = "default"

@@ -34,7 +34,7 @@ import numpy as np
 from sim.mmg import MMGModel
 
 from . import lsq, output_error
-from .data import CHANNELS, TrialData, prepare_trials
+from .data import CHANNELS, prepare_trials
 from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, AugmentedEKF, FilterSettings
 from .errors import Cancelled, IdentificationError
 from .result import IdentificationResult
@@ -362,7 +362,6 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
     names = model.coefficient_names
     total_done = prog.done
     history, smoothed = [], {}
-    post = {}                          # coefficient index -> (position in the last stage, cov source)
     cov_prev, idx_prev = None, None
     for si, (stage, sfree, strials) in enumerate(stages):
         pos = {int(i): j for j, i in enumerate(free)}
@@ -376,7 +375,6 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                 for b, pb in common:
                     Pzz0[a, b] = cov_prev[pa, pb] / (scale[a] * scale[b])
         ekf.Pzz = Pzz0.copy()
-        n_samples = sum(len(tr) for tr in strials)
         for p in range(opts.passes):
             if p > 0 and opts.between_passes == "reinflate":
                 ekf.Pzz = Pzz0.copy()

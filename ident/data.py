@@ -171,7 +171,7 @@ def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
     """First estimate of the filter's dynamic state (u, v, r, psi[, x, y]) and its variance
     from the first samples: measured values where present, otherwise finite differences of
     the positions / heading (velocities), or zero with a wide variance."""
-    t, m = trial.t, trial.meas
+    t = trial.t
     k = min(len(t) - 1, 5)
     h = t[k] - t[0]
     x0 = [0.0] * nd

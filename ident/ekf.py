@@ -416,7 +416,6 @@ class AugmentedEKF:
         AtopA = Atop[:, :nd]
         Hd = np.empty((nd, nd))           # h I + h^2/2 A
         h_last, hI = None, None
-        Ftop = np.empty((nd, n))          # [F | G], discrete (top block row of Phi)
         Ftot = np.empty((nd, n))
         E = np.zeros((nd, n))
         E[:, :nd] = np.eye(nd)

@@ -94,7 +94,6 @@ class PhysicsModel:
         ua = u + Vw * math.cos(psiw - psi)
         va = v + Vw * math.sin(psiw - psi)
         Va2 = ua * ua + va * va
-        Va = math.sqrt(Va2)
         ba = math.atan2(va, ua)                 # apparent wind angle: +ve air from starboard
         qa = 0.5 * p.rho_a * Va2
         # hull aerodynamics (Cummings 1975)

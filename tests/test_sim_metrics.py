@@ -127,7 +127,6 @@ def _zigzag_log(A=14.0, c=2.0, n=10.0, w=0.1, te=5.0, T=140.0, dt=0.1, m=10.0, n
 
 def _zigzag_truth(A, c, n, w):
     a1 = math.asin((n - c) / A)                      # first up-crossing of +n
-    a2 = math.pi - math.asin((-n - c) / A)           # first down-crossing of -n
     a3 = 2 * math.pi + a1
     return {"first": A + c - n, "first_t": math.pi / 2 / w, "second": A - c - n,
             "second_t": 1.5 * math.pi / w, "reach": a1 / w, "period": (a3 - a1) / w}

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.integrate import Actuators, rk4_step, simulate
-from sim.manoeuvres import Hold, ZigZag, initial_state, straight_run, trim_pitch, turning_circle, zigzag
+from sim.integrate import rk4_step, simulate
+from sim.manoeuvres import Hold, initial_state, straight_run, trim_pitch, turning_circle, zigzag
 from sim.metrics import metrics_for_trajectory
 from sim.mmg import COEFFICIENT_NAMES, MMGModel
 from sim.modelfile import default_model
