@@ -1,7 +1,8 @@
-"""Make the default MMG model file: least squares of the MMG regressors to the physics
-model's forces over the operating envelope.
+"""The envelope fit: least squares of the MMG regressors (seed structure) to the physics
+model's forces over the operating envelope.  It is the initial guess of
+``python -m ident.make_default``, which makes the default model file through identification.
 
-    python -m sim.fit_default [--out sim/data/default_mmg.json] [--samples 20000] [--seed 0]
+    python -m sim.fit_default [--out envelope_fit.json] [--samples 20000] [--seed 0]
 
 The envelope: speed 2-24 m/s, drift within +-40 deg, yaw rate within +-5 deg/s, wind
 0-12 m/s from any direction, rudder within +-30 deg, pitch 0-1 (with differential) and
@@ -89,7 +90,9 @@ def fit(truth, n: int = 20000, seed: int = 0, constants: MMGConstants | None = N
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
+    ap.add_argument("--out", default="envelope_fit.json",
+                    help=f"model file to write (default envelope_fit.json; the default model {DEFAULT_MODEL_PATH.name} "
+                         "is made by python -m ident.make_default)")
     ap.add_argument("--samples", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--exclude", default=",".join(EXCLUDED),
