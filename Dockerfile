@@ -21,6 +21,8 @@ COPY ident ./ident
 COPY app ./app
 COPY static ./static
 RUN pip install -e .
+# Compile the EKF's numba kernel now, so its cache (ident/__pycache__) ships in the image
+RUN python -m ident.ekf_kernel
 # The pages are plain files, read from here (not part of the Python package).
 ENV ACV_STATIC_DIR=/opt/acv/static
 

@@ -40,6 +40,7 @@ from sim.noise import NoiseModel  # noqa: E402
 from sim.triallog import TrialLog  # noqa: E402
 from ident import identify  # noqa: E402
 from ident.data import STATE_INDEX, initial_dynamic_state, prepare_trial  # noqa: E402
+from ident import ekf_kernel  # noqa: E402
 from ident.ekf import (AugmentedEKF, FilterSettings, hold_inputs, rk4, trial_delay,  # noqa: E402
                        wrap)
 
@@ -171,15 +172,18 @@ def per_step(truth, log, reps=3):
     base = perturbed(truth)
     # prior std: 50 % of the guess; N_Hbeta is 0 in the default model: 5e4 N m/rad
     scale = np.where(base.theta != 0, 0.5 * np.abs(base.theta), 5e4)
-    res = {k: (math.inf, None, None, 35) for k in ("block", "dense", "filterpy")}
+    modes = {"compiled": ("block", "numba"), "block": ("block", "numpy"), "dense": ("dense", "numpy")}
+    if not ekf_kernel.AVAILABLE:
+        modes.pop("compiled")
+    res = {k: (math.inf, None, None, 35) for k in (*modes, "filterpy")}
     for _ in range(reps):               # interleaved repeats, best of each: less load noise
-        for mode in ("block", "dense"):
-            ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings(covariance=mode))
+        for mode, (cov, kern) in modes.items():
+            ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings(covariance=cov, kernel=kern))
             t0 = time.perf_counter()
             ekf.run_trial(trial)
             dt = (time.perf_counter() - t0) / len(trial) * 1e6
             res[mode] = (min(dt, res[mode][0]), ekf.z.copy(), ekf.Pzz.copy(), ekf.nf + 4)
-        ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings())
+        ekf = AugmentedEKF(truth, free, base.theta, scale, FilterSettings(kernel="numpy"))
         fpy = _FilterpyEKF(ekf, trial)
         t0 = time.perf_counter()
         zf, Pf = fpy.run()
@@ -323,22 +327,30 @@ def main(argv=None):
     print(f"ekf + identifiability: {t_ident:.2f} s")
 
     res, nsteps = per_step(truth, logs[1], reps=1 if quick else 5)
-    ours, dense, fpy = res["block"], res["dense"], res["filterpy"]
-    dz = float(np.max(np.abs(ours[1] - fpy[1])) / max(1e-300, np.max(np.abs(ours[1]))))
-    dP = float(np.max(np.abs(ours[2] - fpy[2])) / np.max(np.abs(ours[2])))
-    dzd = float(np.max(np.abs(ours[1] - dense[1])) / max(1e-300, np.max(np.abs(ours[1]))))
+    ours = res.get("compiled", res["block"])          # the default: compiled where numba is installed
+    blk, dense, fpy = res["block"], res["dense"], res["filterpy"]
+    rel = lambda a, b: float(np.max(np.abs(a - b)) / max(1e-300, np.max(np.abs(a))))  # noqa: E731
+    dz, dP = rel(ours[1], fpy[1]), rel(ours[2], fpy[2])
+    dzd, dzc = rel(blk[1], dense[1]), rel(blk[1], ours[1])
     generic = filterpy_generic()
     cov = covariance_prediction_only()
+    rows = []
+    if "compiled" in res:
+        rows.append(f"| ident.ekf, compiled step (ident.ekf_kernel, numba {ekf_kernel.numba.__version__}; the default) | "
+                    f"{ours[0]:.1f} |")
+    else:
+        rows.append("| ident.ekf, compiled step | numba not installed |")
     lines += ["", f"Per step, 15/15 zig-zag ({nsteps} steps), {ours[3]} states, 4 measurements (u, v, r, psi), "
               "whole step (linearisation, RK4, covariance, update):", "",
-              "| filter | us / step |", "|---|---|",
-              f"| ident.ekf, block-wise covariance | {ours[0]:.1f} |",
-              f"| ident.ekf, dense covariance | {dense[0]:.1f} |",
+              "| filter | us / step |", "|---|---|", *rows,
+              f"| ident.ekf, numpy, block-wise covariance | {blk[0]:.1f} |",
+              f"| ident.ekf, numpy, dense covariance | {dense[0]:.1f} |",
               f"| filterpy ExtendedKalmanFilter, same propagation and Jacobians | {fpy[0]:.1f} |",
               f"| filterpy generic predict + update alone (no model) | {generic:.1f} |", "",
-              f"Speed-up over filterpy: {fpy[0] / ours[0]:.2f}x.  Agreement with filterpy: coefficients "
-              f"{dz:.1e}, covariance {dP:.1e} (max relative difference); block vs dense: {dzd:.1e}.",
-              "", f"Covariance prediction alone (35 states): block-wise {cov['block']:.2f} us, dense "
+              f"Speed-up of the default filter over filterpy: {fpy[0] / ours[0]:.2f}x (numpy block-wise: "
+              f"{fpy[0] / blk[0]:.2f}x).  Agreement with filterpy: coefficients {dz:.1e}, covariance {dP:.1e} "
+              f"(max relative difference); numpy block vs dense: {dzd:.1e}; compiled vs numpy: {dzc:.1e}.",
+              "", f"Covariance prediction alone (35 states, numpy): block-wise {cov['block']:.2f} us, dense "
               f"{cov['dense']:.2f} us ({cov['dense'] / cov['block']:.1f}x)."]
     body = "\n".join(lines)
     print(body)

@@ -35,7 +35,7 @@ from sim.mmg import MMGModel
 
 from . import lsq, output_error
 from .data import CHANNELS, prepare_trials
-from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, AugmentedEKF, FilterSettings
+from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, KERNELS, AugmentedEKF, FilterSettings
 from .errors import Cancelled, IdentificationError
 from .result import IdentificationResult
 
@@ -72,6 +72,8 @@ class IdentifyOptions:
     control_delay_s: delay of the interpolated controls [s]; None (default): half the simulator
         step when a log's meta has "dt" (simulated logs), else 0 (ident.ekf.trial_delay).
     covariance: "block" (default) or "dense" covariance prediction.
+    kernel: "auto" (default: the compiled step of ident.ekf_kernel where numba is installed,
+        else numpy), "numba" or "numpy" -- the same equations (tests: agreement to 1e-10).
     nis_factor, nis_steps: divergence when the NIS exceeds nis_factor times its 99.9 % chi-square
         quantile for nis_steps updates in a row (1000, 50).
     ls_window_s: Savitzky-Golay window of the least-squares accelerations [s] (1.0).
@@ -96,6 +98,7 @@ class IdentifyOptions:
     hold: str = "linear"
     control_delay_s: float | None = None
     covariance: str = "block"
+    kernel: str = "auto"
     nis_factor: float = 1000.0
     nis_steps: int = 50
     ls_window_s: float = 1.0
@@ -127,7 +130,7 @@ class IdentifyOptions:
             bad(f"passes must be an integer 1..50, got {self.passes!r}")
         for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
                               ("hold", ("linear", "zoh", "staircase")), ("covariance", ("block", "dense")),
-                              ("oe_start", ("ekf", "ls"))):
+                              ("oe_start", ("ekf", "ls")), ("kernel", KERNELS)):
             if getattr(self, name) not in allowed:
                 bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s"):
@@ -166,8 +169,28 @@ class IdentifyOptions:
                               state_q={**DEFAULT_STATE_Q, **self.state_q}, theta_q=float(self.theta_q),
                               max_substep=float(self.max_substep), hold=self.hold,
                               control_delay=self.control_delay_s,
-                              covariance=self.covariance, nis_factor=float(self.nis_factor),
+                              covariance=self.covariance, kernel=self.kernel, nis_factor=float(self.nis_factor),
                               nis_steps=int(self.nis_steps))
+
+
+NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its expectation m
+
+
+def nis_warnings(history) -> list:
+    """Warnings for the trials whose mean normalised innovation squared on the EKF's last pass
+    is far above its expectation (the number of measured channels m): the model (structure,
+    fixed coefficients) or the noise settings do not match those data, so the estimates and
+    their intervals are not to be trusted even though the filter did not diverge."""
+    if not history:
+        return []
+    out = []
+    for tr in history[-1]["trials"]:
+        m, nis = len(tr["channels"]), tr["nis_mean"]
+        if math.isfinite(nis) and nis > NIS_WARN_FACTOR * m:
+            out.append(f"EKF, trial {tr['name']}: mean normalised innovation {nis:.3g} on the last pass for "
+                       f"{m} channels (expected about {m}): the model or the noise settings (meas_std, "
+                       "state_q) do not match these data; treat the estimates and their intervals with caution")
+    return out
 
 
 def is_linear(term) -> bool:
@@ -283,6 +306,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
                                                    warnings)
         if smoothed:
             extra["smoothed"] = smoothed
+        warnings += nis_warnings(history)
     if method == "oe":
         done0 = prog.done
 

@@ -49,10 +49,19 @@ P not positive definite (Cholesky every ``check_every`` steps and at the end of 
 trial), or the normalised innovation squared above ``nis_factor`` times its 99.9 % chi-square
 quantile for ``nis_steps`` steps in a row; each raises IdentificationError with the trial,
 the time and the reason.
+
+Implementation: the model's forces, the linearisation (f, A, phi) and the RK4 step are Python
+generated from sim.mmg's own pieces (``sim.mmg.source_pieces``: the same factors and terms as
+the model's regressor), fused so each term goes straight into its sum, with the coefficients
+as an argument.  The rest of a step -- [F | G], the block-wise prediction, the update -- runs
+either in numpy (below, line by line with the equations above) or compiled with numba
+(ident.ekf_kernel: the same equations; FilterSettings.kernel), which is the default where
+numba is installed (tests/test_ident_ekf_kernel.py: the two agree to 1e-9).
 """
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,22 +108,55 @@ def wrap(a: float) -> float:
 # The model with the coefficients as an argument (generated from the model's regressor)
 # ----------------------------------------------------------------------------------------
 
+def _weighted(W, e: int, exprs) -> str:
+    """sum_k W[e, k] th_k expr_k over the terms with a weight and an expression ("0.0" if none);
+    th_k is the local ``th{k}`` (see ``_unpack_theta``)."""
+    parts = [("" if W[e, k] == 1.0 else f"{float(W[e, k])!r}*") + f"th{k}*({x})"
+             for k, x in enumerate(exprs) if W[e, k] != 0.0 and x is not None]
+    return " + ".join(parts) or "0.0"
+
+
+def _unpack_theta(n: int) -> str:
+    """One line unpacking the coefficient sequence th into locals th0, th1, ... (one unpack a
+    call instead of a subscript per use)."""
+    return "    " + ", ".join(f"th{k}" for k in range(n)) + ", = th\n"
+
+
+def forces_source(model) -> str:
+    """Source of ``fth(psi, u, v, r, c, w, th) -> (X, Y, N)``: the model's forces with the
+    coefficients ``th`` (all of them, a sequence) as an argument, fused from sim.mmg's own
+    pieces (sim.mmg.source_pieces: the same factors and terms as the model's regressor, with
+    each term multiplied into its sum directly instead of through a regressor tuple)."""
+    from sim.mmg import source_pieces
+    pc = source_pieces(model.constants, model.terms)
+    W = model.W
+    return f'''
+def fth(psi, u, v, r, c, w, th):
+    delta, tau_p, tau_s, bow = c
+    Vw, psiw = w
+{_unpack_theta(len(pc["terms"]))}{pc["preamble"]}{pc["locals"]}{pc["known"]}
+    return ({_weighted(W, 0, pc["terms"])} + X0, {_weighted(W, 1, pc["terms"])} + Y0, {_weighted(W, 2, pc["terms"])} + N0)
+'''
+
+
+def _compile_ident(src: str, model, name: str, **extra):
+    from sim.mmg import source_pieces
+    scope = {**source_pieces(model.constants, model.terms)["namespace"], **extra}
+    exec(compile(src, f"<ident {name}>", "exec"), scope)  # noqa: S102 (our own generated source)
+    return scope[name]
+
+
+def make_forces(model):
+    return _compile_ident(forces_source(model), model, "fth")
+
+
 def param_deriv_source(model) -> str:
     """Source of ``f(u, v, r, psi, c, w, th) -> (u', v', r', psi', x', y')``: the model's
-    derivative with the coefficients ``th`` (all of them, a sequence) as an argument.  It
-    calls the model's own generated ``regressor`` and sums the terms with the weights W."""
-    W = model.W
+    derivative with the coefficients ``th`` as an argument (forces from ``forces_source``)."""
     Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
-    sums = []
-    for e in range(3):
-        parts = [f"{float(W[e, k])!r}*th[{k}]*p[{k}]" for k in range(W.shape[1]) if W[e, k] != 0.0]
-        sums.append(" + ".join(parts) or "0.0")
     return f'''
 def f(u, v, r, psi, c, w, th):
-    p, f0 = regressor((0.0, 0.0, psi, u, v, r), c, w)
-    X = {sums[0]} + f0[0]
-    Y = {sums[1]} + f0[1]
-    N = {sums[2]} + f0[2]
+    X, Y, N = fth(psi, u, v, r, c, w, th)
     cp = cos(psi)
     sp = sin(psi)
     return ((X + {My!r}*v*r)/{Mx!r}, (Y - {Mx!r}*u*r)/{My!r}, N/{Jz!r}, r, u*cp - v*sp, u*sp + v*cp)
@@ -122,43 +164,29 @@ def f(u, v, r, psi, c, w, th):
 
 
 def make_param_deriv(model):
-    scope = {"regressor": model.regressor, "cos": math.cos, "sin": math.sin}
-    exec(compile(param_deriv_source(model), "<ident param deriv>", "exec"), scope)  # noqa: S102
-    return scope["f"]
-
-
-def _structural_pattern(model):
-    """(var, k) pairs where d phi_k / d var is not structurally zero, probed at a generic
-    point (structural zeros of the generated gradient are exactly 0.0 there)."""
-    _, dphi, _, _ = model.regressor_grad((0.0, 0.0, 0.7, 13.1, 1.3, 0.051), (0.21, 0.7, 0.6, 0.1), (6.3, 1.1))
-    return [[k for k, d in enumerate(row) if d != 0.0] for row in dphi]
+    return _compile_ident(param_deriv_source(model), model, "f", fth=make_forces(model))
 
 
 def linearise_source(model, nd: int) -> str:
     """Source of ``lin(u, v, r, psi, c, w, th) -> (f, A, phi)``: the derivative f (6,), the
-    state Jacobian A = d f / d s (nd x nd, flat, row-major) and the regressor phi, from the
-    model's generated ``regressor_grad`` (d f / d s = (W theta) @ d phi / d s + Coriolis +
-    d F0 / d s), with only the structurally non-zero terms summed."""
+    state Jacobian A = d f / d s (nd x nd, flat, row-major) and the regressor phi, fused from
+    sim.mmg's pieces: d f / d s = (W theta) @ d phi / d s + Coriolis + d F0 / d s, each
+    force's partial summed over the terms whose derivative is not structurally zero."""
+    from sim.mmg import source_pieces
+    pc = source_pieces(model.constants, model.terms)
     W = model.W
     Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
-    pat = _structural_pattern(model)
-    dn = ("du", "dv", "dr", "dp")
-
-    def total(e, var):
-        ks = range(W.shape[1]) if var is None else pat[var]
-        src = "p" if var is None else dn[var]
-        parts = [("" if W[e, k] == 1.0 else f"{float(W[e, k])!r}*") + f"th[{k}]*{src}[{k}]"
-                 for k in ks if W[e, k] != 0.0]
-        return " + ".join(parts) or "0.0"
-
-    lines = []
+    nt = len(pc["terms"])
+    pnames = [f"p{k}" for k in range(nt)]
+    lines = [f"    p{k} = {x}" for k, x in enumerate(pc["terms"])]
     for e, q in enumerate("XYN"):
-        lines.append(f"    {q} = {total(e, None)} + F0[{e}]")
-        for var, vn in enumerate("uvrp"):
-            lines.append(f"    {q}{vn} = {total(e, var)}")
-    rows = [f"(Xu + dF0[0])/{Mx!r}", f"(Xv + {My!r}*r)/{Mx!r}", f"(Xr + {My!r}*v)/{Mx!r}", f"(Xp + dF0[1])/{Mx!r}",
+        lines.append(f"    {q} = {_weighted(W, e, pnames)} + {q}0")
+        for var, vn in zip(("u", "v", "r", "psi"), "uvrp"):
+            lines.append(f"    {q}{vn} = {_weighted(W, e, pc['grads'][var])}")
+    dX0u, dX0p, dN0u, dN0p = pc["known_grad"]
+    rows = [f"(Xu + {dX0u})/{Mx!r}", f"(Xv + {My!r}*r)/{Mx!r}", f"(Xr + {My!r}*v)/{Mx!r}", f"(Xp + {dX0p})/{Mx!r}",
             f"(Yu - {Mx!r}*r)/{My!r}", f"Yv/{My!r}", f"(Yr - {Mx!r}*u)/{My!r}", f"Yp/{My!r}",
-            f"(Nu + dF0[2])/{Jz!r}", f"Nv/{Jz!r}", f"Nr/{Jz!r}", f"(Np + dF0[3])/{Jz!r}",
+            f"(Nu + {dN0u})/{Jz!r}", f"Nv/{Jz!r}", f"Nr/{Jz!r}", f"(Np + {dN0p})/{Jz!r}",
             "0.0", "0.0", "1.0", "0.0"]
     if nd == 6:
         rows = [*[x for i in range(4) for x in (*rows[4 * i:4 * i + 4], "0.0", "0.0")],
@@ -166,7 +194,9 @@ def linearise_source(model, nd: int) -> str:
     body = "\n".join(lines)
     return f'''
 def lin(u, v, r, psi, c, w, th):
-    p, (du, dv, dr, dp), F0, dF0 = regressor_grad((0.0, 0.0, psi, u, v, r), c, w)
+    delta, tau_p, tau_s, bow = c
+    Vw, psiw = w
+{_unpack_theta(nt)}{pc["preamble"]}{pc["locals"]}{pc["known"]}{pc["preamble_grad"]}
 {body}
     cp = cos(psi)
     sp = sin(psi)
@@ -174,55 +204,56 @@ def lin(u, v, r, psi, c, w, th):
     yd = u*sp + v*cp
     f = ((X + {My!r}*v*r)/{Mx!r}, (Y - {Mx!r}*u*r)/{My!r}, N/{Jz!r}, r, xd, yd)
     A = ({", ".join(rows)})
-    return f, A, p
+    return f, A, ({", ".join(pnames)},)
 '''
 
 
 def make_linearise(model, nd: int):
-    scope = {"regressor_grad": model.regressor_grad, "cos": math.cos, "sin": math.sin}
-    exec(compile(linearise_source(model, nd), "<ident linearise>", "exec"), scope)  # noqa: S102
-    return scope["lin"]
+    return _compile_ident(linearise_source(model, nd), model, "lin")
 
 
 def rk4_source(model) -> str:
     """Source of ``step(s, c0, cm, c1, w0, wm, w1, th, h, k1)``: one RK4 step (the same
     arithmetic as ``rk4`` with ``param_deriv_source``'s derivative) with the three remaining
-    stages inlined, saving the per-stage call overhead in the filter's inner loop."""
+    stages and their forces (``forces_source``'s body) inlined, saving the per-stage call
+    overhead in the filter's inner loop."""
+    from sim.mmg import source_pieces
+    pc = source_pieces(model.constants, model.terms)
     W = model.W
     Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
-    sums = []
-    for e in range(3):
-        parts = [("" if W[e, k] == 1.0 else f"{float(W[e, k])!r}*") + f"th[{k}]*q[{k}]"
-                 for k in range(W.shape[1]) if W[e, k] != 0.0]
-        sums.append(" + ".join(parts) or "0.0")
+    body = pc["preamble"] + pc["locals"] + pc["known"]
+    clash = re.findall(r"\b(?:[abgd][0-5]|u0_|v0_|r0_|p0_|x0_|y0_|hh|h6|cq|sq|X|Y|N)\s*=", body)
+    if clash:          # the stages' own names must not be assigned by the model's code
+        raise ValueError(f"rk4_source: the model's generated code assigns {clash}")
+    sums = [_weighted(W, e, pc["terms"]) for e in range(3)]
 
     def stage(name, prev, frac, c, w):
         hv = "h" if frac == 1.0 else "hh"
         return f"""
-    U = u + {hv}*{prev}0; V = v + {hv}*{prev}1; R = r + {hv}*{prev}2; Q = p + {hv}*{prev}3
-    q, f0 = regressor((0.0, 0.0, Q, U, V, R), {c}, {w})
-    cq = cos(Q); sq = sin(Q)
-    {name}0 = ({sums[0]} + f0[0] + {My!r}*V*R)/{Mx!r}
-    {name}1 = ({sums[1]} + f0[1] - {Mx!r}*U*R)/{My!r}
-    {name}2 = ({sums[2]} + f0[2])/{Jz!r}
-    {name}3 = R; {name}4 = U*cq - V*sq; {name}5 = U*sq + V*cq"""
+    u = u0_ + {hv}*{prev}0; v = v0_ + {hv}*{prev}1; r = r0_ + {hv}*{prev}2; psi = p0_ + {hv}*{prev}3
+    delta, tau_p, tau_s, bow = {c}
+    Vw, psiw = {w}
+{body}
+    cq = cos(psi); sq = sin(psi)
+    {name}0 = ({sums[0]} + X0 + {My!r}*v*r)/{Mx!r}
+    {name}1 = ({sums[1]} + Y0 - {Mx!r}*u*r)/{My!r}
+    {name}2 = ({sums[2]} + N0)/{Jz!r}
+    {name}3 = r; {name}4 = u*cq - v*sq; {name}5 = u*sq + v*cq"""
 
     return f'''
 def step(s, c0, cm, c1, w0, wm, w1, th, h, k1):
-    u, v, r, p, x, y = s
+    u0_, v0_, r0_, p0_, x0_, y0_ = s
     a0, a1, a2, a3, a4, a5 = k1
-    hh = 0.5*h{stage("b", "a", 0.5, "cm", "wm")}{stage("g", "b", 0.5, "cm", "wm")}{stage("d", "g", 1.0, "c1", "w1")}
+{_unpack_theta(len(pc["terms"]))}    hh = 0.5*h{stage("b", "a", 0.5, "cm", "wm")}{stage("g", "b", 0.5, "cm", "wm")}{stage("d", "g", 1.0, "c1", "w1")}
     h6 = h/6.0
-    return [u + h6*(a0 + 2.0*(b0 + g0) + d0), v + h6*(a1 + 2.0*(b1 + g1) + d1),
-            r + h6*(a2 + 2.0*(b2 + g2) + d2), p + h6*(a3 + 2.0*(b3 + g3) + d3),
-            x + h6*(a4 + 2.0*(b4 + g4) + d4), y + h6*(a5 + 2.0*(b5 + g5) + d5)]
+    return [u0_ + h6*(a0 + 2.0*(b0 + g0) + d0), v0_ + h6*(a1 + 2.0*(b1 + g1) + d1),
+            r0_ + h6*(a2 + 2.0*(b2 + g2) + d2), p0_ + h6*(a3 + 2.0*(b3 + g3) + d3),
+            x0_ + h6*(a4 + 2.0*(b4 + g4) + d4), y0_ + h6*(a5 + 2.0*(b5 + g5) + d5)]
 '''
 
 
 def make_rk4_step(model):
-    scope = {"regressor": model.regressor, "cos": math.cos, "sin": math.sin}
-    exec(compile(rk4_source(model), "<ident rk4 step>", "exec"), scope)  # noqa: S102
-    return scope["step"]
+    return _compile_ident(rk4_source(model), model, "step")
 
 
 def rk4(fp, s, c0, cm, c1, w0, wm, w1, th, h, k1=None):
@@ -258,7 +289,9 @@ class FilterSettings:
     from the samples: ``_rate_limited``) -- exactly the simulator's discretisation (for
     consistency studies on simulated logs; about 5 times slower); covariance: "block" (default) or "dense" prediction;
     nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
-    steps in a row; check_every: steps between Cholesky checks of P."""
+    steps in a row; check_every: steps between Cholesky checks of P; kernel: "auto" (the
+    compiled ident.ekf_kernel where numba is installed, else numpy), "numba" or "numpy" --
+    the same equations either way (block-wise covariance; "dense" always runs numpy)."""
 
     meas_std: dict = field(default_factory=lambda: dict(DEFAULT_MEAS_STD))
     state_q: dict = field(default_factory=lambda: dict(DEFAULT_STATE_Q))
@@ -270,6 +303,21 @@ class FilterSettings:
     nis_factor: float = 1000.0
     nis_steps: int = 50
     check_every: int = 100
+    kernel: str = "auto"
+
+
+KERNELS = ("auto", "numba", "numpy")
+
+
+def use_compiled(settings: FilterSettings) -> bool:
+    """Whether the filter runs ident.ekf_kernel's compiled step (see FilterSettings.kernel)."""
+    if settings.kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {settings.kernel!r}")
+    from . import ekf_kernel
+    if settings.kernel == "numba" and not ekf_kernel.AVAILABLE:
+        raise IdentificationError('kernel "numba" was asked for but numba cannot be imported '
+                                  '(pip install numba, or kernel "auto"/"numpy")')
+    return settings.kernel != "numpy" and ekf_kernel.AVAILABLE and settings.covariance == "block"
 
 
 @dataclass
@@ -314,6 +362,7 @@ class AugmentedEKF:
             raise ValueError(f"hold must be one of {HOLDS}")
         if self.settings.covariance not in ("block", "dense"):
             raise ValueError("covariance must be 'block' or 'dense'")
+        self.compiled = use_compiled(self.settings)
         self.free = np.asarray(free, dtype=int)
         self.theta0 = np.asarray(theta0, dtype=float).copy()
         self.scale = np.asarray(scale, dtype=float).copy()
@@ -463,6 +512,16 @@ class AugmentedEKF:
         theta0, scale = self.theta0, self.scale
         thv = self._theta
         Ftop_sub = np.empty((nd, n))
+        compiled = self.compiled
+        if compiled:
+            from .ekf_kernel import predict as kn_predict, transition as kn_transition, update as kn_update
+            Abuf, phibuf = np.empty(nd * nd), np.empty(len(self.theta0))
+            PCt_c, KTbuf, UTbuf = np.empty((n, m)), np.empty((m, n)), np.empty((m, n))
+            rdiag_a = np.array(rdiag)
+            sa = np.empty(6)
+            measa = np.ascontiguousarray(trial.meas, dtype=float)
+            free = np.ascontiguousarray(self.free, dtype=np.int64)
+            idx = np.ascontiguousarray(idx, dtype=np.int64)
         # views used every step (slicing once here, not in the loop)
         Pss_v, Psz_v, Pzs_v, Pmm_v = P[:nd, :nd], P[:nd, nd:], P[nd:, :nd], P[:m, :m]
         Mz, MzT, dz = Mbuf[:, nd:], Mbuf[:, nd:].T, dx[nd:]
@@ -484,6 +543,15 @@ class AugmentedEKF:
                         ca, cm, cb, wa, wmm, wb = _sub_inputs(C[k - 1], C[k], Wd[k - 1], Wd[k], j, nsub,
                                                                st.hold, dfr, C[max(0, k - 2)], h)
                     f, A, phi = lin(s[0], s[1], s[2], s[3], ca, wa, th)
+                    if h_last is None or abs(h - h_last) > 1e-12 * h:      # new interval length
+                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
+                        qsh = qs * h
+                    if compiled:        # the same [F | G] in ident.ekf_kernel
+                        Abuf[:] = A
+                        phibuf[:] = phi
+                        kn_transition(Ftot, Atop, Ftop_sub, Abuf, phibuf, WsM, free, hs, h2, j == 0)
+                        s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
+                        continue
                     # continuous [A | B] (eq. 11/16), then the top block row of Phi (eq. 16):
                     # [F | G] = [I 0] + h [A B] + h^2/2 A [A B] = [I 0] + (h I + h^2/2 A) [A B]
                     AtopA.flat[:] = A
@@ -492,8 +560,6 @@ class AugmentedEKF:
                     else:
                         np.array(phi).take(free, out=phif)
                         np.multiply(WsM, phif, out=Gview)
-                    if h_last is None or abs(h - h_last) > 1e-12 * h:      # new interval length
-                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
                     np.multiply(AtopA, h2, out=Hd)
                     Hd += hI
                     if j == 0:
@@ -508,7 +574,9 @@ class AugmentedEKF:
                     s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
                 if store:
                     Fs[k - 1] = Ftot
-                if dense:
+                if compiled:
+                    kn_predict(P, Ftot, Mbuf, qsh, qz * h)
+                elif dense:
                     # Phi = [[F, G], [0, I]];  P = Phi P Phi^T + Q  (eq. 15, dense product)
                     Phi[:nd, :] = Ftot
                     Qd[:nd, :nd].flat[::nd + 1] = qs * h
@@ -527,6 +595,37 @@ class AugmentedEKF:
                 if store:
                     xs_p[k, :nd] = s[:nd]; xs_p[k, nd:] = z; Ps_p[k] = P
             # ---- update (eq. 15: K = P C^T [C P C^T + R]^-1; X += K (y - h(X)))
+            if compiled:        # the same update in ident.ekf_kernel (y, x, z and theta too)
+                sa[:] = s
+                e, info = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z, thv,
+                                    theta0, scale, free)
+                if info:
+                    fail("the innovation covariance C P C^T + R is not positive definite", k)
+                s = sa.tolist()
+                if k > 0:
+                    nis[k - 1] = e
+                    if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
+                        fail("the filter produced NaN or infinity (state or covariance)", k)
+                    if e > nis_limit:
+                        over += 1
+                        if over >= st.nis_steps:
+                            fail(_nis_reason(nis_limit, over, e), k)
+                    else:
+                        over = 0
+                if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
+                    _check_state(s, limits, fail, k)
+                if k % check_every == 0 or k == N - 1:
+                    _check_pd(P, fail, k)
+                th = thv.tolist()
+                slist.append(s[:nd])
+                if hi < len(hist_k) and hist_k[hi] == k:
+                    z_hist[hi] = z
+                    hi += 1
+                if store:
+                    xs_f[k, :nd] = s[:nd]; xs_f[k, nd:] = z; Ps_f[k] = P
+                if tick is not None and (k + 1) % tick_every == 0:
+                    tick(k + 1)
+                continue
             zk = meas[k]
             yl = [zk[i] - s[idl[i]] for i in range(m)]
             if ipsi >= 0:
@@ -566,15 +665,11 @@ class AugmentedEKF:
                 if e > nis_limit:
                     over += 1
                     if over >= st.nis_steps:
-                        fail(f"the innovations stayed far outside their covariance (NIS above "
-                             f"{nis_limit:.3g} for {over} steps in a row, last {e:.3g}): the model or "
-                             "the initial guess cannot follow the data", k)
+                        fail(_nis_reason(nis_limit, over, e), k)
                 else:
                     over = 0
             if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
-                i = [abs(s[0]) > lu, abs(s[1]) > lv, abs(s[2]) > lr].index(True)
-                fail(f"the state {CHANNELS[i]}={s[i]:.4g} left the physical range (|{CHANNELS[i]}| "
-                     f"<= {limits[i]:g})", k)
+                _check_state(s, limits, fail, k)
             if k % check_every == 0 or k == N - 1:
                 _check_pd(P, fail, k)
             # theta = theta0 + scale z (eq. 18: the coefficients themselves do not move)
@@ -694,6 +789,20 @@ def _rate_limited(c0: float, c1: float, cp: float, step: float, j: int, n: int) 
         return c0 + sg * min(j * step, abs(d))
     j0 = n + 1 - math.ceil(m - 1e-9)                   # ramp starts at simulator step j0
     return c0 + sg * min(max(0.0, (j - j0 + 1) * step), abs(d))
+
+
+def _nis_reason(limit, over, e) -> str:
+    return (f"the innovations stayed far outside their covariance (NIS above {limit:.3g} for {over} "
+            f"steps in a row, last {e:.3g}): the model or the initial guess cannot follow the data")
+
+
+def _check_state(s, limits, fail, k):
+    """Divergence: u, v or r outside the physical range (STATE_LIMITS)."""
+    for i in range(3):
+        if not abs(s[i]) <= limits[i]:
+            if math.isfinite(s[i]):
+                fail(f"the state {CHANNELS[i]}={s[i]:.4g} left the physical range (|{CHANNELS[i]}| "
+                     f"<= {limits[i]:g})", k)
 
 
 def _check_pd(P, fail, k):

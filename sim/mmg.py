@@ -234,6 +234,27 @@ _HEAD = """
 """
 
 
+def _known_grad(c: MMGConstants) -> tuple:
+    """Expressions of d X0/du, d X0/dpsi, d N0/du, d N0/dpsi (Y0 = F_B bow has none)."""
+    yP = c.propulsion.y_P
+    return ("(dTp + dTs)", "(dTp + dTs)*dua_dpsi", f"{yP!r}*(dTp - dTs)", f"{yP!r}*(dTp - dTs)*dua_dpsi")
+
+
+def source_pieces(c: MMGConstants, terms: tuple[Term, ...] = TERMS) -> dict:
+    """The pieces ``generate_source`` assembles, for code that generates its own functions from
+    this one model definition (ident.ekf fuses the forces with the coefficients as an argument).
+
+    head: unpacks x, c, w (the locals psi, u, v, r, delta, tau_p, tau_s, bow, Vw, psiw);
+    preamble + locals: the factors; known: X0, Y0, N0; preamble_grad: the factors' partials;
+    terms: each term's expression; grads[var]: each term's d/d var (None: structurally 0) for
+    var in u, v, r, psi; known_grad: d X0/du, d X0/dpsi, d N0/du, d N0/dpsi; namespace: the
+    functions the code calls (scalar math)."""
+    return {"head": _HEAD, "preamble": _preamble(c), "locals": _factor_locals(terms), "known": _known_forces(c),
+            "preamble_grad": _preamble_grad(c), "terms": [_term_expr(t) for t in terms],
+            "grads": {var: [_term_grad(t, var) for t in terms] for var in ("u", "v", "r", "psi")},
+            "known_grad": _known_grad(c), "namespace": dict(_SCALAR_NS)}
+
+
 def generate_source(c: MMGConstants, theta: np.ndarray, terms: tuple[Term, ...] = TERMS,
                     structure: str = STRUCTURE) -> str:
     """Python source of three functions for these constants (theta baked into deriv)."""
@@ -280,9 +301,7 @@ def regressor_grad(x, c, w):
     dphi = (
         {(","+chr(10)+"        ").join(grads)},
     )
-    dX0 = (dTp + dTs, dTp + dTs)
-    dN0 = ({c.propulsion.y_P!r}*(dTp - dTs), {c.propulsion.y_P!r}*(dTp - dTs))
-    return phi, dphi, (X0, Y0, N0), (dX0[0], dX0[1]*dua_dpsi, dN0[0], dN0[1]*dua_dpsi)
+    return phi, dphi, (X0, Y0, N0), ({", ".join(_known_grad(c))})
 '''
 
 

@@ -13,6 +13,7 @@ from sim.triallog import TrialLog
 from sim.units import DEG
 from ident import IdentificationError, identify
 from ident.data import TrialData, prepare_trial
+from ident import ekf_kernel
 from ident.ekf import DEFAULT_MEAS_STD, AugmentedEKF, FilterSettings, make_param_deriv, wrap
 
 SUBSET = ["Y_Hv", "N_Hv", "N_Hr", "C_R4", "X_Hu"]
@@ -137,18 +138,47 @@ def test_covariance_stays_symmetric_positive_definite(truth, logs):
     assert np.all(np.diag(ekf.Pzz) <= 1.0 + 1e-9)        # data only shrinks the prior
 
 
-def test_divergence_is_detected_with_where_and_why(truth, logs):
+KERNELS = ["numpy"] + (["numba"] if ekf_kernel.AVAILABLE else [])
+
+
+def _absurd(truth):
     th = truth.theta.copy()
     names = truth.coefficient_names
     th[names.index("N_Hr")] *= -30.0           # absurd: yaw damping turned into a strong yaw drive
     th[names.index("N_Ar")] *= -30.0
-    base = truth.with_coefficients(th)
+    return truth.with_coefficients(th)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_divergence_is_detected_with_where_and_why(truth, logs, kernel):
+    # nis_factor 10: the absurd model's innovations (mean NIS about 400 for 6 channels) stay
+    # above 10 x chi2_0.999(6) = 225; at the default 1000 x which check fires first depends on
+    # rounding (P losing definiteness in one kernel, not in the other)
     with pytest.raises(IdentificationError) as ei:
-        identify(logs[:1], "ekf", {"free": ["Y_Hv", "C_R4"], "identifiability": False, "staged": False},
-                 base_model=base)
+        identify(logs[:1], "ekf", {"free": ["Y_Hv", "C_R4"], "identifiability": False, "staged": False,
+                                   "kernel": kernel, "nis_factor": 10.0}, base_model=_absurd(truth))
     e = ei.value
     assert e.trial is not None and e.time_s is not None
     assert any(w in e.reason for w in ("NIS", "physical range", "NaN", "positive definite")), e.reason
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_absurd_model_is_never_a_silent_result(truth, logs, kernel):
+    """Default options: the absurd model either stops with an error or its result says that the
+    innovations are far outside their covariance."""
+    try:
+        res = identify(logs[:1], "ekf", {"free": ["Y_Hv", "C_R4"], "identifiability": False, "staged": False,
+                                         "kernel": kernel}, base_model=_absurd(truth))
+    except IdentificationError as e:
+        assert e.trial is not None and e.time_s is not None
+        return
+    assert any("mean normalised innovation" in w and "0:zz5" in w for w in res.warnings), res.warnings
+
+
+def test_matching_model_gives_no_innovation_warning(truth, logs):
+    res = identify(logs[:1], "ekf", {"free": ["Y_Hv", "C_R4"], "identifiability": False},
+                   base_model=perturbed(truth, ["Y_Hv", "C_R4"]))
+    assert not [w for w in res.warnings if "normalised innovation" in w], res.warnings
 
 
 def test_heading_wrap_through_north(truth):
