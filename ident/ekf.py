@@ -25,7 +25,8 @@ two log samples a rudder ramp is a staircase lagging the straight line by dt/2: 
 meta says it was simulated with step dt, the interpolated controls are delayed by dt/2
 (``trial_delay``; without that, noise-free data generated at dt = 0.02 s and logged at 10 Hz
 biases weakly informed coefficients by a few per cent).  The covariance uses the analytic Jacobian A = d f / d s and
-B = d f / d z at the start of each sub-step (regressor_grad of the model):
+B = d f / d z at the start of each sub-step (the fused linearisation below, from the model's
+term table like its regressor_grad):
 
     d f_e / d z_j = W[e, k_j] * phi_kj * scale_j / (Mx, My, Jz)_e
     d f / d s     = (W theta) @ d phi / d s + Coriolis + d F0 / d s,
@@ -374,7 +375,6 @@ class AugmentedEKF:
         self._fp = make_param_deriv(model)
         self._step = make_rk4_step(model)
         self._lin = {4: make_linearise(model, 4), 6: make_linearise(model, 6)}
-        self._grad = model.regressor_grad
         Mx, My, Jz = model.mass_matrix_diag()
         self._M = (Mx, My, Jz)
         self._Minv = np.array([1.0 / Mx, 1.0 / My, 1.0 / Jz])

@@ -81,7 +81,7 @@ def simulate_sensitivities(lin, fp, WsM, theta, trial: TrialData, s0, hold: str 
 
     Forward sensitivity recursion with the EKF's discrete transition (ident.ekf):
     Sz <- F Sz + G, S0 <- F S0, F = I + h A + h^2/2 A^2, G = (h I + h^2/2 A) B, A and B
-    from the model's generated regressor_grad at the simulated state (a second-order
+    from the EKF's generated linearisation at the simulated state (a second-order
     approximation of the RK4 map's own derivative: Gauss-Newton steps stay good and the
     residuals themselves are exact)."""
     th = list(theta)
