@@ -91,6 +91,8 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
     by_id = manager.sessions
     ratio = stream_hz / hz
     out: queue.Queue = queue.Queue(maxsize=8)
+    events: queue.Queue = queue.Queue()          # never dropped (a divergence is sent once)
+    reported: set = set()
     pending_stats = {"t": 0.0}
     loop: RealtimeLoop | None = None
     stopping = threading.Event()
@@ -127,6 +129,10 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
             loop._stop.set()
 
     def on_tick(tick: int, sessions: list) -> None:
+        for s in sessions:
+            if s.diverged and s.id not in reported:
+                reported.add(s.id)
+                events.put(("diverged", s.id, s.diverged))
         stream = math.floor((tick + 1) * ratio) != math.floor(tick * ratio)
         chosen = sessions if stream else [s for s in sessions if s.applied_at_last_tick]
         if chosen:
@@ -144,6 +150,8 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
             except queue.Empty:
                 msg = None
             try:
+                while not events.empty():
+                    conn.send(events.get_nowait())
                 if msg is not None:
                     conn.send(msg)
                 if time.monotonic() - pending_stats["t"] >= STATS_PERIOD_S and loop is not None:
@@ -350,6 +358,11 @@ class RemoteSessions:
                         self.on_frame(frame)
                     except Exception:       # noqa: BLE001 -- keep reading
                         log.exception("state publication failed")
+            elif msg[0] == "diverged":
+                rs = self.sessions.get(msg[1])
+                if rs is not None:
+                    rs.diverged = msg[2]
+                    log.warning("session %s: %s", msg[1], msg[2])
             elif msg[0] == "stats":
                 _, late, dur, ticks, overruns, skipped, err = msg
                 st = self.stats

@@ -255,3 +255,40 @@ def test_physics_process_frame_round_trip():
                 assert got[k] == pytest.approx(v, abs=0, rel=0)
             else:
                 assert got[k] == v, k
+
+
+def _unstable_model():
+    """The default model with its surge damping turned into a strong drive: u grows without
+    bound and the state becomes non-finite within a few seconds."""
+    from sim.modelfile import default_model
+    d = default_model()
+    th = d.theta.copy()
+    th[d.coefficient_names.index("X_Hu")] = 1e9
+    return d.with_coefficients(th, name="unstable")
+
+
+def test_divergence_is_reported_by_the_physics_process():
+    """A session whose model diverges in the physics process is marked diverged in the server
+    process (REST shows it), and a sound session next to it keeps running."""
+    import time as _time
+
+    from app.physics_process import RemoteSessions
+    bad, good = _unstable_model(), None
+    from sim.modelfile import default_model
+    good = default_model()
+    models = {"bad": bad, "good": good}
+    rs = RemoteSessions(load_settings({"physics_realtime": False, "physics_nice": 0}),
+                        model_resolver=lambda mid: (mid, models[mid]))
+    rs.start()
+    try:
+        b = rs.create("b", "bad")
+        g = rs.create("g", "good")
+        deadline = _time.monotonic() + 20.0
+        while b.diverged is None and _time.monotonic() < deadline:
+            _time.sleep(0.05)
+        assert b.diverged is not None and "diverged" in b.diverged
+        t0 = g.t
+        _time.sleep(0.5)
+        assert g.t > t0 and g.diverged is None
+    finally:
+        rs.stop()
