@@ -112,7 +112,7 @@ class _FilterpyEKF:
         self.ipsi = trial.channels.index("psi")
         self.f = f
         self.trial = trial
-        delay = trial_delay(trial, st.control_delay)
+        delay = trial_delay(trial, st.control_delay_s)
         self.inputs = hold_inputs(trial, st.hold, delay)
         self.lin = ours._lin[nd]
         self.fp = ours._fp

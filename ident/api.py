@@ -165,12 +165,14 @@ class IdentifyOptions:
         return dataclasses.asdict(self)
 
     def filter_settings(self) -> FilterSettings:
-        return FilterSettings(meas_std={**DEFAULT_MEAS_STD, **self.meas_std},
-                              state_q={**DEFAULT_STATE_Q, **self.state_q}, theta_q=float(self.theta_q),
-                              max_substep=float(self.max_substep), hold=self.hold,
-                              control_delay=self.control_delay_s,
-                              covariance=self.covariance, kernel=self.kernel, nis_factor=float(self.nis_factor),
-                              nis_steps=int(self.nis_steps))
+        """The EKF's FilterSettings: every FilterSettings field that is an option here is copied
+        (meas_std and state_q completed with the defaults); tests check the names and defaults
+        of the shared fields agree."""
+        shared = {f.name for f in dataclasses.fields(FilterSettings)} & {f.name for f in dataclasses.fields(self)}
+        kw = {n: getattr(self, n) for n in shared}
+        kw["meas_std"] = {**DEFAULT_MEAS_STD, **self.meas_std}
+        kw["state_q"] = {**DEFAULT_STATE_Q, **self.state_q}
+        return FilterSettings(**kw)
 
 
 NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its expectation m

@@ -283,7 +283,7 @@ class FilterSettings:
     state_q: continuous process noise std per dynamic state (per sqrt s); theta_q: random walk
     of the scaled coefficients z (per sqrt s; 0 = constant coefficients, eq. 18);
     max_substep: longest RK4 / linearisation sub-step [s]; hold: "linear" or "zoh" for the
-    controls and wind between samples; control_delay: delay [s] of the interpolated controls
+    controls and wind between samples; control_delay_s: delay [s] of the interpolated controls
     (None: half the simulator step when the log's meta has "dt", see trial_delay);
     hold "staircase": sub-steps of the simulator's own step (meta "dt") with the controls held
     over each at the position the rate-limited actuator had (sim.integrate.actuate rebuilt
@@ -299,7 +299,7 @@ class FilterSettings:
     theta_q: float = 0.0
     max_substep: float = 0.1
     hold: str = "linear"
-    control_delay: float | None = None
+    control_delay_s: float | None = None
     covariance: str = "block"
     nis_factor: float = 1000.0
     nis_steps: int = 50
@@ -446,7 +446,7 @@ class AugmentedEKF:
         limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
 
         # controls and wind at the start, middle and end of each interval (ident.ekf.hold_inputs)
-        delay = trial_delay(trial, st.control_delay) if st.hold == "linear" else 0.0
+        delay = trial_delay(trial, st.control_delay_s) if st.hold == "linear" else 0.0
         ctrl, cmid, cend, wind, wmid, wend = hold_inputs(trial, st.hold, delay)
         C, Wd = trial.controls, trial.wind
         dfr = delay / max(float(np.median(np.diff(t))), 1e-9)

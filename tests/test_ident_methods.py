@@ -267,3 +267,23 @@ def test_cancel_during_output_error(truth, logs):
     assert any(m.startswith("output error") for _, m in seen)
     fr = [f for f, _ in seen]
     assert all(b >= a for a, b in zip(fr, fr[1:]))
+
+
+def test_options_and_filter_settings_share_names_and_defaults():
+    """IdentifyOptions carries the EKF's FilterSettings under the same names and defaults (the
+    two are one set of options seen from identify and from the filter)."""
+    import dataclasses
+
+    from ident.api import IdentifyOptions
+    from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, FilterSettings
+    fs = FilterSettings()
+    opts = IdentifyOptions()
+    shared = {f.name for f in dataclasses.fields(FilterSettings)} - {"check_every"}
+    missing = shared - {f.name for f in dataclasses.fields(IdentifyOptions)}
+    assert not missing, f"FilterSettings fields not settable through identify: {missing}"
+    for n in shared - {"meas_std", "state_q"}:
+        assert getattr(opts, n) == getattr(fs, n), n
+    built = IdentifyOptions(control_delay_s=0.01, kernel="numpy", theta_q=1e-3,
+                            meas_std={"u": 0.2}).filter_settings()
+    assert (built.control_delay_s, built.kernel, built.theta_q) == (0.01, "numpy", 1e-3)
+    assert built.meas_std == {**DEFAULT_MEAS_STD, "u": 0.2} and built.state_q == DEFAULT_STATE_Q
