@@ -4,6 +4,9 @@
 - ``fit_set``: those three plus a 25 deg turning circle in a steady wind (10 m/s from 45 deg),
   which sweeps the apparent wind through every angle and so separates the aerodynamic terms
   from their hydrodynamic twins (see ident.identifiability).
+- ``informative_set``: ``fit_set`` plus the extra trials ident.advice ranks best for it: the calm
+  240 s identification input with pitch changes and (optionally) a 15/15 zig-zag in a 10 m/s
+  crosswind; the first four trials get the same noise as ``fit_set`` with the same seed.
 - ``held_out_set``: 10/10 and 20/20 zig-zags and a 20 deg turning circle, calm, never fitted.
 
 Every trial is a ``sim.triallog.TrialLog`` whose ``meta`` says how to re-run it closed-loop
@@ -59,6 +62,38 @@ def fit_set(model, noise=None, seed: int = 0, wind: WindScenario = STEADY_WIND,
             turn_rudder_deg: float = 25.0) -> list:
     logs = [zigzag_trial(model, a) for a in (5.0, 15.0, 25.0)]
     logs.append(turning_trial(model, turn_rudder_deg, wind=wind))
+    return add_noise(logs, noise, seed)
+
+
+def identification_input_trial(model, wind: WindScenario = CALM, duration_s: float = 240.0,
+                               schedule_seed: int = 3, rudder_max_deg: float = 25.0,
+                               pitch_range: tuple = (0.3, 1.0), speed_kn: float = 30.0) -> TrialLog:
+    """Random multi-step rudder with pitch changes (sim.manoeuvres.identification_input), open
+    loop (no "kind" in meta: ident.validate does not fly it closed-loop); the defaults are
+    ident.advice.candidate_trials' "identification input with pitch changes (240 s)"."""
+    from sim.manoeuvres import identification_input, run_schedule
+    sch = identification_input(duration_s=duration_s, seed=schedule_seed, rudder_max_deg=rudder_max_deg,
+                               pitch_range=pitch_range)
+    tr = run_schedule(model, sch, speed_kn=speed_kn, duration_s=duration_s, wind=wind)
+    return TrialLog.from_trajectory(tr, meta={"manoeuvre": "identification input", "wind": wind.to_dict(),
+                                              "schedule_seed": schedule_seed,
+                                              "rudder_max_deg": rudder_max_deg,
+                                              "pitch_range": list(pitch_range), "duration_s": duration_s})
+
+
+CROSSWIND = WindScenario(speed_mps=10.0, from_deg=90.0)
+
+
+def informative_set(model, noise=None, seed: int = 0, crosswind_zigzag: bool = True) -> list:
+    """``fit_set`` plus the extra trials ident.advice recommends for it: the calm 240 s
+    identification input with pitch changes (mainly C_R1) and, with ``crosswind_zigzag``, a
+    15/15 zig-zag in a 10 m/s crosswind from 90 deg (mainly Y_Av, X_Auv).
+    Noise seeds: seed..seed+3 for the fit_set trials (identical to ``fit_set(model, noise, seed)``),
+    seed+4, seed+5 for the extra ones."""
+    logs = fit_set(model)
+    logs.append(identification_input_trial(model))
+    if crosswind_zigzag:
+        logs.append(zigzag_trial(model, 15.0, wind=CROSSWIND))
     return add_noise(logs, noise, seed)
 
 
