@@ -140,10 +140,20 @@ def fth(psi, u, v, r, c, w, th):
 '''
 
 
+_SGN = re.compile(r"\bsgn\((\w+)\)")
+
+
+def _scalar_sgn(src: str) -> str:
+    """sgn(name) -> ((name > 0.0)*1.0 - (name < 0.0)*1.0) in scalar code: the same -1/0/+1 (0
+    for NaN, as sim.mmg's scalar sgn; numpy scalars too) without a Python call (nine a
+    linearisation)."""
+    return _SGN.sub(r"((\1 > 0.0)*1.0 - (\1 < 0.0)*1.0)", src)
+
+
 def _compile_ident(src: str, model, name: str, **extra):
     from sim.mmg import source_pieces
     scope = {**source_pieces(model.constants, model.terms)["namespace"], **extra}
-    exec(compile(src, f"<ident {name}>", "exec"), scope)  # noqa: S102 (our own generated source)
+    exec(compile(_scalar_sgn(src), f"<ident {name}>", "exec"), scope)  # noqa: S102 (our own generated source)
     return scope[name]
 
 
