@@ -37,6 +37,7 @@ from . import lsq, output_error
 from .data import CHANNELS, prepare_trials
 from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, KERNELS, AugmentedEKF, FilterSettings
 from .errors import Cancelled, IdentificationError
+from .noise import estimate as noise_estimate
 from .result import IdentificationResult
 
 METHODS = ("ekf", "ls", "oe")
@@ -61,7 +62,12 @@ class IdentifyOptions:
         13 coefficients off by more than 1 % staged against 3 joint).
     smoother: Rauch-Tung-Striebel smoothing of the states on the last pass (False).
     meas_std: measurement noise std per channel (u, v [m/s], r [rad/s], psi [rad], x, y [m]);
-        missing ones default to sim.noise.NoiseModel's defaults.
+        missing ones default to sim.noise.NoiseModel's defaults (or, with noise "estimate", to
+        the estimate).
+    noise: "given" (default: meas_std and the defaults) or "estimate": each channel's noise std
+        estimated from the trials themselves (ident.noise: robust spread of third differences;
+        channels given in meas_std keep the given value); the estimate is in the result's
+        extra["noise"] and the report.
     state_q: continuous process noise std per state (per sqrt s), defaults ident.ekf.DEFAULT_STATE_Q.
     theta_q: random walk of the scaled coefficients (per sqrt s; 0: constant, seed eq. 18).
     max_substep: longest propagation sub-step [s] (0.1).
@@ -92,6 +98,7 @@ class IdentifyOptions:
     staged: bool = False
     smoother: bool = False
     meas_std: dict = field(default_factory=dict)
+    noise: str = "given"
     state_q: dict = field(default_factory=dict)
     theta_q: float = 0.0
     max_substep: float = 0.1
@@ -130,7 +137,8 @@ class IdentifyOptions:
             bad(f"passes must be an integer 1..50, got {self.passes!r}")
         for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
                               ("hold", ("linear", "zoh", "staircase")), ("covariance", ("block", "dense")),
-                              ("oe_start", ("ekf", "ls")), ("kernel", KERNELS)):
+                              ("oe_start", ("ekf", "ls")), ("kernel", KERNELS),
+                              ("noise", ("given", "estimate"))):
             if getattr(self, name) not in allowed:
                 bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s"):
@@ -248,6 +256,14 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     data = prepare_trials(logs)
     names = tuple(base_model.coefficient_names)
     warnings = []
+    extra = {}
+    if opts.noise == "estimate":
+        est, notes = noise_estimate(data, DEFAULT_MEAS_STD)
+        given = dict(opts.meas_std)
+        opts = dataclasses.replace(opts, meas_std={**est, **given})
+        extra["noise"] = {"method": "estimated from the trials (ident.noise)", "estimated": est,
+                          "given": given, "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}
+        warnings += notes
     if opts.free is None:       # all, except zeros without a prior std (no scale to start from)
         held = [n for n, v in zip(names, base_model.theta) if v == 0.0 and n not in opts.prior_std]
         if held:
@@ -289,7 +305,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     prog = _Progress(progress, cancel, work)
     prog.report(0.0, f"{method}: {len(data)} trial(s), {samples} samples, {len(free)} free coefficients")
 
-    extra, history = {}, []
+    history = []
     cov_f = None
     if use_ls:
         r = lsq.fit_trials(base_model, data, free, base[free] if opts.ls_prior else None,
@@ -362,12 +378,32 @@ def _identifiability(model, logs, free_names, prior_std, result, opts, warnings)
     try:
         noise = {**DEFAULT_MEAS_STD, **opts.meas_std}
         out = identifiability.analyse(model, logs, list(free_names), prior_std, result, noise_std=noise)
-        return out.to_dict() if hasattr(out, "to_dict") else out
+        return method_statuses(out.to_dict(), result)
     except Cancelled:
         raise
     except Exception as e:  # noqa: BLE001 - the estimate stands; say why the analysis is missing
         warnings.append(f"identifiability analysis failed: {type(e).__name__}: {e}")
         return None
+
+
+def method_statuses(d: dict, result) -> dict:
+    """The analysis's statuses, with "identified" lowered to "not identified" where the method's
+    own estimate is not determined: the Fisher information of the trials assumes an exact model
+    and white measurement noise, while e.g. the EKF's process noise (state_q) discounts the data,
+    so a coefficient the trials could fix may still end near its prior in this estimate."""
+    names = list(result.names)
+    for k, n in enumerate(d["names"]):
+        if d["status"].get(n) != "identified":
+            continue
+        i = names.index(n)
+        ps = float(result.prior_std[i])
+        r = float(result.std[i]) / ps if ps > 0 else 0.0
+        if r > d["r_max"]:
+            d["status"][n] = "not identified"
+            d["notes"].append(f"{n}: the trials could determine it (Fisher information: posterior/prior std "
+                              f"{d['posterior_over_prior'][k]:.2f}) but this {result.method} estimate did not (its "
+                              f"posterior/prior std {r:.2f}): reported as not identified")
+    return d
 
 
 def _stages(model, data, free, opts, warnings):

@@ -78,6 +78,8 @@ def cmd_fit(a) -> int:
         options["free"] = [s.strip() for s in a.free.split(",") if s.strip()]
     if a.passes:
         options["passes"] = a.passes
+    if a.noise:
+        options["noise"] = a.noise
     bar = TerminalProgress(enabled=not a.no_progress)
     try:
         result = identify(logs, method=a.method, options=options, progress=bar, base_model=base)
@@ -132,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--base", help="base model file: structure, constants, initial guess (default: sim's)")
     f.add_argument("--free", help="comma-separated coefficient names to estimate (default: all)")
     f.add_argument("--passes", type=int, help="EKF passes per stage")
+    f.add_argument("--noise", choices=("given", "estimate"),
+                   help="measurement noise: 'given' (options meas_std, else the defaults) or 'estimate' "
+                        "(from the logs; ident.noise)")
     f.add_argument("--options", help="JSON file of identify options (ident.api.IdentifyOptions)")
     f.add_argument("--name", help="name of the identified model")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -283,6 +283,27 @@ def _compare_md(result, others, truth) -> tuple[list, list]:
     return ["## Methods side by side on the same data", "", f"Time: {times}.", ""] + lines + [""], rows
 
 
+_UNITS = {"u": ("m/s", 1.0), "v": ("m/s", 1.0), "r": ("deg/s", 180.0 / math.pi), "psi": ("deg", 180.0 / math.pi),
+          "x": ("m", 1.0), "y": ("m", 1.0)}
+
+
+def _noise_md(result) -> list:
+    """One line: the measurement noise std the method used per channel, and where it came from."""
+    extra = getattr(result, "extra", None) or {}
+    noise = extra.get("noise")
+    opts = getattr(result, "options", None) or {}
+    if noise:
+        used, how = noise["used"], "estimated from the trials (ident.noise)"
+        if noise.get("given"):
+            how += "; given: " + ", ".join(sorted(noise["given"]))
+    else:
+        from .ekf import DEFAULT_MEAS_STD
+        used, how = {**DEFAULT_MEAS_STD, **(opts.get("meas_std") or {})}, "given (options meas_std, else the defaults)"
+    chans = [c for c in ("u", "v", "r", "psi", "x", "y") if c in used]
+    vals = ", ".join(f"{c} {used[c] * _UNITS[c][1]:.3g} {_UNITS[c][0]}" for c in chans)
+    return [f"Measurement noise std, {how}: {vals}.", ""]
+
+
 def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
                  advice=None, title: str = "Identification report", notes: list | None = None,
                  compare: list | None = None) -> dict:
@@ -298,6 +319,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
           f"Method: **{getattr(result, 'method', '?')}**; model structure `{result.model.structure}`; "
           f"{len(rows)} free coefficients: {counts['identified']} identified, {counts['combination']} only "
           f"in combination, {counts['not identified']} not identified.", ""]
+    md += _noise_md(result)
     for w in list(getattr(result, "warnings", []) or []) + list(ident.get("notes", [])):
         md.append(f"- warning: {w}")
     for n in notes or []:
@@ -341,6 +363,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     doc = {"title": title, "method": getattr(result, "method", None), "structure": result.model.structure,
            "coefficients": rows, "combinations": combos, "counts": counts,
            "warnings": list(getattr(result, "warnings", []) or []),
+           "noise": (getattr(result, "extra", None) or {}).get("noise"),
            "identifiability": {k: v for k, v in ident.items() if k not in ("singular_vectors", "correlation")},
            "advice": advice, "validation": strip_series(validation) if validation else None,
            "compare": compare_rows,

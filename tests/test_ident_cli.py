@@ -69,6 +69,10 @@ def test_fit_with_report(files):
     rc = main(["fit", *map(str, paths), "--method", "ls", "--free", FREE, "--base", str(base),
                "--out", str(d / "ls.json"), "--report", str(rep), "--no-progress"])
     assert rc == 0 and rep.exists() and "Y_Hv" in rep.read_text()
+    assert "Measurement noise std, given" in rep.read_text()
+    rc = main(["fit", *map(str, paths), "--method", "ls", "--free", FREE, "--base", str(base), "--noise", "estimate",
+               "--out", str(d / "ls2.json"), "--report", str(rep), "--no-progress"])
+    assert rc == 0 and "Measurement noise std, estimated from the trials" in rep.read_text()
 
 
 def test_validate(files, capsys):
