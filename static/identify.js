@@ -120,6 +120,7 @@
     let options;
     try { options = JSON.parse($("options").value || "{}"); } catch (e) { $("job-msg").textContent = "options: " + e.message; return; }
     if ($("base").value && $("base").value !== "default") options.base_model_id = $("base").value;
+    if ($("noise").value === "estimate" && !("noise" in options)) options.noise = "estimate";
     try {
       const j = await ACV.api("/api/identifications", { method: "POST", token, body: { trial_ids: ids, method: $("method").value, options } });
       log(`job ${j.id} queued: ${j.method} on ${ids.length} trial(s)`);

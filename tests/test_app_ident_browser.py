@@ -55,6 +55,7 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     assert sorted(t["filename"] for t in stored) == sorted(p.name for p in logs)
 
     page.select_option("#method", "ekf")
+    page.select_option("#noise", "estimate")
     page.click("#start")
     page.wait_for_function("document.getElementById('pct').textContent.startsWith('running')", timeout=60000)
     page.wait_for_function("document.getElementById('pct').textContent === 'done 100 %'", timeout=240000)
@@ -74,6 +75,8 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
                            "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)",
                            timeout=30000)
     assert page.locator("#bar").evaluate("b => b.value") == 1
+    jobs = httpx.get(srv.url("/api/identifications"), headers=srv.headers()).json()
+    assert any(j["options"].get("noise") == "estimate" for j in jobs), jobs   # the page's noise choice
 
     page.screenshot(path=str(artifacts_dir / "identify.png"), full_page=True)
     publish_screenshot(artifacts_dir / "identify.png", "identify.png")
