@@ -23,6 +23,10 @@ from .errors import IdentificationError
 CHANNELS = ("u", "v", "r", "psi", "x", "y")
 STATE_INDEX = {name: i for i, name in enumerate(CHANNELS)}
 
+# Prior std of a trial's unknown initial state around its estimate from the first samples, in
+# units of each channel's measurement-noise std (ident.output_error fits it with this prior;
+# ident.identifiability marginalises it out with the same one).
+INITIAL_STATE_STD_FACTOR = 10.0
 MIN_SAMPLES = 20          # fewer samples than this: IdentificationError
 MIN_DURATION_S = 10.0     # shorter than this: IdentificationError
 # A trial is "not excited" when both of these peak-to-peak ranges are below their limits.

@@ -10,7 +10,21 @@ by the measurement noise and scaled by each coefficient's prior standard deviati
     S_z[k, j] = d y_k / d theta_j * prior_std_j / sigma_k,
 
 so S_z^T S_z is the Fisher information in prior units and the posterior covariance (Gaussian,
-linearised) is  D (S_z^T S_z + I)^-1 D,  D = diag(prior_std).  A direction of coefficient space
+linearised) is  D (S_z^T S_z + I)^-1 D,  D = diag(prior_std).
+
+The initial state of each trial (x, y, psi, u, v, r at its first sample) is not known either:
+the estimators fit it (ident.output_error) or filter it (ident.ekf) from the noisy first
+samples.  By default (``initial_state="estimated"``) each trial therefore carries six nuisance
+parameters, in units of their channel's noise std with the prior N(0, INITIAL_STATE_STD_FACTOR^2)
+that ident.output_error gives them, and the coefficients' information is the marginal one
+(Schur complement): the trial's block becomes the n x n factor R22 of the QR decomposition of
+[[S_0, S_z], [I / f, 0]], whose R22^T R22 = S_z^T S_z - S_z^T S_0 (S_0^T S_0 + I/f^2)^-1 S_0^T S_z.
+Everything below uses only S_z^T S_z, so the rest of the analysis is unchanged.  This matters:
+a coefficient seen mainly through the slow speed response (C_R1, the rudder drag) trades off
+against the unknown initial speed; on ident.trials.informative_set its posterior std is 1.2%
+with the initial state estimated against 0.35% with it taken as known from the first sample,
+and the estimators' own std (EKF without process noise, output error) is 1.2%.
+``initial_state="known"`` gives the old, optimistic figure.  A direction of coefficient space
 with singular value s is known to 1/sqrt(1 + s^2) of its prior: it is *resolved* if s >= s_min.
 
 Structural confounding is found scale-free: the sensitivity columns are normalised to unit
@@ -35,11 +49,14 @@ import numpy as np
 
 from sim.units import DEG
 
+from .data import INITIAL_STATE_STD_FACTOR
+
 CHANNELS = ("x", "y", "psi", "u", "v", "r")
 STATE_INDEX = {n: i for i, n in enumerate(CHANNELS)}
 # sim.noise.NoiseModel defaults: position 0.5 m, heading 0.2 deg, yaw rate 0.1 deg/s, velocity 0.05 m/s
 DEFAULT_NOISE_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
 AIR_WATER = {"ua": "u", "va": "v", "ava": "av"}
+INITIAL_STATES = ("estimated", "known")
 
 
 class IdentifiabilityError(ValueError):
@@ -78,7 +95,9 @@ def initial_state_of(log) -> np.ndarray:
 def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 1, x0=None):
     """Re-simulate ``log`` through its logged controls and wind with M coefficient columns.
 
-    Returns (t_out (K,), states (K, 6, M)) at the log samples t[::stride]."""
+    x0: initial state (6,) in CHANNELS order for every column, or (6, M) one per column
+    (default: the log's first sample).  Returns (t_out (K,), states (K, 6, M)) at the log
+    samples t[::stride]."""
     t = np.asarray(log.t, dtype=float)
     if len(t) < 3:
         raise IdentifiabilityError("log too short to re-simulate (fewer than 3 samples)")
@@ -93,7 +112,10 @@ def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 
     Wn = np.asarray(log.wind(), dtype=float)           # (N, 2)
     idx = np.arange(0, len(t), max(1, int(stride)))
     xs = np.empty((len(idx), 6, M))
-    X = np.repeat((initial_state_of(log) if x0 is None else np.asarray(x0, float))[:, None], M, axis=1)
+    X0 = initial_state_of(log) if x0 is None else np.asarray(x0, dtype=float)
+    X = X0.copy() if X0.ndim == 2 else np.repeat(X0[:, None], M, axis=1)
+    if X.shape != (6, M):
+        raise IdentifiabilityError(f"x0 must have shape (6,) or (6, {M}), got {X0.shape}")
     xs[0] = X
 
     def ctrl(tt):
@@ -161,26 +183,54 @@ def measured_channels(log) -> list:
 
 
 def sensitivity(model, log, free_idx, scale, noise_std=None, rel_step: float = 1e-4, stride: int = 1,
-                max_step_s: float = 0.1):
+                max_step_s: float = 0.1, initial_state: bool = False):
     """Whitened, prior-scaled output sensitivity S_z (rows: channel x sample, cols: free) of one log.
 
     Central differences with step rel_step * scale_j (the model is linear in theta, so the
     error is second order in the state response only).  With stride > 1 only every stride-th
-    sample is used and the rows are weighted by sqrt(stride) (same information density)."""
+    sample is used and the rows are weighted by sqrt(stride) (same information density).
+    Returns (S_z, nominal states (K, 6)); with ``initial_state`` also S_0 (same rows, 6 columns):
+    the sensitivity to the initial state in CHANNELS order, each in units of its channel's noise
+    std (steps of 1e-3 of it), from 12 more columns of the same batch."""
     noise = dict(DEFAULT_NOISE_STD, **(noise_std or {}))
     n = len(free_idx)
     th = model.theta
-    Theta = np.repeat(th[:, None], 2 * n + 1, axis=1)
+    m0 = 2 * n + 1
+    M = m0 + (12 if initial_state else 0)
+    Theta = np.repeat(th[:, None], M, axis=1)
     for a, j in enumerate(free_idx):
         Theta[j, 1 + 2 * a] += rel_step * scale[a]
         Theta[j, 2 + 2 * a] -= rel_step * scale[a]
-    _, xs = simulate_log(model, log, Theta, max_step_s=max_step_s, stride=stride)
-    rows = []
+    x0 = initial_state_of(log)
+    X0 = np.repeat(x0[:, None], M, axis=1)
+    h0 = np.array([1e-3 * noise[c] for c in CHANNELS])
+    if initial_state:
+        for i in range(6):
+            X0[i, m0 + 2 * i] += h0[i]
+            X0[i, m0 + 2 * i + 1] -= h0[i]
+    _, xs = simulate_log(model, log, Theta, max_step_s=max_step_s, stride=stride, x0=X0)
+    rows, rows0 = [], []
     for ch in measured_channels(log):
-        y = xs[:, STATE_INDEX[ch], :]                                  # (K, 2n+1)
-        d = (y[:, 1::2] - y[:, 2::2]) / (2.0 * rel_step)              # d y / d z_j  (z = theta/scale)
-        rows.append(d * math.sqrt(stride) / noise[ch])
+        y = xs[:, STATE_INDEX[ch], :]                                  # (K, M)
+        w = math.sqrt(stride) / noise[ch]
+        rows.append((y[:, 1:m0:2] - y[:, 2:m0:2]) / (2.0 * rel_step) * w)   # d y / d z_j  (z = theta/scale)
+        if initial_state:
+            rows0.append((y[:, m0::2] - y[:, m0 + 1::2]) / 2e-3 * w)   # d y / d (x0_i / sigma_i)
+    if initial_state:
+        return np.concatenate(rows, axis=0), xs[:, :, 0], np.concatenate(rows0, axis=0)
     return np.concatenate(rows, axis=0), xs[:, :, 0]
+
+
+def marginal_block(Sz, S0, factor: float = INITIAL_STATE_STD_FACTOR) -> np.ndarray:
+    """n x n block with the Gram matrix of S_z after the nuisance columns S_0 (prior
+    N(0, factor^2) each) are marginalised out: R22 of QR([[S_0, S_z], [I / factor, 0]])."""
+    k, n = S0.shape[1], Sz.shape[1]
+    A = np.zeros((Sz.shape[0] + k, k + n))
+    A[:Sz.shape[0], :k] = S0
+    A[:Sz.shape[0], k:] = Sz
+    A[Sz.shape[0]:, :k] = np.eye(k) / factor
+    R = np.linalg.qr(A, mode="r")
+    return R[k:, k:]
 
 
 # ----------------------------------------------------------------------------------------
@@ -206,6 +256,7 @@ class Identifiability:
     n_samples: int
     channels: list
     notes: list = field(default_factory=list)
+    initial_state: str = "estimated"   # each trial's initial state: nuisance ("estimated") or "known"
 
     def value(self, name):
         """(estimate, std) if identified, else None (never a made-up value)."""
@@ -228,17 +279,30 @@ class Identifiability:
             "singular_vectors": f(self.singular_vectors), "correlation": f(self.correlation),
             "r_max": self.r_max,
             "collinear_threshold": self.collinear, "collinearity_values": f(self.collinearity_values), "n_samples": self.n_samples, "channels": self.channels,
-            "notes": list(self.notes),
+            "notes": list(self.notes), "initial_state": self.initial_state,
         }
 
 
 def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: int = 1,
-                       max_step_s: float = 0.1) -> list:
-    """S_z of each trial (see ``sensitivity``), for reuse across analyses of trial subsets."""
+                       max_step_s: float = 0.1, initial_state: str = "estimated") -> list:
+    """Per trial a matrix B with B^T B = the trial's Fisher information on the scaled free
+    coefficients, for reuse across analyses of trial subsets: S_z itself with
+    ``initial_state="known"``, else (default "estimated") the marginal block of S_z with the
+    trial's initial state as nuisance (``marginal_block``)."""
+    if initial_state not in INITIAL_STATES:
+        raise IdentifiabilityError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
     names_all = list(model.coefficient_names)
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, list(free), prior_std)
-    return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0] for lg in trials]
+    if initial_state == "known":
+        return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0]
+                for lg in trials]
+    out = []
+    for lg in trials:
+        Sz, _, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
+                                initial_state=True)
+        out.append(marginal_block(Sz, S0))
+    return out
 
 
 def default_prior_std(model, names, rel: float = 0.2) -> np.ndarray:
@@ -292,7 +356,7 @@ def _fmt_combo(names, c) -> str:
 
 def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=None, r_max: float = 0.3,
             collinear: float = 1e-4, stride: int = 1, max_step_s: float = 0.1,
-            link: float = 0.3, blocks: list | None = None) -> Identifiability:
+            link: float = 0.3, blocks: list | None = None, initial_state: str = "estimated") -> Identifiability:
     """Identifiability of the free coefficients from ``trials`` (TrialLogs).
 
     model: the MMG model to linearise about (``result.model`` if a result is given);
@@ -301,7 +365,9 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     noise (SI) overriding DEFAULT_NOISE_STD; r_max: largest posterior/prior std of an identified
     coefficient or combination; collinear: singular value of the unit-column sensitivity below
     which a direction is structurally unresolved; stride/max_step_s: re-simulation sampling;
-    blocks: the trials' sensitivities from ``sensitivity_blocks`` (same free and prior), if known."""
+    blocks: the trials' sensitivities from ``sensitivity_blocks`` (same free, prior and
+    initial_state), if known; initial_state: "estimated" (default: each trial's initial state
+    is a nuisance, as the estimators treat it) or "known" (taken from the first sample)."""
     if result is not None:
         model = result.model
         free = list(result.free) if free is None else free
@@ -322,13 +388,15 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
         raise IdentifiabilityError(f"unknown coefficient(s) {unknown}")
     if not trials:
         raise IdentifiabilityError("no trials given")
+    if initial_state not in INITIAL_STATES:
+        raise IdentifiabilityError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
     fidx = [names_all.index(n) for n in free]
     if (prior_std is not None and not isinstance(prior_std, dict) and len(free) != len(names_all)
             and np.shape(prior_std) == (len(names_all),)):
         prior_std = np.asarray(prior_std, dtype=float)[fidx]     # given over all coefficients
     p = _prior_array(model, free, prior_std)
     if blocks is None:
-        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s)
+        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s, initial_state)
     elif len(blocks) != len(trials):
         raise IdentifiabilityError("need one sensitivity block per trial")
     channels = sorted({c for lg in trials for c in measured_channels(lg)})
@@ -419,4 +487,4 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     if nsamp < 50:
         notes.append(f"only {nsamp} samples in all: the linearised statistics are rough")
     return Identifiability(free, theta_free, p, pstd, cov, corr, ratio, s_full, V, status, groups,
-                           r_max, collinear, sn_full, nsamp, channels, notes)
+                           r_max, collinear, sn_full, nsamp, channels, notes, initial_state)

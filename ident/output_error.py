@@ -18,7 +18,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .data import STATE_INDEX, TrialData
+from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData
 from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
 from .errors import Cancelled, IdentificationError
 
@@ -147,7 +147,7 @@ def segments(trial: TrialData, seg_s: float) -> list:
 
 def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, max_nfev: int = 30,
         hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None,
-        initial_std_factor: float = 10.0, segment_s: float | None = None):
+        initial_std_factor: float = INITIAL_STATE_STD_FACTOR, segment_s: float | None = None):
     """Refine the free coefficients by output error.
 
     Parameters: the scaled coefficients z (theta = prior_mean + prior_std z, prior N(0, 1))

@@ -336,7 +336,10 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
         cv = ident.get("collinearity_values", [])
         md += ["", "## Identifiability", "",
                f"Channels used: {', '.join(ident.get('channels', []))}; {ident.get('n_samples', '?')} samples. "
-               f"A coefficient or combination counts as identified when its posterior/prior std is at most "
+               + ("Each trial's initial state is unknown (fitted as the estimators do) and marginalised out. "
+                  if ident.get("initial_state", "estimated") == "estimated" else
+                  "Each trial's initial state is taken as known (its first sample). ")
+               + f"A coefficient or combination counts as identified when its posterior/prior std is at most "
                f"{ident.get('r_max', '?')}; a direction is structurally unresolved when the unit-column "
                f"sensitivity's singular value is below {ident.get('collinear_threshold', '?')}.", "",
                "Singular values of the whitened, prior-scaled sensitivity (information in prior units): "

@@ -120,3 +120,39 @@ def test_advice_finds_the_trial_that_separates_the_calm_water_twins(model):
     assert demo["X_Au"]["before"] == "combination" and demo["X_Au"]["after"] == "identified"
     calm_row = next(c for c in adv["candidates"] if c["name"] == "turning circle calm")
     assert adv["candidates"][0]["improved"] > calm_row["improved"]
+
+
+def test_marginal_block_is_the_schur_complement():
+    from ident.identifiability import marginal_block
+    rng = np.random.default_rng(3)
+    Sz, S0 = rng.normal(size=(200, 5)), rng.normal(size=(200, 6))
+    f = 10.0
+    B = marginal_block(Sz, S0, f)
+    schur = Sz.T @ Sz - Sz.T @ S0 @ np.linalg.solve(S0.T @ S0 + np.eye(6) / f ** 2, S0.T @ Sz)
+    assert B.shape == (5, 5)
+    np.testing.assert_allclose(B.T @ B, schur, rtol=1e-10, atol=1e-10)
+    assert np.all(np.linalg.eigvalsh(Sz.T @ Sz - B.T @ B) > 0)     # the nuisance costs information
+
+
+def test_posterior_std_is_what_output_error_reports():
+    """The analysis marginalises each trial's unknown initial state as the estimators do: on a
+    noisy 240 s identification input its posterior std equals output error's own std, while
+    taking the first sample as the exact initial state understates X_Huu's std by about 10%."""
+    import ident
+    from ident.trials import add_noise, identification_input_trial
+    from sim.noise import NoiseModel
+    truth = reference_model()
+    logs = add_noise([identification_input_trial(truth)], NoiseModel(), 7)
+    free = ["X_Au", "X_Hu", "X_Huu", "C_R1"]
+    res = ident.identify(logs, method="oe", options={"free": free}, base_model=truth)
+    names = list(res.names)
+    oe_std = np.array([res.std[names.index(n)] for n in free])
+    A = res.identifiability
+    assert A["initial_state"] == "estimated"
+    est = np.array([A["posterior_std"][A["names"].index(n)] for n in free])
+    np.testing.assert_allclose(est, oe_std, rtol=0.03)
+    known = analyse(truth, logs, free, res.prior_std[[names.index(n) for n in free]], initial_state="known")
+    k = free.index("X_Huu")
+    assert known.posterior_std[k] < 0.95 * oe_std[k]
+    with pytest.raises(IdentifiabilityError, match="initial_state"):
+        analyse(truth, logs, free, initial_state="first sample")
