@@ -7,23 +7,38 @@ many coefficients ended at exactly +-20%, never moved).
 
 1. noise-free: every identified coefficient and every informed combination within 1% of the
    truth? every confounded one flagged?
+   Each method twice: with the default options (which tell the filter the data have the
+   default measurement and process noise), and told the data are noise-free (meas_std and
+   state_q at 1e-3 of ident.ekf's defaults, as bench/bench_ident.py --checks).
 2. the default measurement noise (sim.noise.NoiseModel()): identified linear coefficients
    within 3%, nonlinear within 15%; 95% intervals of the default method covering the truth,
-   over 20 noise seeds.
+   over 20 noise seeds -- on the issue's trials, with the median reported std of each linear
+   coefficient next to its misses, and again on ident.trials.informative_set (the issue's
+   trials plus the extra trials ident.advice recommends, their noise with their own seeds).
+   "Identified" is always the status of each result's own identifiability analysis.
 
-    python -m bench.study_consistency [--seeds 20] [--methods ekf,oe] [--quick]
+    python -m bench.study_consistency [--seeds 20] [--methods ekf,oe] [--noisy-methods ekf,oe]
+                                      [--extended pitch,pitch+crosswind]
+                                      [--quick] [--no-record]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import subprocess
 import sys
 import time
+from pathlib import Path
+
+import math
 
 import numpy as np
 
 import ident
+import ident.api
+from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q
 from ident.report import write_report
-from ident.trials import fit_set, reference_model
+from ident.trials import fit_set, informative_set, reference_model
 from sim.noise import NoiseModel
 
 Z95 = 1.959963984540054
@@ -46,13 +61,21 @@ def judge(res, truth):
     """Per coefficient (identified ones) and per informed combination: relative error."""
     A = res.identifiability
     names = list(res.names)
+    grouped = {m for g in A["groups"] for m in g["members"]}
     rows = []
     for n in res.free:
         k = names.index(n)
         st = A["status"][n]
         rel = (res.theta[k] - truth.theta[k]) / truth.theta[k]
         cover = abs(res.theta[k] - truth.theta[k]) <= Z95 * res.std[k]
-        rows.append({"name": n, "status": st, "rel": rel, "cover": cover, "linear": is_linear(truth, n)})
+        an = list(A.get("names", []))
+        j = an.index(n) if n in an else None
+        ratio = A["posterior_over_prior"][j] if j is not None else float("nan")
+        ana = A["posterior_std"][j] / abs(truth.theta[k]) if j is not None else float("nan")
+        rows.append({"name": n, "status": st, "rel": rel, "cover": cover, "linear": is_linear(truth, n),
+                     "rel_std": res.std[k] / abs(truth.theta[k]), "ratio": ratio, "ana_std": ana,
+                     # the Fisher analysis alone would call it identified; the method's own std lowered it
+                     "lowered": st == "not identified" and n not in grouped and ratio <= A.get("r_max", 0.3)})
     combos = []
     for g in A["groups"]:
         for c in g["combinations"]:
@@ -83,95 +106,281 @@ def structural_facts(truth, logs) -> list:
     return lines + [""]
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--methods", default="ekf,oe", help="methods for the noise-free part")
-    ap.add_argument("--noisy-method", default="ekf", help="the default method (coverage over seeds)")
-    ap.add_argument("--report", default=None, help="write the noise-free report of the first method here")
-    a = ap.parse_args(argv)
-    truth = reference_model()
-    guess = initial_guess(truth)
-    out = ["Truth: `ident.trials.reference_model()` (seed structure, fixed coefficients); trials: 5/5, 15/15, "
-           "25/25 zig-zags and a 25 deg turning circle in a steady 10 m/s wind from 45 deg, 10 Hz; initial "
-           "guess: every coefficient off by +-20%; statuses from ident.identifiability on the result.", ""]
-    logs = fit_set(truth)
-    out += structural_facts(truth, logs)
-    # 1. noise-free
-    out += ["### Noise-free", "", "| method | time [s] | identified | within 1% | combinations informed | "
-            "within 1% | confounded flagged | worst identified |", "|---|---:|---:|---:|---:|---:|---|---|"]
-    for method in a.methods.split(","):
-        t0 = time.perf_counter()
-        res = ident.identify(logs, method=method, base_model=guess)
-        dt = time.perf_counter() - t0
-        rows, combos = judge(res, truth)
-        idn = [r for r in rows if r["status"] == "identified"]
-        ok = [r for r in idn if abs(r["rel"]) <= 0.01]
-        ci = [c for c in combos if c["informed"]]
-        cok = [c for c in ci if abs(c["rel"]) <= 0.01]
-        flagged = sorted({n for g in res.identifiability["groups"] for n in g["members"]})
-        worst = max(idn, key=lambda r: abs(r["rel"])) if idn else None
-        print(f"noise-free {method}: {dt:.1f} s; identified {len(ok)}/{len(idn)} within 1%; "
-              f"combinations {len(cok)}/{len(ci)} within 1%; flagged {flagged}")
-        for r in rows:
-            print(f"   {r['name']:8s} {r['status']:15s} {100 * r['rel']:+8.3f}%")
-        for c in combos:
-            print(f"   {c['expr']:20s} informed={c['informed']} {100 * c['rel']:+8.3f}%")
-        out.append(f"| {method} | {dt:.1f} | {len(idn)} | {len(ok)} | {len(ci)} | {len(cok)} | "
-                   f"{', '.join(flagged)} | {worst['name'] if worst else '—'} {100 * worst['rel']:+.2f}% |"
-                   if worst else f"| {method} | {dt:.1f} | 0 | 0 | {len(ci)} | {len(cok)} | {', '.join(flagged)} | — |")
-        if a.report and method == a.methods.split(",")[0]:
-            write_report(res, a.report, truth=truth, title=f"Consistency (noise-free, {method})")
-    out.append("")
-    # 2. noise, seeds
-    m = a.noisy_method
-    lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
+TIGHT = {"meas_std": {c: 1e-3 * v for c, v in DEFAULT_MEAS_STD.items()},
+         "state_q": {c: 1e-3 * v for c, v in DEFAULT_STATE_Q.items()}}
+
+EXTENDED = {   # label -> (description, trial-set maker with noise and seed)
+    "pitch": ("the issue's four trials + the calm identification input with pitch changes (240 s)",
+              lambda m, noise, seed: informative_set(m, noise, seed, crosswind_zigzag=False)),
+    "pitch+crosswind": ("the issue's four trials + the calm identification input with pitch changes (240 s) "
+                        "+ a 15/15 zig-zag in a 10 m/s crosswind from 90 deg",
+                        lambda m, noise, seed: informative_set(m, noise, seed, crosswind_zigzag=True)),
+}
+
+
+def _pct(x) -> str:
+    return f"{100 * x:+.3f}%"
+
+
+def noise_free(truth, guess, logs, method, label, options, report=None):
+    """One noise-free identification: (table row, combination lines, summary line)."""
     t0 = time.perf_counter()
-    per_seed = []
-    misses = {}
-    for s in range(a.seeds):
-        noisy = fit_set(truth, noise=NoiseModel(), seed=100 * s)
-        res = ident.identify(noisy, method=m, base_model=guess)
+    res = ident.identify(logs, method=method, options=options, base_model=guess)
+    dt = time.perf_counter() - t0
+    rows, combos = judge(res, truth)
+    idn = [r for r in rows if r["status"] == "identified"]
+    ok = [r for r in idn if abs(r["rel"]) <= 0.01]
+    ci = [c for c in combos if c["informed"]]
+    cok = [c for c in ci if abs(c["rel"]) <= 0.01]
+    flagged = sorted({n for g in res.identifiability["groups"] for n in g["members"]})
+    notid = sorted(r["name"] + ("*" if r["lowered"] else "") for r in rows if r["status"] == "not identified")
+    worst = max(idn, key=lambda r: abs(r["rel"])) if idn else None
+    outside = [r for r in idn if abs(r["rel"]) > 0.01]
+    if outside:
+        worst_txt = "outside 1%: " + ", ".join(f"{r['name']} {100 * r['rel']:+.2f}% (post./prior {r['ratio']:.2g})"
+                                               for r in outside)
+    else:
+        worst_txt = f"worst {worst['name']} {100 * worst['rel']:+.3f}%" if worst else "—"
+    print(f"noise-free {method}, {label}: {dt:.1f} s; identified {len(ok)}/{len(idn)} within 1%; "
+          f"combinations {len(cok)}/{len(ci)} within 1%; flagged {flagged}", flush=True)
+    for r in rows:
+        print(f"   {r['name']:8s} {r['status']:15s} {100 * r['rel']:+9.4f}%  post./prior {r['ratio']:.3f}")
+    for c in combos:
+        print(f"   {c['expr']:20s} informed={c['informed']} {100 * c['rel']:+9.4f}%")
+    met = len(ok) == len(idn) and len(cok) == len(ci)
+    row = (f"| {method} | {label} | {dt:.1f} | {len(idn)} | {len(ok)} | {len(ci)} | {len(cok)} | "
+           f"{'**yes**' if met else 'no'} | {', '.join(flagged) or 'none'} | {', '.join(notid) or 'none'} | "
+           f"{worst_txt} |")
+    bad = [f"{r['name']} {100 * r['rel']:+.2f}%" for r in outside] + \
+          [f"{c['expr']} {100 * c['rel']:+.2f}%" for c in ci if abs(c["rel"]) > 0.01]
+    summary = (f"- noise-free, {method}, {label}: {len(ok)}/{len(idn)} identified and {len(cok)}/{len(ci)} informed "
+               f"combinations within 1% -- bar {'met' if met else 'not met (' + ', '.join(bad) + ')'}; "
+               f"confounded flagged: {', '.join(flagged) or 'none'}")
+    clines = [f"{method}, {label}: " + "; ".join(
+        f"{c['expr']} {_pct(c['rel'])} ({'informed' if c['informed'] else 'not informed'})" for c in combos)]
+    if report:
+        write_report(res, report, truth=truth, title=f"Consistency (noise-free, {method}, {label})")
+    return row, clines, summary
+
+
+def _expected_misses(stds, bound) -> float:
+    """Expected number of |error| > bound over the seeds if each error were N(0, reported std^2)."""
+    return float(sum(math.erfc(bound / (s * math.sqrt(2.0))) for s in stds if s > 0))
+
+
+def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", short=""):
+    """``seeds`` noisy identifications (noise seed 100 s for seed s): (markdown lines, summary line)."""
+    lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
+    per_seed, misses, per_coef, lowered = [], {}, {}, {}
+    seeds_ok = 0
+    t0 = time.perf_counter()
+    for s in range(seeds):
+        res = ident.identify(make_logs(truth, NoiseModel(), 100 * s), method=method, base_model=guess)
         rows, combos = judge(res, truth)
         c1 = c2 = 0
         for r in rows:
-            if r["status"] == "identified":
-                good = abs(r["rel"]) <= (0.03 if r["linear"] else 0.15)
-                if r["linear"]:
-                    lin_n += 1
-                    lin_ok += good
-                else:
-                    nl_n += 1
-                    nl_ok += good
-                if not good:
-                    misses.setdefault(r["name"], []).append(f"{100 * float(r['rel']):+.1f}")
-                cov_n += 1
-                cov_ok += bool(r["cover"])
-                c1 += 1
-                c2 += bool(r["cover"])
+            if r["lowered"]:
+                lowered[r["name"]] = lowered.get(r["name"], 0) + 1
+            if r["status"] != "identified":
+                continue
+            bound = 0.03 if r["linear"] else 0.15
+            good = abs(r["rel"]) <= bound
+            if r["linear"]:
+                lin_n += 1
+                lin_ok += good
+            else:
+                nl_n += 1
+                nl_ok += good
+            pc = per_coef.setdefault(r["name"], {"linear": r["linear"], "rel": [], "std": [], "ana": [], "cover": 0})
+            pc["rel"].append(float(r["rel"]))
+            pc["std"].append(float(r["rel_std"]))
+            pc["ana"].append(float(r["ana_std"]))
+            pc["cover"] += bool(r["cover"])
+            if not good:
+                misses.setdefault(r["name"], []).append(f"{100 * float(r['rel']):+.1f}")
+            cov_n += 1
+            cov_ok += bool(r["cover"])
+            c1 += 1
+            c2 += bool(r["cover"])
         for c in combos:
             if c["informed"]:
                 cov_n += 1
                 cov_ok += bool(c["cover"])
         per_seed.append(c2 / max(c1, 1))
-        print(f"seed {s}: coverage of identified {c2}/{c1}", flush=True)
+        seeds_ok += all((abs(r["rel"]) <= (0.03 if r["linear"] else 0.15)) for r in rows if r["status"] == "identified")
+        print(f"{title} seed {s}: coverage of identified {c2}/{c1}; misses so far "
+              f"{sum(len(v) for v in misses.values())}", flush=True)
     dt = time.perf_counter() - t0
+    out = [f"### {title}", ""]
+    if extra_note:
+        out += [extra_note, ""]
+    if seeds == 0:
+        return out + ["- no seeds run (--seeds 0)", ""], f"- noise, {short}: no seeds run"
     cover = cov_ok / max(cov_n, 1)
-    print(f"noisy ({m}, {a.seeds} seeds, {dt:.0f} s): linear within 3%: {lin_ok}/{lin_n}; nonlinear within 15%: "
-          f"{nl_ok}/{nl_n}; 95% interval coverage {cover:.3f} ({cov_ok}/{cov_n})")
-    out += [f"### Default measurement noise, {a.seeds} seeds, method {m}", "",
-            f"- identified linear coefficients within 3%: {lin_ok}/{lin_n} (over all seeds)",
-            f"- identified nonlinear coefficients within 15%: {nl_ok}/{nl_n}",
+    print(f"{title} ({method}, {seeds} seeds, {dt:.0f} s): linear within 3%: {lin_ok}/{lin_n}; nonlinear within "
+          f"15%: {nl_ok}/{nl_n}; 95% interval coverage {cover:.3f} ({cov_ok}/{cov_n})", flush=True)
+    out += [f"- identified linear coefficients within 3%: **{lin_ok}/{lin_n}** (over all seeds)",
+            f"- identified nonlinear coefficients within 15%: **{nl_ok}/{nl_n}**",
             f"- 95% intervals covering the truth (identified coefficients and informed combinations): "
-            f"**{100 * cover:.1f}%** ({cov_ok}/{cov_n}); per seed min {100 * min(per_seed):.0f}%, "
-            f"max {100 * max(per_seed):.0f}%", f"- time for {a.seeds} identifications: {dt:.0f} s",
+            f"**{100 * cover:.1f}%** ({cov_ok}/{cov_n}); per seed (identified coefficients) min "
+            f"{100 * min(per_seed):.0f}%, max {100 * max(per_seed):.0f}%",
+            f"- seeds in which every identified linear coefficient is within 3% and every nonlinear one within "
+            f"15%: **{seeds_ok}/{seeds}**",
+            f"- time for {seeds} identifications: {dt:.0f} s",
             "- outside their bound (coefficient: errors in % over the seeds where it was identified): "
-            + ("; ".join(f"{n}: {', '.join(v)}" for n, v in sorted(misses.items())) or "none"), ""]
+            + ("; ".join(f"{n}: {', '.join(v)}" for n, v in sorted(misses.items())) or "none"),
+            "- identified by the Fisher analysis alone but not by the method's own std, so reported \"not "
+            "identified\" and not held to a bar (coefficient: seeds): "
+            + (", ".join(f"{n}: {c}" for n, c in sorted(lowered.items())) or "none"), "",
+            "Linear coefficients (bar 3%): the misses against what the method itself reports. \"expected "
+            "misses\" = sum over the seeds of P(|error| > 3%) for an error N(0, reported std^2); \"analysis std\" "
+            "= the posterior std of the result's own identifiability analysis (Fisher information of these trials "
+            "at the estimate, prior 50%, default noise, each trial's initial state unknown as the estimators have it), i.e. what the data allow.", "",
+            "| linear coefficient | seeds identified | misses of 3% | expected misses | median reported std | "
+            "median analysis std | rms error | 95% interval covers |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for n, pc in per_coef.items():
+        if not pc["linear"]:
+            continue
+        rel, std = np.array(pc["rel"]), np.array(pc["std"])
+        out.append(f"| {n} | {len(rel)} | {int(np.sum(np.abs(rel) > 0.03))} | {_expected_misses(std, 0.03):.1f} | "
+                   f"{100 * np.median(std):.2f}% | {100 * np.median(pc['ana']):.2f}% | "
+                   f"{100 * np.sqrt(np.mean(rel ** 2)):.2f}% | {pc['cover']}/{len(rel)} |")
+    nl_miss = [n for n, pc in per_coef.items() if not pc["linear"] and n in misses]
+    if nl_miss:
+        out += ["", "Nonlinear coefficients with misses (bar 15%): " + "; ".join(
+            f"{n}: {len(misses[n])} of {len(per_coef[n]['rel'])} seeds, median reported std "
+            f"{100 * np.median(per_coef[n]['std']):.1f}% (analysis std {100 * np.median(per_coef[n]['ana']):.1f}%), "
+            f"expected misses {_expected_misses(per_coef[n]['std'], 0.15):.1f}" for n in nl_miss)]
+    summary = (f"- noise, {short}: linear {lin_ok}/{lin_n} within 3% (bar {'met' if lin_ok == lin_n else 'not met'}), "
+               f"nonlinear {nl_ok}/{nl_n} within 15% (bar {'met' if nl_ok == nl_n else 'not met'}), 95% coverage "
+               f"{100 * cover:.1f}% (bar >= 90%: {'met' if cover >= 0.9 else 'not met'}); every bar in "
+               f"{seeds_ok}/{seeds} seeds; misses: "
+               + (", ".join(f"{n} {len(v)}" for n, v in sorted(misses.items())) or "none"))
+    return out + [""], summary
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _git(*args) -> str:
+    try:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    except OSError:
+        return ""
+
+
+def code_state() -> tuple:
+    """(HEAD, diff of the working tree in ident/ and sim/ against HEAD): what this run computes with."""
+    return _git("rev-parse", "HEAD"), _git("diff", "HEAD", "--", "ident", "sim")
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--methods", default="ekf,oe", help="methods for the noise-free part")
+    ap.add_argument("--noisy-methods", default="ekf",
+                    help="methods of the noisy seeds, the default method (ekf) first: its coverage is the bar")
+    ap.add_argument("--extended", default="pitch,pitch+crosswind",
+                    help=f"noisy blocks on ident.trials.informative_set, comma list of {sorted(EXTENDED)} ('' none)")
+    ap.add_argument("--tight-passes", type=int, default=3, help="EKF passes of the 'told noise-free' runs")
+    ap.add_argument("--quick", action="store_true", help="2 seeds, EKF only, no record (checks the code)")
+    ap.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
+    ap.add_argument("--report", default=None, help="write the noise-free report of the first method here")
+    a = ap.parse_args(argv)
+    if a.seeds < 0:
+        ap.error("--seeds must be >= 0")
+    if a.quick:
+        a.seeds, a.methods, a.no_record = min(a.seeds, 2), "ekf", True
+    extended = [e for e in a.extended.split(",") if e]
+    for e in extended:
+        if e not in EXTENDED:
+            ap.error(f"unknown --extended {e!r}; known: {sorted(EXTENDED)}")
+    t_all = time.perf_counter()
+    head0, dirty0 = code_state()
+    truth = reference_model()
+    guess = initial_guess(truth)
+    out = ["Truth: `ident.trials.reference_model()` (seed structure, fixed coefficients); trials: 5/5, 15/15, "
+           "25/25 zig-zags and a 25 deg turning circle in a steady 10 m/s wind from 45 deg, 10 Hz; initial "
+           "guess: every coefficient off by +-20%; statuses (identified / combination / not identified) from "
+           "ident.identifiability on each result, as `identify` returns them.", ""]
+    logs = fit_set(truth)
+    out += structural_facts(truth, logs)
+    # 1. noise-free
+    tight = {**TIGHT, "passes": a.tight_passes}
+    variants = [("default", None),
+                (f"told noise-free, hold linear, {a.tight_passes} passes", tight),
+                (f"told noise-free, hold staircase, {a.tight_passes} passes", {**tight, "hold": "staircase"})]
+    if "noise" in {f.name for f in dataclasses.fields(ident.api.IdentifyOptions)}:
+        variants.append(("noise estimated from the logs (noise=\"estimate\"), otherwise default", {"noise": "estimate"}))
+    out += ["### Noise-free", "",
+            "Default options tell the filter the logs carry the default measurement noise (meas_std) and "
+            "process noise (state_q); the next two rows of each method tell it the logs are noise-free "
+            "(meas_std and state_q at 1e-3 of ident.ekf's defaults, as `python bench/bench_ident.py --checks`; "
+            f"{a.tight_passes} passes{', the default number' if a.tight_passes == 3 else ''}), first with the default control "
+            "hold (linear interpolation between the 10 Hz samples), then with hold \"staircase\" (the simulator's "
+            "own 0.02 s steps rebuilt from the log), so the two differ only in the discretisation. "
+            "A last row (where identify has the option) lets identify estimate the measurement noise from the logs "
+            "(noise=\"estimate\"), state_q default. "
+            "The statuses are each result's identifiability analysis as `identify` returns it: the Fisher analysis "
+            "with the meas_std the result used (told noise-free it can call more coefficients identified, and each "
+            "of them is then held to the 1% bar), with \"identified\" lowered to \"not identified\" where the "
+            "method's own posterior/prior std exceeds 0.3. post./prior: the Fisher analysis' posterior/prior std "
+            "ratio (identified at <= 0.3).", "",
+            "| method | options | time [s] | identified | within 1% | combinations informed | within 1% | "
+            "bar met | flagged (confounded groups) | not identified (*: by the method's own std only) | identified outside 1% (else the worst) |",
+            "|---|---|---:|---:|---:|---:|---:|---|---|---|---|"]
+    combo_lines, summary = [], []
+    methods = [m for m in a.methods.split(",") if m]
+    for method in methods:
+        for label, opts in variants:
+            row, cl, sm = noise_free(truth, guess, logs, method, label, opts,
+                                     a.report if (a.report and method == methods[0] and opts is None) else None)
+            out.append(row)
+            combo_lines += cl
+            summary.append(sm)
+    out += ["", "Error of every combination of the confounded groups (estimate vs the truth's combination):", ""]
+    out += [f"- {c}" for c in combo_lines] + [""]
+    # 2. noise, seeds: the default method first (its coverage is the bar), then any others
+    for m in [x for x in a.noisy_methods.split(",") if x]:
+        lines, sm = noisy_block(truth, guess, lambda mod, noise, seed: fit_set(mod, noise=noise, seed=seed), a.seeds,
+                                m, f"Default measurement noise, {a.seeds} seeds, method {m} (default options), the "
+                                "issue's trials", "Noise seeds 100 s .. 100 s + 3 for seed s (ident.trials.fit_set).",
+                                f"{m}, {a.seeds} seeds, the issue's four trials")
+        out += lines
+        summary.append(sm)
+        for e in extended:
+            desc, make = EXTENDED[e]
+            lines, sm = noisy_block(truth, guess, make, a.seeds, m,
+                                    f"Default measurement noise, {a.seeds} seeds, method {m} (default options), {desc}",
+                                    f"`ident.trials.informative_set` ({e}): the same noisy logs of the four issue "
+                                    "trials (seeds 100 s .. 100 s + 3) plus the extra trial(s) ident.advice ranks "
+                                    "best, their noise with their own seeds (100 s + 4, 100 s + 5). Same initial "
+                                    "guess, same bars; statuses again from each result's identifiability analysis.",
+                                    f"{m}, {a.seeds} seeds, informative_set ({e})")
+            out += lines
+            summary.append(sm)
+    dt_all = time.perf_counter() - t_all
+    out += [f"Whole study: {dt_all / 60:.1f} min."]
+    k = out.index("") + 1      # the summary right after the first paragraph
+    out[k:k] = ["### Summary of this run (bars: every identified coefficient of every seed; details below)", "",
+                *summary, ""]
+    head1, dirty1 = code_state()
+    changed = bool(head0 and head1) and (bool(_git("diff", head0, head1, "--", "ident", "sim")) or dirty0 != dirty1)
+    out += [f"Code: commit {head0[:7]}" + (" with uncommitted changes in ident/ or sim/" if dirty0 else "")
+            + " at the start of the run" + ("; ident/ or sim/ CHANGED during the run" if changed else
+                                              ", unchanged in ident/ and sim/ until its end") + "."]
     body = "\n".join(out)
     print(body)
+    if changed:
+        print("not recorded: ident/ or sim/ changed during the run; run again")
+        return
+    if a.no_record:
+        print("(not recorded: --quick / --no-record)")
+        return
     try:
         from bench._record import record
-        record("ident consistency study", body, "python -m bench.study_consistency " + " ".join(argv or sys.argv[1:]))
+        record("ident consistency study", body, "python -m bench.study_consistency " + " ".join(argv))
     except Exception as e:  # noqa: BLE001
         print("could not record:", e)
 
