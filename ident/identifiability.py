@@ -24,7 +24,15 @@ a coefficient seen mainly through the slow speed response (C_R1, the rudder drag
 against the unknown initial speed; on ident.trials.informative_set its posterior std is 1.2%
 with the initial state estimated against 0.35% with it taken as known from the first sample,
 and the estimators' own std (EKF without process noise, output error) is 1.2%.
-``initial_state="known"`` gives the old, optimistic figure.  A direction of coefficient space
+``initial_state="known", residual_noise=False`` gives the old, optimistic figure.
+
+Where the model does not follow the data to the assumed noise (model or discretisation
+error, or more noise than assumed), the information is smaller than the noise alone says: per
+trial and channel the rms of the whitened re-simulation residuals (initial state corrected by
+S_0) is computed, and a channel missed by more than RESIDUAL_MARGIN (1.5) times its noise
+takes that residual level as its noise (``residual_noise``, default on; the levels are in
+``residual_levels`` and a note names the trials and channels).  With the right model and noise
+the levels are about 1 and nothing changes.  A direction of coefficient space
 with singular value s is known to 1/sqrt(1 + s^2) of its prior: it is *resolved* if s >= s_min.
 
 Structural confounding is found scale-free: the sensitivity columns are normalised to unit
@@ -57,6 +65,9 @@ STATE_INDEX = {n: i for i, n in enumerate(CHANNELS)}
 DEFAULT_NOISE_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
 AIR_WATER = {"ua": "u", "va": "v", "ava": "av"}
 INITIAL_STATES = ("estimated", "known")
+# A channel whose re-simulation residuals exceed this many times its assumed noise std has its
+# noise taken as the residual level in the analysis (see sensitivity_blocks).
+RESIDUAL_MARGIN = 1.5
 
 
 class IdentifiabilityError(ValueError):
@@ -257,6 +268,7 @@ class Identifiability:
     channels: list
     notes: list = field(default_factory=list)
     initial_state: str = "estimated"   # each trial's initial state: nuisance ("estimated") or "known"
+    residual_levels: list | None = None   # per trial {channel: residual rms / noise std}, if computed
 
     def value(self, name):
         """(estimate, std) if identified, else None (never a made-up value)."""
@@ -280,28 +292,68 @@ class Identifiability:
             "r_max": self.r_max,
             "collinear_threshold": self.collinear, "collinearity_values": f(self.collinearity_values), "n_samples": self.n_samples, "channels": self.channels,
             "notes": list(self.notes), "initial_state": self.initial_state,
+            "residual_levels": self.residual_levels,
         }
 
 
+def whitened_residuals(log, xs, noise_std=None, stride: int = 1) -> np.ndarray:
+    """Measured minus simulated channels (rows as in ``sensitivity``: channel-major, samples
+    t[::stride], heading differences wrapped), each divided by its noise std."""
+    noise = dict(DEFAULT_NOISE_STD, **(noise_std or {}))
+    out = []
+    for ch in measured_channels(log):
+        d = np.asarray(getattr(log, ch), dtype=float)[::max(1, int(stride))] - xs[:, STATE_INDEX[ch]]
+        if ch == "psi":
+            d = np.angle(np.exp(1j * d))
+        out.append(d / noise[ch])
+    return np.concatenate(out)
+
+
+def residual_factors(log, e, S0=None, factor: float = INITIAL_STATE_STD_FACTOR) -> dict:
+    """Per measured channel, the rms of the whitened residuals e (after the best linearised
+    correction of the initial state where S0 is given): about 1 when the model follows the
+    data to the assumed noise, larger when model or discretisation error dominates."""
+    if S0 is not None:
+        q = np.linalg.solve(S0.T @ S0 + np.eye(S0.shape[1]) / factor ** 2, S0.T @ e)
+        e = e - S0 @ q
+    chs = measured_channels(log)
+    K = len(e) // max(1, len(chs))
+    return {ch: float(np.sqrt(np.mean(e[i * K:(i + 1) * K] ** 2))) for i, ch in enumerate(chs)}
+
+
 def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: int = 1,
-                       max_step_s: float = 0.1, initial_state: str = "estimated") -> list:
+                       max_step_s: float = 0.1, initial_state: str = "estimated",
+                       residual_noise: bool = True, factors_out: list | None = None) -> list:
     """Per trial a matrix B with B^T B = the trial's Fisher information on the scaled free
     coefficients, for reuse across analyses of trial subsets: S_z itself with
     ``initial_state="known"``, else (default "estimated") the marginal block of S_z with the
-    trial's initial state as nuisance (``marginal_block``)."""
+    trial's initial state as nuisance (``marginal_block``).
+
+    residual_noise: where the model's re-simulation misses a channel by more than
+    RESIDUAL_MARGIN times its assumed noise (rms of the whitened residuals, initial state
+    corrected), that channel's noise is taken as the residual level instead (its rows are
+    divided by the ratio): the information the data carry about the model is limited by how well
+    the model follows them.  The ratios of each trial are appended to ``factors_out``."""
     if initial_state not in INITIAL_STATES:
         raise IdentifiabilityError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
     names_all = list(model.coefficient_names)
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, list(free), prior_std)
-    if initial_state == "known":
-        return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0]
-                for lg in trials]
     out = []
     for lg in trials:
-        Sz, _, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
-                                initial_state=True)
-        out.append(marginal_block(Sz, S0))
+        Sz, xs, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
+                                 initial_state=True)
+        if residual_noise:
+            rho = residual_factors(lg, whitened_residuals(lg, xs, noise_std, stride),
+                                   S0 if initial_state == "estimated" else None)
+            scale = {ch: (r if r > RESIDUAL_MARGIN else 1.0) for ch, r in rho.items()}
+            if factors_out is not None:
+                factors_out.append(rho)
+            if any(v != 1.0 for v in scale.values()):
+                K = Sz.shape[0] // len(rho)
+                w = np.concatenate([np.full(K, 1.0 / scale[ch]) for ch in rho])[:, None]
+                Sz, S0 = Sz * w, S0 * w
+        out.append(Sz if initial_state == "known" else marginal_block(Sz, S0))
     return out
 
 
@@ -356,7 +408,8 @@ def _fmt_combo(names, c) -> str:
 
 def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=None, r_max: float = 0.3,
             collinear: float = 1e-4, stride: int = 1, max_step_s: float = 0.1,
-            link: float = 0.3, blocks: list | None = None, initial_state: str = "estimated") -> Identifiability:
+            link: float = 0.3, blocks: list | None = None, initial_state: str = "estimated",
+            residual_noise: bool = True) -> Identifiability:
     """Identifiability of the free coefficients from ``trials`` (TrialLogs).
 
     model: the MMG model to linearise about (``result.model`` if a result is given);
@@ -367,7 +420,9 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     which a direction is structurally unresolved; stride/max_step_s: re-simulation sampling;
     blocks: the trials' sensitivities from ``sensitivity_blocks`` (same free, prior and
     initial_state), if known; initial_state: "estimated" (default: each trial's initial state
-    is a nuisance, as the estimators treat it) or "known" (taken from the first sample)."""
+    is a nuisance, as the estimators treat it) or "known" (taken from the first sample);
+    residual_noise: use the residual level for channels the model misses by more than
+    RESIDUAL_MARGIN times their noise (see ``sensitivity_blocks``; noted in ``notes``)."""
     if result is not None:
         model = result.model
         free = list(result.free) if free is None else free
@@ -396,9 +451,23 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
         prior_std = np.asarray(prior_std, dtype=float)[fidx]     # given over all coefficients
     p = _prior_array(model, free, prior_std)
     if blocks is None:
-        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s, initial_state)
+        factors: list = []
+        blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s, initial_state,
+                                    residual_noise, factors)
+        for k, (lg, rho) in enumerate(zip(trials, factors)):
+            big = {ch: r for ch, r in rho.items() if r > RESIDUAL_MARGIN}
+            if big:
+                meta = getattr(lg, "meta", {}) or {}
+                name = meta.get("name") or meta.get("manoeuvre") or f"trial {k}"
+                notes.append(f"{name}: the model's re-simulation misses "
+                             + ", ".join(f"{ch} by {r:.3g}x" for ch, r in big.items())
+                             + " the assumed noise std (model or discretisation error, or noise larger than "
+                             "assumed); the analysis takes that residual level as the noise of those channels")
+        residual_levels = factors if residual_noise else None
     elif len(blocks) != len(trials):
         raise IdentifiabilityError("need one sensitivity block per trial")
+    else:
+        residual_levels = None
     channels = sorted({c for lg in trials for c in measured_channels(lg)})
     nsamp = sum(len(lg.t) for lg in trials)
     Sz = np.concatenate(blocks, axis=0)
@@ -487,4 +556,4 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     if nsamp < 50:
         notes.append(f"only {nsamp} samples in all: the linearised statistics are rough")
     return Identifiability(free, theta_free, p, pstd, cov, corr, ratio, s_full, V, status, groups,
-                           r_max, collinear, sn_full, nsamp, channels, notes, initial_state)
+                           r_max, collinear, sn_full, nsamp, channels, notes, initial_state, residual_levels)

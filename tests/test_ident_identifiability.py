@@ -151,8 +151,34 @@ def test_posterior_std_is_what_output_error_reports():
     assert A["initial_state"] == "estimated"
     est = np.array([A["posterior_std"][A["names"].index(n)] for n in free])
     np.testing.assert_allclose(est, oe_std, rtol=0.03)
-    known = analyse(truth, logs, free, res.prior_std[[names.index(n) for n in free]], initial_state="known")
+    known = analyse(truth, logs, free, res.prior_std[[names.index(n) for n in free]], initial_state="known",
+                     residual_noise=False)
     k = free.index("X_Huu")
     assert known.posterior_std[k] < 0.95 * oe_std[k]
     with pytest.raises(IdentifiabilityError, match="initial_state"):
         analyse(truth, logs, free, initial_state="first sample")
+
+
+def test_residual_level_replaces_the_noise_where_the_model_misses():
+    """With the true model the re-simulation residuals are at the noise level (about 1 per
+    channel, nothing changed); with a wrong model they are far above it, the analysis says so
+    and takes the residual level as the noise, so it claims less information."""
+    from ident.identifiability import RESIDUAL_MARGIN
+    from ident.trials import add_noise, zigzag_trial
+    from sim.noise import NoiseModel
+    truth = reference_model()
+    logs = add_noise([zigzag_trial(truth, 15.0)], NoiseModel(), 11)
+    free = ["Y_Hv", "N_Hv", "C_R4"]
+    good = analyse(truth, logs, free, **FAST)
+    (lv,) = good.residual_levels
+    assert set(lv) == {"x", "y", "psi", "u", "v", "r"}
+    assert all(0.8 < v < 1.2 for v in lv.values()), lv
+    assert not any("misses" in n for n in good.notes)
+    wrong = truth.with_coefficients(np.where(np.array(truth.coefficient_names) == "N_Hv", 0.7, 1.0) * truth.theta)
+    bad = analyse(wrong, logs, free, **FAST)
+    worst = max(bad.residual_levels[0].values())
+    assert worst > RESIDUAL_MARGIN
+    assert any("misses" in n for n in bad.notes)
+    off = analyse(wrong, logs, free, residual_noise=False, **FAST)
+    assert off.residual_levels is None
+    assert np.all(bad.posterior_std > off.posterior_std * 1.2)
