@@ -340,6 +340,9 @@ def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: i
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, list(free), prior_std)
     out = []
+    if initial_state == "known" and not residual_noise:
+        return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0]
+                for lg in trials]
     for lg in trials:
         Sz, xs, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
                                  initial_state=True)
