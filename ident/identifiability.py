@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.units import DEG
+from sim.units import DEG, wrap_pi
 
 from .data import INITIAL_STATE_STD_FACTOR
 
@@ -303,9 +303,7 @@ def whitened_residuals(log, xs, noise_std=None, stride: int = 1) -> np.ndarray:
     out = []
     for ch in measured_channels(log):
         d = np.asarray(getattr(log, ch), dtype=float)[::max(1, int(stride))] - xs[:, STATE_INDEX[ch]]
-        if ch == "psi":
-            d = np.angle(np.exp(1j * d))
-        out.append(d / noise[ch])
+        out.append((wrap_pi(d) if ch == "psi" else d) / noise[ch])
     return np.concatenate(out)
 
 
@@ -339,10 +337,10 @@ def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: i
     names_all = list(model.coefficient_names)
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, list(free), prior_std)
-    out = []
     if initial_state == "known" and not residual_noise:
         return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0]
                 for lg in trials]
+    out = []
     for lg in trials:
         Sz, xs, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
                                  initial_state=True)
