@@ -1,6 +1,6 @@
 """REST for identification jobs, their progress stream, and the identification page.
 
-POST /api/identifications {trial_ids, method, options} -> 202 {id, status, ...} (instructor;
+POST /api/identifications {trial_ids, method, options, held_out_trial_ids} -> 202 {id, status, ...} (instructor;
 429 when the queue is full); GET /api/identifications; GET /api/identifications/{id} ->
 {status queued|running|done|failed|cancelled, progress 0..1, message, model_id, error, ...};
 POST /api/identifications/{id}/cancel (instructor; 409 when it has already ended);
@@ -40,6 +40,10 @@ class IdentificationCreate(BaseModel):
                                  description="ids of stored trials (POST /api/trials)")
     method: Literal["ekf", "ls", "oe"] = Field("ekf", description="ekf (augmented-state EKF), ls (equation-"
                                                                    "error least squares) or oe (output error)")
+    held_out_trial_ids: list[str] = Field(default_factory=list, max_length=50,
+                                          description="ids of stored trials not fitted, on which the "
+                                                      "report validates the model (default: none, and "
+                                                      "the report validates on the fitted trials, saying so)")
     options: dict = Field(default_factory=dict,
                           description="ident.IdentifyOptions fields (free, prior_std, passes, ...) and "
                                       "base_model_id (a stored model to start from; default 'default')")
@@ -62,11 +66,17 @@ def check_options(options: dict) -> None:
 def create_identification(body: IdentificationCreate, request: Request,
                           role: Role = Depends(require_instructor)):
     st = request.app.state
-    missing = [t for t in body.trial_ids if st.trials.get(t) is None]
-    if missing:
-        raise HTTPException(422, f"unknown trial id(s): {missing[:10]} (GET /api/trials lists the stored ones)")
-    if len(set(body.trial_ids)) != len(body.trial_ids):
-        raise HTTPException(422, "trial_ids lists a trial twice")
+    for field, ids in (("trial_ids", body.trial_ids), ("held_out_trial_ids", body.held_out_trial_ids)):
+        missing = [t for t in ids if st.trials.get(t) is None]
+        if missing:
+            raise HTTPException(422, f"{field}: unknown trial id(s) {missing[:10]} (GET /api/trials lists "
+                                     "the stored ones)")
+        if len(set(ids)) != len(ids):
+            raise HTTPException(422, f"{field} lists a trial twice")
+    both = sorted(set(body.trial_ids) & set(body.held_out_trial_ids))
+    if both:
+        raise HTTPException(422, f"trial(s) {both[:10]} are both fitted (trial_ids) and held out "
+                                 "(held_out_trial_ids): a held-out trial must not be fitted")
     base = body.options.get("base_model_id")
     if base is not None and (not isinstance(base, str) or st.models.get(base) is None):
         raise HTTPException(422, f"options.base_model_id: unknown model {base!r}")
@@ -74,7 +84,7 @@ def create_identification(body: IdentificationCreate, request: Request,
         raise HTTPException(422, "options: too large (at most 20000 characters of JSON)")
     check_options(body.options)
     try:
-        job = st.jobs.submit(body.trial_ids, body.method, body.options)
+        job = st.jobs.submit(body.trial_ids, body.method, body.options, body.held_out_trial_ids)
     except QueueFull as e:
         return JSONResponse({"detail": str(e)}, status_code=429, headers={"Retry-After": "10"})
     return JSONResponse(job, status_code=202, headers={"Location": f"/api/identifications/{job['id']}"})

@@ -1,14 +1,15 @@
 """Identification jobs: accepted in the database, run in worker processes, watched by a thread.
 
-``JobManager(store, trials, models, settings)``: ``submit(trial_ids, method, options)`` records a
-queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs already wait), ``cancel(id)``,
+``JobManager(store, trials, models, settings)``: ``submit(trial_ids, method, options,
+held_out_ids)`` records a queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs already wait), ``cancel(id)``,
 ``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
 the server-sent events), ``start()`` / ``stop()`` (the lifespan).
 
 Each running job is one ``multiprocessing`` process of the 'spawn' context (at most
 ``settings.ident_workers`` at once): it parses the stored trial files, calls the identification
 entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
-and a shared ``Event`` as ``cancel``, re-simulates the trials for validation, writes the model
+and a shared ``Event`` as ``cancel``, re-simulates the held-out trials (else, said so in the
+report, the fitted ones) for validation, writes the model
 file, the result and the report into a temporary directory and renames it to
 ``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the job's own
 pipe, read by the monitor thread, which updates the database (the job row and
@@ -91,7 +92,8 @@ WORKER_NICE = 10   # identification workers run at a lower CPU priority than the
 
 def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job (child process).  ``job``: id, method, options, trials
-    [(trial_id, path, filename)], models_dir, function, base_model_path (or None); ``out`` the
+    [(trial_id, path, filename)], held_out (the same, validated on but not fitted; may be
+    empty or absent), models_dir, function, base_model_path (or None); ``out`` the
     sending end of the job's own pipe.  Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
     failed {error}, cancelled {}."""
     try:
@@ -116,6 +118,8 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
 
         try:
             logs = [read_trial_log(Path(p).read_bytes(), name=name) for _, p, name in job["trials"]]
+            held_out = [read_trial_log(Path(p).read_bytes(), name=name)
+                        for _, p, name in job.get("held_out") or []]
         except (OSError, TrialLogError) as e:
             out.send((jid, "failed", {"error": f"a trial could not be read: {e}"}))
             return
@@ -150,7 +154,8 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         validation, notes = None, []
         try:
             from ident.validate import validate
-            validation = validate(result.model, logs)
+            validation = validate(result.model, held_out or logs)
+            validation["held_out"] = bool(held_out)
         except Cancelled:
             raise
         except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
@@ -168,7 +173,8 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         os.replace(tmp, models_dir / mid)
         tmp = None
         summary = {"method": job["method"], "free": list(result.free), "warnings": list(result.warnings)[:50],
-                   "elapsed_s": float(getattr(result, "elapsed_s", 0.0) or 0.0), "notes": notes}
+                   "elapsed_s": float(getattr(result, "elapsed_s", 0.0) or 0.0), "notes": notes,
+                   "held_out_trial_ids": [tid for tid, _, _ in job.get("held_out") or []]}
         out.send((jid, "done", {"model_id": mid, "name": name, "summary": summary}))
     except BaseException as e:  # noqa: BLE001 - every failure is reported, never a silent death
         from ident.errors import Cancelled
@@ -256,16 +262,18 @@ class JobManager:
         self.trials.close()
 
     # -- requests -------------------------------------------------------------------------
-    def submit(self, trial_ids: list[str], method: str, options: dict) -> dict:
+    def submit(self, trial_ids: list[str], method: str, options: dict,
+               held_out_ids: list[str] | tuple = ()) -> dict:
         with self.lock:
             if len(self.waiting) >= self.settings.ident_queue_size:
                 raise QueueFull(f"the identification queue is full ({self.settings.ident_queue_size} jobs "
                                 "waiting); try again when a job has finished")
             jid = new_job_id()
-            self.store.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, progress, "
-                               "message, created_at) VALUES (?, 'queued', ?, ?, ?, 0, ?, ?)",
+            self.store.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, "
+                               "held_out_ids_json, progress, message, created_at) "
+                               "VALUES (?, 'queued', ?, ?, ?, ?, 0, ?, ?)",
                                (jid, method, json.dumps(options), json.dumps(trial_ids),
-                                "waiting for a worker", time.time()))
+                                json.dumps(list(held_out_ids)), "waiting for a worker", time.time()))
             self.waiting.append(jid)
         return self.get(jid)
 
@@ -299,6 +307,7 @@ class JobManager:
         live = self.live.get(r["id"])
         out = {"id": r["id"], "status": r["status"], "method": r["method"],
                "options": json.loads(r["options_json"]), "trial_ids": json.loads(r["trial_ids_json"]),
+               "held_out_trial_ids": json.loads(r["held_out_ids_json"]),
                "progress": r["progress"], "message": r["message"], "model_id": r["model_id"],
                "error": r["error"], "created_at": r["created_at"], "started_at": r["started_at"],
                "finished_at": r["finished_at"]}
@@ -460,14 +469,16 @@ class JobManager:
 
     def _launch(self, job: dict) -> None:
         jid = job["id"]
-        trials = []
-        for tid in job["trial_ids"]:
+        trials, held_out = [], []
+        for tid in job["trial_ids"] + job["held_out_trial_ids"]:
             rec = self.trials.get(tid)
             if rec is None or not self.trials.file_path(rec).exists():
-                self._finish(jid, "failed", f"trial {tid} is no longer stored (deleted after the job was "
+                what = "held-out trial" if tid in job["held_out_trial_ids"] else "trial"
+                self._finish(jid, "failed", f"{what} {tid} is no longer stored (deleted after the job was "
                                              "accepted)", "failed")
                 return
-            trials.append((tid, str(self.trials.file_path(rec)), rec["filename"]))
+            (held_out if tid in job["held_out_trial_ids"] else trials).append(
+                (tid, str(self.trials.file_path(rec)), rec["filename"]))
         base_id = job["options"].get("base_model_id") if isinstance(job["options"], dict) else None
         options = {k: v for k, v in job["options"].items() if k != "base_model_id"}
         base_path = None
@@ -477,7 +488,7 @@ class JobManager:
                 self._finish(jid, "failed", f"base model {base_id} is not stored", "failed")
                 return
             base_path = str(base_path)
-        spec = {"id": jid, "method": job["method"], "options": options, "trials": trials,
+        spec = {"id": jid, "method": job["method"], "options": options, "trials": trials, "held_out": held_out,
                 "models_dir": str(self.models.dir), "function": self.settings.ident_function,
                 "base_model_path": base_path}
         cancel = self.ctx.Event()

@@ -125,8 +125,11 @@ class ModelStore:
             name = Path(f).name
             if FIGURE_RE.match(name) and (d / "figures" / name).is_file():
                 figures.append({"name": name, "url": figure_url(name)})
+        v = rep.get("validation")
+        validation = None if not v else {"held_out": v.get("held_out"),
+                                         "trials": [t.get("name") for t in v.get("trials", [])]}
         return {"model_id": model_id, "method": rep.get("method"), "counts": rep.get("counts"),
-                "warnings": rep.get("warnings", []), "coefficients": rows,
+                "warnings": rep.get("warnings", []), "coefficients": rows, "validation": validation,
                 "combinations": rep.get("combinations", []), "figures": figures, "markdown": md,
                 "html": markdown_to_html(md, lambda src: figure_url(Path(src).name))}
 

@@ -73,8 +73,12 @@ MIGRATIONS: list[tuple[str, str]] = [
             created_at   REAL NOT NULL
         );
     """),
+    # the trials an identification job validates on without fitting them (app/jobs.py)
+    ("jobs held-out trials", """
+        ALTER TABLE jobs ADD COLUMN held_out_ids_json TEXT NOT NULL DEFAULT '[]';
+    """),
 ]
-"""(name, SQL) pairs; C2 appended trials, jobs, models."""
+"""(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials."""
 
 
 class StoreError(RuntimeError):

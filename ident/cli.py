@@ -1,7 +1,8 @@
 """acv-ident: identify an MMG model from trial logs, and validate it on held-out logs.
 
     acv-ident fit trial1.csv trial2.csv ... [--method ekf|ls|oe] [--out model.json]
-              [--report report.md] [--base model.json] [--free X_Hu,Y_Hv,...]
+              [--report report.md] [--held-out held_out1.csv ...] [--base model.json]
+              [--free X_Hu,Y_Hv,...]
               [--options options.json] [--no-progress]
     acv-ident validate model.json held_out1.csv ... [--truth truth.json] [--json out.json]
 
@@ -68,6 +69,9 @@ def _read_logs(paths):
 def cmd_fit(a) -> int:
     from .api import identify
     logs = _read_logs(a.trials)
+    held_out = _read_logs(a.held_out or [])
+    if held_out and not a.report:
+        raise SystemExit("acv-ident: --held-out needs --report (the validation goes into the report)")
     base = load_model(a.base) if a.base else None
     options = {}
     if a.options:
@@ -98,8 +102,15 @@ def cmd_fit(a) -> int:
         except ImportError:
             print("acv-ident: ident.report is not available; no report written", file=sys.stderr)
             return 1
-        write_report(result, a.report, out_json=a.report_json)
-        print(f"acv-ident: wrote {a.report}")
+        validation, figures = None, None
+        if held_out:
+            from .validate import validate
+            validation = validate(result.model, held_out)
+            validation["held_out"] = True
+            figures = Path(a.report).with_name(Path(a.report).stem + "_figures")
+        write_report(result, a.report, out_json=a.report_json, figures_dir=figures, validation=validation)
+        print(f"acv-ident: wrote {a.report}" + (f" (validation on {len(held_out)} held-out trial(s), "
+                                                 f"figures in {figures})" if held_out else ""))
     return 0
 
 
@@ -131,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", default="model.json", help="model file to write (sim.modelfile format)")
     f.add_argument("--report", help="identification report (markdown) to write")
     f.add_argument("--report-json", help="the report's JSON twin")
+    f.add_argument("--held-out", nargs="+", metavar="CSV",
+                   help="trial logs not fitted, on which the report validates the identified model "
+                        "(figures in <report>_figures/); needs --report")
     f.add_argument("--base", help="base model file: structure, constants, initial guess (default: sim's)")
     f.add_argument("--free", help="comma-separated coefficient names to estimate (default: all)")
     f.add_argument("--passes", type=int, help="EKF passes per stage")

@@ -188,7 +188,8 @@ def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
         if idl is not None:
             a.plot(t, np.degrees(idl["r"]), "r--", lw=1.2, label="identified (closed loop)")
         a.set_xlabel("t [s]"); a.set_ylabel("yaw rate [deg/s]"); a.legend(fontsize=7); a.grid(alpha=0.3)
-        fig.suptitle(f"held-out {tr['name']}: identified model against {ref_name}")
+        which = "held-out" if validation.get("held_out", True) else "fitted"
+        fig.suptitle(f"{which} {tr['name']}: identified model against {ref_name}")
         fig.tight_layout()
         fn = figures_dir / f"validation_{k + 1}_{''.join(c if c.isalnum() else '_' for c in tr['name'])}.png"
         fig.savefig(fn, dpi=90)
@@ -203,10 +204,16 @@ def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
 
 def _validation_md(validation, figs) -> list:
     ref = validation.get("reference", "log")
-    lines = [f"Reference: {'the truth model flown the same way' if ref == 'truth' else 'the measured logs'}. "
+    col = "held-out trial" if validation.get("held_out", True) else "fitted trial"
+    lines = [] if validation.get("held_out", True) else [
+        "**None of the trials was held out**: these are the trials the model was fitted to, so this "
+        "shows how well it reproduces them, not how well it predicts a manoeuvre it has not seen. "
+        "Hold trials out of the fit to validate on them (`held_out_trial_ids` of the service, "
+        "`acv-ident validate`).", ""]
+    lines += [f"Reference: {'the truth model flown the same way' if ref == 'truth' else 'the measured logs'}. "
              "Closed loop: the manoeuvre flown again by the identified model (the zig-zag reverses on its "
              "own heading); open loop: the identified model through the logged controls.", "",
-             "| held-out trial | run | heading rms / max [deg] | speed rms / max [m/s] | track rms / max [m] |",
+             f"| {col} | run | heading rms / max [deg] | speed rms / max [m/s] | track rms / max [m] |",
              "|---|---|---|---|---|"]
     for tr in validation.get("trials", []):
         for run in ("closed_loop", "open_loop"):
@@ -220,7 +227,7 @@ def _validation_md(validation, figs) -> list:
                          f"{_num(e.get('heading_max_deg'), '{:.3f}')} | {_num(e.get('speed_rms_mps'), '{:.3f}')} / "
                          f"{_num(e.get('speed_max_mps'), '{:.3f}')} | {_num(e.get('track_rms_m'), '{:.2f}')} / "
                          f"{_num(e.get('track_max_m'), '{:.2f}')} |")
-    lines += ["", "| held-out trial | metric | identified | reference | difference | relative |",
+    lines += ["", f"| {col} | metric | identified | reference | difference | relative |",
               "|---|---|---:|---:|---:|---:|"]
     for tr in validation.get("trials", []):
         for k, c in ((tr.get("metrics") or {}).get("compare") or {}).items():
@@ -359,7 +366,9 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     if validation:
         if figures_dir is not None:
             figs = _figures(validation, Path(figures_dir), out_md.parent)
-        md += ["## Validation on held-out manoeuvres", ""] + _validation_md(validation, figs) + [""]
+        title = ("Validation on held-out manoeuvres" if validation.get("held_out", True)
+                 else "Validation on the fitted trials (none held out)")
+        md += [f"## {title}", ""] + _validation_md(validation, figs) + [""]
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text("\n".join(md) + "\n")
     from .validate import strip_series

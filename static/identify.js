@@ -7,7 +7,7 @@
   const token = ACV.params.get("token");
   const $ = (id) => document.getElementById(id);
   const el = ACV.el;
-  const trials = new Map();          // id -> {rec, use}
+  const trials = new Map();          // id -> {rec, use: "fit" | "hold" (held out: validated on, not fitted) | "skip"}
   let jobId = null, source = null, modelId = null;
 
   function log(text) {
@@ -31,11 +31,12 @@
       $("trials").append(row);
     }
     row.replaceChildren();
-    const box = el("input", { type: "checkbox" });
-    box.checked = !!use; box.disabled = use === undefined;
-    box.addEventListener("change", () => { const t = trials.get(key); if (t) t.use = box.checked; });
+    const sel = el("select", { class: "use", title: "fit: identify from it; hold out: validate the model on it, not fitted" },
+      el("option", { value: "fit" }, "fit"), el("option", { value: "hold" }, "hold out"), el("option", { value: "skip" }, "–"));
+    sel.value = use || "skip"; sel.disabled = use === undefined;
+    sel.addEventListener("change", () => { const t = trials.get(key); if (t) t.use = sel.value; });
     const msg = el("td", { class: cls }, message);
-    row.append(el("td", {}, box), el("td", {}, name), ...cells.map((c) => el("td", {}, c)), msg);
+    row.append(el("td", {}, sel), el("td", {}, name), ...cells.map((c) => el("td", {}, c)), msg);
     if (trials.has(key)) {
       const del = el("button", { class: "danger", title: "delete this trial" }, "×");
       del.addEventListener("click", () => deleteTrial(key));
@@ -65,7 +66,7 @@
     }
     if (r.status === 201) {
       document.querySelector(`tr[data-key="${CSS.escape(key)}"]`).remove();
-      showTrial(data, true);
+      showTrial(data, "fit");
       log(`${file.name}: stored as trial ${data.id}` + (data.duplicate ? " (the same file was stored before)" : ""));
     } else {
       const where = [data.row != null ? `line ${data.row}` : null, data.column ? `column ${data.column}` : null].filter(Boolean).join(", ");
@@ -80,7 +81,7 @@
     } catch (e) { log(e.message); }
   }
   async function loadTrials() {
-    for (const rec of await ACV.api("/api/trials", { token })) showTrial(rec, false);
+    for (const rec of await ACV.api("/api/trials", { token })) showTrial(rec, "skip");
   }
   function uploadAll(files) { for (const f of files) uploadFile(f); }
 
@@ -115,15 +116,16 @@
     source.onerror = () => { if (source && source.readyState === EventSource.CLOSED) log("progress stream closed"); };
   }
   $("start").addEventListener("click", async () => {
-    const ids = [...trials.values()].filter((t) => t.use).map((t) => t.rec.id);
-    if (!ids.length) { $("job-msg").textContent = "tick at least one valid trial log"; return; }
+    const ids = [...trials.values()].filter((t) => t.use === "fit").map((t) => t.rec.id);
+    const held = [...trials.values()].filter((t) => t.use === "hold").map((t) => t.rec.id);
+    if (!ids.length) { $("job-msg").textContent = "set at least one valid trial log to \"fit\""; return; }
     let options;
     try { options = JSON.parse($("options").value || "{}"); } catch (e) { $("job-msg").textContent = "options: " + e.message; return; }
     if ($("base").value && $("base").value !== "default") options.base_model_id = $("base").value;
     if ($("noise").value === "estimate" && !("noise" in options)) options.noise = "estimate";
     try {
-      const j = await ACV.api("/api/identifications", { method: "POST", token, body: { trial_ids: ids, method: $("method").value, options } });
-      log(`job ${j.id} queued: ${j.method} on ${ids.length} trial(s)`);
+      const j = await ACV.api("/api/identifications", { method: "POST", token, body: { trial_ids: ids, held_out_trial_ids: held, method: $("method").value, options } });
+      log(`job ${j.id} queued: ${j.method} on ${ids.length} trial(s)` + (held.length ? `, validated on ${held.length} held out` : ", validated on the fitted trials (none held out)"));
       $("result").hidden = true;
       showJob(j);
       follow(j.id);
@@ -146,11 +148,27 @@
     const c = rep.counts || {};
     $("counts").textContent = `${rep.method}: ${c.identified ?? "?"} identified, ${c.combination ?? "?"} only in combination, ${c["not identified"] ?? "?"} not identified`;
     const body = $("coef").querySelector("tbody");
+    // As the report: a value only where the data determine it (the model file keeps a number for
+    // every coefficient, so it can be flown; the cell's tooltip says which).
+    const shown = (r) => r.identified || r.status === "fixed";
+    const label = { combination: "in combination", "not identified": "not identified" };
     body.replaceChildren(...rep.coefficients.map((r) => el("tr", { class: r.identified ? "identified" : "" },
-      el("td", {}, r.name), el("td", {}, r.unit || ""), el("td", { class: "n" }, num(r.estimate)),
-      el("td", { class: "n" }, num(r.std)), el("td", { class: "n" }, num(r.posterior_over_prior)),
+      el("td", {}, r.name), el("td", {}, r.unit || ""),
+      shown(r) ? el("td", { class: "n" }, num(r.estimate))
+               : el("td", { class: "n undetermined", title: `not determined by these trials; the model file keeps ${num(r.estimate)}` }, label[r.status] || r.status),
+      el("td", { class: "n" }, shown(r) ? num(r.std) : "–"), el("td", { class: "n" }, num(r.posterior_over_prior)),
       el("td", {}, r.status), el("td", {}, r.identified ? "yes" : "no"))));
+    const combos = rep.combinations || [];
+    $("combos").hidden = !combos.length;
+    $("combos").querySelector("tbody").replaceChildren(...combos.map((c) => el("tr", { class: c.informed ? "identified" : "" },
+      el("td", {}, c.expression), el("td", { class: "n" }, c.informed ? num(c.estimate) : "not informed"),
+      el("td", { class: "n" }, c.informed ? num(c.std) : "–"), el("td", { class: "n" }, num(c.posterior_over_prior)),
+      el("td", {}, c.note || ""))));
     $("warnings").replaceChildren(...(rep.warnings || []).map((w) => el("li", {}, w)));
+    const v = rep.validation;
+    $("validation-title").textContent = !v ? "Validation: none" : v.held_out === false
+      ? "Validation on the fitted trials (none held out: this shows the fit, not a prediction)"
+      : `Validation on ${v.trials.length} held-out trial(s)`;
     $("figures").replaceChildren(...rep.figures.map((f) => el("img", { src: f.url, alt: f.name })));
   }
   async function fly(id) {

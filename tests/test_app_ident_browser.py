@@ -1,6 +1,7 @@
 """Browser test of the identification page with Debian's Chromium (playwright-python,
 executable_path; never a browser download): upload trial logs (file chooser and drag and drop),
-see a bad file refused with its line and column, run an EKF job to done with the progress bar,
+see a bad file refused with its line and column, hold one trial out, run an EKF job to done
+with the progress bar,
 read the coefficient table and the validation plots, start a session with the model in one
 click.  Screenshot to the test artifacts (docs/img/identify.png with ACV_UPDATE_SCREENSHOTS=1)."""
 from __future__ import annotations
@@ -54,6 +55,7 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     stored = httpx.get(srv.url("/api/trials"), headers=srv.headers()).json()
     assert sorted(t["filename"] for t in stored) == sorted(p.name for p in logs)
 
+    page.locator("#trials tr", has_text=logs[2].name).locator("select.use").select_option("hold")
     page.select_option("#method", "ekf")
     page.select_option("#noise", "estimate")
     page.click("#start")
@@ -65,9 +67,19 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     n_coef = coef.count()
     names = list(default_model().coefficients)
     assert n_coef == len(names)
-    first = coef.nth(0).locator("td").all_inner_texts()
-    assert first[0] == names[0] and first[2] not in ("", "–") and first[3] not in ("", "–")
-    assert first[6] in ("yes", "no")
+    rep = httpx.get(srv.url(f"/api/models/{page.locator('#result-id').inner_text()}/report"),
+                    headers=srv.headers()).json()
+    for k, r in enumerate(rep["coefficients"]):      # a value only where the data determine it
+        cells = coef.nth(k).locator("td").all_inner_texts()
+        assert cells[0] == names[k] == r["name"] and cells[5] == r["status"]
+        assert cells[6] == ("yes" if r["identified"] else "no")
+        if r["identified"]:
+            assert float(cells[2]) == pytest.approx(r["estimate"], rel=1e-3) and cells[3] != "–"
+        else:
+            assert cells[2] in ("not identified", "in combination") and cells[3] == "–", cells
+    combos = page.locator("#combos tbody tr")
+    assert combos.count() == len(rep["combinations"]) > 0
+    assert "N_Ar" in page.locator("#combos").inner_text()
     identified = page.locator("#coef tbody tr.identified").count()
     counts = page.locator("#counts").inner_text()
     assert f"{identified} identified" in counts, counts
@@ -75,8 +87,12 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
                            "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)",
                            timeout=30000)
     assert page.locator("#bar").evaluate("b => b.value") == 1
+    assert page.locator("#figures img").count() == 1                    # the held-out trial only
+    assert "1 held-out" in page.locator("#validation-title").inner_text()
     jobs = httpx.get(srv.url("/api/identifications"), headers=srv.headers()).json()
     assert any(j["options"].get("noise") == "estimate" for j in jobs), jobs   # the page's noise choice
+    held = [t["id"] for t in stored if t["filename"] == logs[2].name]
+    assert jobs[0]["held_out_trial_ids"] == held and held[0] not in jobs[0]["trial_ids"], jobs[0]
 
     page.screenshot(path=str(artifacts_dir / "identify.png"), full_page=True)
     publish_screenshot(artifacts_dir / "identify.png", "identify.png")

@@ -275,6 +275,9 @@ def test_ekf_identification_to_a_flown_model(srv, trial_ids):
     md = httpx.get(srv.url(f"/api/models/{mid}/report"), params={"format": "md"}, headers=srv.headers())
     assert md.status_code == 200 and md.text.startswith("# ")
     assert httpx.get(srv.url("/api/models/default/report"), headers=srv.headers()).status_code == 404
+    assert j["held_out_trial_ids"] == []          # nothing held out: the report says it validates the fit
+    assert rep["validation"]["held_out"] is False and len(rep["validation"]["trials"]) == len(trial_ids)
+    assert "Validation on the fitted trials (none held out)" in md.text and "| fitted trial |" in md.text
 
     s = httpx.post(srv.url("/api/sessions"), json={"model_id": mid}, headers=srv.headers("trainee"))
     assert s.status_code == 201, s.text
@@ -297,6 +300,53 @@ def test_ekf_identification_to_a_flown_model(srv, trial_ids):
         assert turned > 2.0, (first, m)               # positive rudder: the heading increases
     assert httpx.post(srv.url("/api/sessions"), json={"model_id": "m-000000000000"},
                       headers=srv.headers()).status_code == 404
+
+
+def test_held_out_trials_are_validated_on_not_fitted(srv, trial_ids):
+    fit, held = trial_ids[:2], trial_ids[2:]
+    post = lambda body: httpx.post(srv.url("/api/identifications"), headers=srv.headers(),   # noqa: E731
+                                   json={"method": "ls", **body})
+    r = post({"trial_ids": fit, "held_out_trial_ids": [fit[0]]})
+    assert r.status_code == 422 and fit[0] in r.json()["detail"] and "both" in r.json()["detail"]
+    r = post({"trial_ids": fit, "held_out_trial_ids": ["0123456789abcdef"]})
+    assert r.status_code == 422 and "held_out_trial_ids" in r.json()["detail"]
+    r = post({"trial_ids": fit, "held_out_trial_ids": held + held})
+    assert r.status_code == 422 and "twice" in r.json()["detail"]
+    r = post({"trial_ids": fit, "held_out_trial_ids": held})
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    assert r.json()["held_out_trial_ids"] == held and r.json()["trial_ids"] == fit
+    final = events(srv, jid)[-1]
+    assert final["status"] == "done", final
+    assert final["held_out_trial_ids"] == held
+    mid = final["model_id"]
+    mf = httpx.get(srv.url(f"/api/models/{mid}"), headers=srv.headers()).json()
+    assert len(mf["provenance"]["trials"]) == len(fit)                  # the held-out one was not fitted
+    rep = httpx.get(srv.url(f"/api/models/{mid}/report"), headers=srv.headers()).json()
+    held_name = httpx.get(srv.url(f"/api/trials/{held[0]}"), headers=srv.headers()).json()["meta"]["manoeuvre"]
+    assert rep["validation"] == {"held_out": True, "trials": [held_name]}
+    assert len(rep["figures"]) == 1
+    assert "## Validation on held-out manoeuvres" in rep["markdown"] and "| held-out trial |" in rep["markdown"]
+    assert "none held out" not in rep["markdown"]
+    listed = {m["id"]: m for m in httpx.get(srv.url("/api/models"), headers=srv.headers()).json()}
+    assert listed[mid]["summary"]["held_out_trial_ids"] == held
+
+
+def test_a_held_out_trial_deleted_while_queued_fails_the_job_saying_so(srv, logs, trial_ids):
+    copy, _ = set_cell(logs[2], 40, "v_mps", "0.0123")            # other bytes: a trial of its own
+    r = upload(srv, "copy.csv", copy)
+    assert r.status_code == 201 and not r.json()["duplicate"], r.text
+    extra = r.json()["id"]
+    busy = start_job(srv, trial_ids, options={**EKF_OPTIONS, "passes": 20})
+    events(srv, busy, until=lambda j: j["status"] == "running")
+    r = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),
+                   json={"trial_ids": trial_ids[:1], "method": "ls", "held_out_trial_ids": [extra]})
+    assert r.status_code == 202 and r.json()["status"] == "queued", r.text
+    queued = r.json()["id"]
+    assert httpx.delete(srv.url(f"/api/trials/{extra}"), headers=srv.headers()).status_code == 204
+    assert httpx.post(srv.url(f"/api/identifications/{busy}/cancel"), headers=srv.headers()).status_code == 200
+    final = events(srv, queued)[-1]
+    assert final["status"] == "failed" and f"held-out trial {extra} is no longer stored" in final["error"], final
 
 
 def test_cancel_running_job_and_bounded_queue(srv, trial_ids):

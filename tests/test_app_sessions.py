@@ -292,3 +292,24 @@ def test_divergence_is_reported_by_the_physics_process():
         assert g.t > t0 and g.diverged is None
     finally:
         rs.stop()
+
+
+def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
+    """A data directory of the service before held-out trials (schema 4): its jobs stay and read
+    as holding nothing out."""
+    import json as _json
+    import sqlite3
+
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    for _, sql in MIGRATIONS[:4]:
+        db.executescript(sql)
+    db.execute("PRAGMA user_version=4")
+    db.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, created_at) "
+               "VALUES ('j-000000000001', 'done', 'ekf', '{}', '[\"abc\"]', 1.0)")
+    db.commit()
+    db.close()
+    st = Store(path)
+    assert st.version == len(MIGRATIONS) == 5
+    row = st.one("SELECT * FROM jobs WHERE id = 'j-000000000001'")
+    assert _json.loads(row["trial_ids_json"]) == ["abc"] and _json.loads(row["held_out_ids_json"]) == []

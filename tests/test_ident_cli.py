@@ -75,6 +75,22 @@ def test_fit_with_report(files):
     assert rc == 0 and "Measurement noise std, estimated from the trials" in rep.read_text()
 
 
+def test_fit_with_held_out_trials_validates_on_them(files, capsys):
+    pytest.importorskip("ident.report")
+    d, base, paths, _ = files
+    rep = d / "held.md"
+    rc = main(["fit", str(paths[0]), "--method", "ls", "--free", FREE, "--base", str(base),
+               "--out", str(d / "held.json"), "--report", str(rep), "--held-out", str(paths[1]), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    text = rep.read_text()
+    assert "## Validation on held-out manoeuvres" in text and "| held-out trial |" in text
+    assert "zigzag 20/20" in text and "zigzag 10/10 |" not in text      # only the held-out trial
+    figs = list((d / "held_figures").glob("*.png"))
+    assert len(figs) == 1 and f"held_figures/{figs[0].name}" in text
+    with pytest.raises(SystemExit, match="needs --report"):
+        main(["fit", str(paths[0]), "--free", FREE, "--out", str(d / "x.json"), "--held-out", str(paths[1])])
+
+
 def test_validate(files, capsys):
     pytest.importorskip("ident.validate")
     d, base, paths, _ = files
