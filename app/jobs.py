@@ -9,7 +9,8 @@ Each running job is one ``multiprocessing`` process of the 'spawn' context (at m
 ``settings.ident_workers`` at once): it parses the stored trial files, calls the identification
 entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
 and a shared ``Event`` as ``cancel``, re-simulates the held-out trials (else, said so in the
-report, the fitted ones) for validation, writes the model
+report, the fitted ones) for validation, asks ``ident.advice`` which extra trial would inform
+most, writes the model
 file, the result and the report into a temporary directory and renames it to
 ``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the job's own
 pipe, read by the monitor thread, which updates the database (the job row and
@@ -160,10 +161,20 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
             raise
         except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
             notes.append(f"validation failed: {type(e).__name__}: {e}")
-        out.send((jid, "progress", {"fraction": 0.95, "message": "writing the report"}))
+        out.send((jid, "progress", {"fraction": 0.93, "message": "experiment advice (which trial to run next)"}))
+        advice = None
+        try:
+            from ident.advice import advise_result
+            advice = advise_result(result, logs)
+        except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no advice
+            notes.append(f"experiment advice failed: {type(e).__name__}: {e}")
+        if cancel.is_set():
+            out.send((jid, "cancelled", {}))
+            return
+        out.send((jid, "progress", {"fraction": 0.98, "message": "writing the report"}))
         from ident.report import write_report
         write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
-                     title=f"Identification report ({job['method']}, job {jid})", notes=notes)
+                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes)
         for f in [tmp / "model.json", tmp / "result.json", tmp / "report.md", tmp / "report.json"]:
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())

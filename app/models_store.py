@@ -29,6 +29,15 @@ ID_RE = re.compile(r"^m-[0-9a-f]{12}$")
 FIGURE_RE = re.compile(r"^[A-Za-z0-9_.-]+\.png$")
 
 
+def _advice_brief(adv) -> dict | None:
+    """The report's experiment advice, short: its summary and the candidates in rank order."""
+    if not isinstance(adv, dict):
+        return None
+    return {"summary": adv.get("summary"),
+            "candidates": [{"name": c.get("name"), "improved": c.get("improved"), "changed": c.get("changed")}
+                           for c in adv.get("candidates", [])]}
+
+
 class ModelStore:
     def __init__(self, store: Store, data_dir: Path):
         self.store = store
@@ -130,6 +139,7 @@ class ModelStore:
                                          "trials": [t.get("name") for t in v.get("trials", [])]}
         return {"model_id": model_id, "method": rep.get("method"), "counts": rep.get("counts"),
                 "warnings": rep.get("warnings", []), "coefficients": rows, "validation": validation,
+                "advice": _advice_brief(rep.get("advice")),
                 "combinations": rep.get("combinations", []), "figures": figures, "markdown": md,
                 "html": markdown_to_html(md, lambda src: figure_url(Path(src).name))}
 

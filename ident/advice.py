@@ -98,10 +98,22 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
     summary = (f"The given trials leave {len(todo)} of {len(free)} coefficients not identified on their own "
                f"({len(base.groups)} confounded groups). "
                + (f"The most informative extra trial is: {rows[0]['name']} "
-                  f"({rows[0]['improved']} statuses improved)." if rows else "No candidate given.")
+                  f"({rows[0]['improved']} status{'' if rows[0]['improved'] == 1 else 'es'} improved)." if rows
+                  else "No candidate given.")
                + (" Still confounded after it: " + "; ".join(f"{', '.join(m)} ({note})" for m, note in left) + "."
                   if left else ""))
     return {"summary": summary, "candidates": rows, "demonstration": demo}
+
+
+def advise_result(result, trials, candidates=None) -> dict:
+    """``advise`` about an identification result: its model (the estimate), its free coefficients,
+    prior standard deviations and measurement noise (the defaults with the result's meas_std)."""
+    from .ekf import DEFAULT_MEAS_STD
+    names = list(result.names)
+    free = list(result.free)
+    prior = {n: float(result.prior_std[names.index(n)]) for n in free}
+    noise = {**DEFAULT_MEAS_STD, **((getattr(result, "options", None) or {}).get("meas_std") or {})}
+    return advise(result.model, trials, free, prior, noise_std=noise, candidates=candidates)
 
 
 def _counts(a) -> dict:

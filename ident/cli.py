@@ -1,7 +1,7 @@
 """acv-ident: identify an MMG model from trial logs, and validate it on held-out logs.
 
     acv-ident fit trial1.csv trial2.csv ... [--method ekf|ls|oe] [--out model.json]
-              [--report report.md] [--held-out held_out1.csv ...] [--base model.json]
+              [--report report.md] [--held-out held_out1.csv ...] [--advice] [--base model.json]
               [--free X_Hu,Y_Hv,...]
               [--options options.json] [--no-progress]
     acv-ident validate model.json held_out1.csv ... [--truth truth.json] [--json out.json]
@@ -72,6 +72,8 @@ def cmd_fit(a) -> int:
     held_out = _read_logs(a.held_out or [])
     if held_out and not a.report:
         raise SystemExit("acv-ident: --held-out needs --report (the validation goes into the report)")
+    if a.advice and not a.report:
+        raise SystemExit("acv-ident: --advice needs --report (the advice goes into the report)")
     base = load_model(a.base) if a.base else None
     options = {}
     if a.options:
@@ -108,7 +110,14 @@ def cmd_fit(a) -> int:
             validation = validate(result.model, held_out)
             validation["held_out"] = True
             figures = Path(a.report).with_name(Path(a.report).stem + "_figures")
-        write_report(result, a.report, out_json=a.report_json, figures_dir=figures, validation=validation)
+        advice = None
+        if a.advice:
+            from .advice import advise_result
+            print("acv-ident: experiment advice (each candidate trial flown with the identified model) ...")
+            advice = advise_result(result, logs)
+            print(f"  {advice['summary']}")
+        write_report(result, a.report, out_json=a.report_json, figures_dir=figures, validation=validation,
+                     advice=advice)
         print(f"acv-ident: wrote {a.report}" + (f" (validation on {len(held_out)} held-out trial(s), "
                                                  f"figures in {figures})" if held_out else ""))
     return 0
@@ -145,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--held-out", nargs="+", metavar="CSV",
                    help="trial logs not fitted, on which the report validates the identified model "
                         "(figures in <report>_figures/); needs --report")
+    f.add_argument("--advice", action="store_true",
+                   help="experiment advice in the report: which extra trial (turning circles in wind, "
+                        "a crosswind zig-zag, an identification input with pitch changes) would inform "
+                        "most of what these trials leave undetermined; needs --report")
     f.add_argument("--base", help="base model file: structure, constants, initial guess (default: sim's)")
     f.add_argument("--free", help="comma-separated coefficient names to estimate (default: all)")
     f.add_argument("--passes", type=int, help="EKF passes per stage")

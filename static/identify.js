@@ -165,6 +165,7 @@
       el("td", { class: "n" }, c.informed ? num(c.std) : "–"), el("td", { class: "n" }, num(c.posterior_over_prior)),
       el("td", {}, c.note || ""))));
     $("warnings").replaceChildren(...(rep.warnings || []).map((w) => el("li", {}, w)));
+    $("advice").textContent = rep.advice && rep.advice.summary ? rep.advice.summary : "no experiment advice in this report";
     const v = rep.validation;
     $("validation-title").textContent = !v ? "Validation: none" : v.held_out === false
       ? "Validation on the fitted trials (none held out: this shows the fit, not a prediction)"

@@ -89,6 +89,7 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     assert page.locator("#bar").evaluate("b => b.value") == 1
     assert page.locator("#figures img").count() == 1                    # the held-out trial only
     assert "1 held-out" in page.locator("#validation-title").inner_text()
+    assert "The most informative extra trial is" in page.locator("#advice").inner_text()
     jobs = httpx.get(srv.url("/api/identifications"), headers=srv.headers()).json()
     assert any(j["options"].get("noise") == "estimate" for j in jobs), jobs   # the page's noise choice
     held = [t["id"] for t in stored if t["filename"] == logs[2].name]

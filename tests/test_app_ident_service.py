@@ -278,6 +278,9 @@ def test_ekf_identification_to_a_flown_model(srv, trial_ids):
     assert j["held_out_trial_ids"] == []          # nothing held out: the report says it validates the fit
     assert rep["validation"]["held_out"] is False and len(rep["validation"]["trials"]) == len(trial_ids)
     assert "Validation on the fitted trials (none held out)" in md.text and "| fitted trial |" in md.text
+    adv = rep["advice"]                           # which trial next, for these trials and this estimate
+    assert adv["candidates"] and adv["candidates"][0]["name"] in adv["summary"]
+    assert "## Experiment advice" in md.text and f"adding **{adv['candidates'][0]['name']}**" in md.text
 
     s = httpx.post(srv.url("/api/sessions"), json={"model_id": mid}, headers=srv.headers("trainee"))
     assert s.status_code == 201, s.text

@@ -91,6 +91,24 @@ def test_fit_with_held_out_trials_validates_on_them(files, capsys):
         main(["fit", str(paths[0]), "--free", FREE, "--out", str(d / "x.json"), "--held-out", str(paths[1])])
 
 
+def test_fit_with_advice_names_the_next_trial(files, capsys):
+    pytest.importorskip("ident.advice")
+    d, base, paths, _ = files
+    rep, rep_json = d / "adv.md", d / "adv.json"
+    rc = main(["fit", str(paths[0]), "--method", "ls", "--free", FREE, "--base", str(base), "--out",
+               str(d / "adv_model.json"), "--report", str(rep), "--report-json", str(rep_json), "--advice",
+               "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    adv = json.loads(rep_json.read_text())["advice"]
+    best = adv["candidates"][0]["name"]
+    assert len(adv["candidates"]) >= 5 and f"The most informative extra trial is: {best}" in adv["summary"]
+    text = rep.read_text()
+    assert "## Experiment advice" in text and f"adding **{best}**" in text
+    assert adv["summary"] in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="needs --report"):
+        main(["fit", str(paths[0]), "--free", FREE, "--out", str(d / "x.json"), "--advice"])
+
+
 def test_validate(files, capsys):
     pytest.importorskip("ident.validate")
     d, base, paths, _ = files
