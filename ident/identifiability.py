@@ -89,18 +89,48 @@ def deriv_theta(model, X, C, W, Theta):
                      (F[0] + My * v * r) / Mx, (F[1] - Mx * u * r) / My, F[2] / Jz])
 
 
-def initial_state_of(log) -> np.ndarray:
-    x0 = []
-    for n in CHANNELS:
+INITIAL_FIT_S = 2.0    # window of the straight-line fits that start an unmeasured velocity [s]
+
+
+def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
+    """(x, y, psi, u, v, r) at the log's first sample: measured channels as logged; u and v, where
+    not logged, from straight-line fits of the positions over the first ``fit_s`` seconds rotated
+    into the body axes (a GNSS-only log); r, where not logged, from the heading's slope; x, y
+    where not logged 0 (only the track's origin).  IdentifiabilityError when neither u nor the
+    positions are logged (nothing gives the speed), or the heading is missing."""
+    name = (log.meta or {}).get("manoeuvre", "?")
+    t = np.asarray(log.t, dtype=float)
+    k = max(3, int(np.searchsorted(t, t[0] + fit_s, side="right")))
+
+    def col(n):
         a = getattr(log, n, None)
-        if a is None:
-            if n in ("x", "y", "v", "r"):
-                x0.append(0.0)
-                continue
-            raise IdentifiabilityError(f"log {log.meta.get('manoeuvre', '?')!r} has no {n!r} channel: "
-                                       "cannot start a re-simulation")
-        x0.append(float(np.asarray(a)[0]))
-    return np.array(x0)
+        return None if a is None else np.asarray(a, dtype=float)
+
+    def slope(a):
+        return float(np.polyfit(t[:k] - t[0], a[:k], 1)[0])
+
+    psi = col("psi")
+    if psi is None:
+        raise IdentifiabilityError(f"log {name!r} has no 'psi' channel: cannot start a re-simulation")
+    x, y, u, v, r = col("x"), col("y"), col("u"), col("v"), col("r")
+    x0 = {"x": 0.0 if x is None else x[0], "y": 0.0 if y is None else y[0], "psi": psi[0],
+          "u": None if u is None else u[0], "v": None if v is None else v[0], "r": None if r is None else r[0]}
+    if u is None or v is None:
+        if x is None or y is None:
+            if u is None:
+                raise IdentifiabilityError(f"log {name!r} has neither a 'u' channel nor positions (x, y): "
+                                           "nothing gives the initial speed of a re-simulation")
+            x0["v"] = 0.0
+        else:
+            xd, yd = slope(x), slope(y)
+            c, s_ = math.cos(psi[0]), math.sin(psi[0])
+            if u is None:
+                x0["u"] = xd * c + yd * s_
+            if v is None:
+                x0["v"] = -xd * s_ + yd * c
+    if r is None:
+        x0["r"] = slope(np.unwrap(psi))
+    return np.array([float(x0[n]) for n in CHANNELS])
 
 
 def simulate_log(model, log, Theta=None, max_step_s: float = 0.1, stride: int = 1, x0=None):
