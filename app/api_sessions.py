@@ -1,20 +1,27 @@
 """REST for simulation sessions and wind scenarios.
 
 POST /api/sessions (any role) -> 201 {id, control_token, ...}; GET /api/sessions;
-GET /api/sessions/{id}; DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and
+GET /api/sessions/{id}; GET /api/sessions/{id}/track.csv (the session's recorded track as a trial
+log; a role token, by header or ``?token=``, or the session's own control token as ``?control=``); DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and
 PUT /api/wind (all sessions) (instructor); POST /api/sessions/{id}/scenario and POST /api/scenario
 (timed events, instructor).  Accepted sessions and their wind are kept in the store.
 """
 from __future__ import annotations
 
 import asyncio
+import secrets
 from typing import Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from sim.wind import WindEvent, WindScenario
 
+from sim.triallog import trial_log_to_csv
+
+from fastapi.security import HTTPAuthorizationCredentials
+
+from .api_trials import _bearer
 from .auth import Role, require_any, require_instructor
 from .protocol import state_dict
 from .sessions import Session
@@ -119,12 +126,50 @@ def get_session(session_id: str, request: Request, role: Role = Depends(require_
     return session_out(_session(request, session_id), request, role)
 
 
+@router.get("/sessions/{session_id}/track.csv", response_class=Response,
+            responses={200: {"content": {"text/csv": {}}, "description": "a trial log (docs/trial-log-format.md)"},
+                       401: {"description": "no valid role token and not the session's control token"},
+                       404: {"description": "no such session"},
+                       409: {"description": "recording is off, or fewer than 2 samples so far"}})
+async def get_session_track(session_id: str, request: Request,
+                            last_s: float | None = Query(None, gt=0.0, le=86400.0, allow_inf_nan=False,
+                                                         description="only the last seconds of the track"),
+                            token: str | None = Query(None, max_length=200, description="a role token (for links)"),
+                            control: str | None = Query(None, max_length=200,
+                                                        description="the session's control token (the trainee page)"),
+                            cred: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> Response:
+    """The session's track at 10 Hz (the last ``track_s`` seconds, default 1800) in the trial-log
+    format: state, actual controls and true wind; it can be uploaded as a trial (open-loop
+    validation: its manoeuvre is not a zig-zag or a turning circle)."""
+    role = request.app.state.tokens.role_of(cred.credentials if cred else token)
+    s = request.app.state.sessions.get(session_id)
+    own = (s is not None and control is not None
+           and secrets.compare_digest(control.encode(), s.control_token.encode()))
+    if role is None and not own:
+        raise HTTPException(401, "missing or invalid token (Authorization: Bearer <token>, ?token= or the "
+                                 "session's ?control=)", headers={"WWW-Authenticate": "Bearer"})
+    s = _session(request, session_id)
+    rec = request.app.state.recorder
+    if not rec.enabled:
+        raise HTTPException(409, "track recording is off (setting track_s = 0, ACV_TRACK_S)")
+    meta = {"manoeuvre": f"training session {s.name}", "source": "acv-trainer session track",
+            "session_id": s.id, "model_id": s.model_id, "initial_speed_kn": s.speed_kn,
+            "initial_heading_deg": s.heading_deg}
+    log = await asyncio.to_thread(rec.to_trial_log, s.id, meta, last_s)
+    if log is None:
+        raise HTTPException(409, f"session {s.id!r} has fewer than 2 recorded samples so far; try again in a moment")
+    text = await asyncio.to_thread(trial_log_to_csv, log)
+    return Response(text, media_type="text/csv; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="track-{s.id}.csv"'})
+
+
 @router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
     s = request.app.state.sessions.remove(session_id)
     if s is None:
         raise HTTPException(404, f"no session with id {session_id!r}")
     request.app.state.store.delete_session(session_id)
+    request.app.state.recorder.drop(session_id)
     request.app.state.hub.end(session_id, "the session was deleted by the instructor")
     return Response(status_code=204)
 

@@ -4,7 +4,8 @@ The lifespan opens the store, loads (or makes) the role tokens, restores the acc
 starts the real-time loop and the viser 3D scene, prints the page links, and stops them all in
 reverse order.  Live objects are in ``app.state``: settings, store, tokens, sessions (a
 RemoteSessions mirror of the physics process, or with --physics-thread the SessionManager),
-hub (StateHub), loop (the RemoteSessions again, or the RealtimeLoop), scene (Scene or None).
+hub (StateHub), loop (the RemoteSessions again, or the RealtimeLoop), scene (Scene or None),
+recorder (TrackRecorder: each session's track, fed with the same frames or ticks as the hub).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from .auth import load_or_create_tokens
 from .physics_process import RemoteSessions
+from .recorder import TrackRecorder
 from .realtime import RealtimeLoop
 from .sessions import SessionError, SessionManager, UnknownModel
 from .settings import Settings, load_settings
@@ -79,17 +81,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         jobs = JobManager(store, trials, models, settings)
         app.state.trials, app.state.models, app.state.jobs = trials, models, jobs
         hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
+        recorder = TrackRecorder(settings.track_s)
+
+        def on_frame(frame):
+            recorder.on_frame(frame)
+            hub.on_frame(frame)
+
+        def on_tick(tick, sessions):
+            recorder.on_tick(tick, sessions)
+            hub.on_tick(tick, sessions)
+
         if settings.physics_process:        # the loop in a process of its own (the default)
             manager = loop = RemoteSessions(settings, model_resolver=models.resolver(),
-                                            on_frame=hub.on_frame)
+                                            on_frame=on_frame)
         else:                               # the loop in a thread of this process
             manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
                                      model_resolver=models.resolver())
-            loop = RealtimeLoop(manager, settings.physics_hz, on_tick=hub.on_tick,
+            loop = RealtimeLoop(manager, settings.physics_hz, on_tick=on_tick,
                                 max_catchup=settings.max_catchup_ticks,
                                 switch_interval_s=settings.switch_interval_s)
         app.state.store, app.state.tokens, app.state.sessions = store, tokens, manager
         app.state.hub, app.state.loop, app.state.started = hub, loop, time.time()
+        app.state.recorder = recorder
         app.state.scene = None
         restored = restore_sessions(store, manager)
         scene = None

@@ -53,6 +53,9 @@ class Settings(BaseModel):
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
                                 description="identification entry point (module:function) the workers call")
     max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
+    track_s: float = Field(1800.0, ge=0.0, le=86400.0,
+                           description="seconds of each session's track kept in memory at 10 Hz for "
+                                       "GET /api/sessions/{id}/track.csv (0: no recording)")
     ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
                                       description="larger WebSocket messages close the connection (1009)")
     ws_max_rate_hz: float = Field(100.0, ge=1.0, description="sustained message rate that closes (1008)")

@@ -45,7 +45,9 @@
       tb.append(ACV.el("tr", {}, ACV.el("td", {}, radio), ACV.el("td", { title: s.id }, s.name),
         ACV.el("td", {}, ACV.fmt(st.t_s, 0)), ACV.el("td", {}, ACV.fmt(st.speed_kn)),
         ACV.el("td", {}, ACV.fmt(st.heading_deg)), ACV.el("td", {}, ACV.fmt(st.drift_deg)),
-        ACV.el("td", {}, windText(s.wind)), ACV.el("td", {}, String(s.watchers)), ACV.el("td", {}, del)));
+        ACV.el("td", {}, windText(s.wind)), ACV.el("td", {}, String(s.watchers)),
+        ACV.el("td", {}, ACV.el("a", { class: "track", href: `/api/sessions/${s.id}/track.csv?token=${encodeURIComponent(token)}`,
+          download: `track-${s.id}.csv`, title: "the session's track (10 Hz, trial-log CSV) for the debrief or as a trial" }, "track"), " ", del)));
     }
     try {
       const h = await ACV.api("/api/health");

@@ -138,6 +138,10 @@
   async function start() {
     try {
       await ensureSession();
+      const tr = $("track");
+      tr.href = `/api/sessions/${encodeURIComponent(sessionId)}/track.csv?control=${encodeURIComponent(control)}`;
+      tr.download = `track-${sessionId}.csv`;
+      tr.hidden = false;
       const cfg = await ACV.api("/api/config");
       if (cfg.viser_port) $("view").src = ACV.viewerUrl(cfg.viser_port, sessionId);
       connect();

@@ -7,6 +7,7 @@ import json
 import time
 
 import httpx
+import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -108,6 +109,42 @@ def test_steering_positive_rudder_increases_heading(srv):
         ws.send(json.dumps({"type": "command", "seq": 2, "rudder_deg": -25}))
         st = states_for(ws, 8.0)
         assert st[-1]["r_degps"] < 0                         # now turning to port
+
+
+def test_session_track_is_a_trial_log(srv):
+    """GET /api/sessions/{id}/track.csv: the steered session's 10 Hz track in the trial-log format,
+    for a role token or the session's own control token; the service accepts it as a trial."""
+    from sim.triallog import read_trial_log
+    s = create(srv, name="debrief", heading_deg=10)
+    with ws_connect(srv, s["id"], s["control_token"]) as ws:
+        until(ws, lambda m: m["type"] == "state")
+        ws.send(json.dumps({"type": "command", "seq": 1, "rudder_deg": 20}))
+        st = states_for(ws, 8.0)
+    url = srv.url(f"/api/sessions/{s['id']}/track.csv")
+    r = httpx.get(url, headers=srv.headers("trainee"))
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"].startswith("text/csv") and "attachment" in r.headers["content-disposition"]
+    log = read_trial_log(r.content, name="track.csv")
+    assert log.meta["session_id"] == s["id"] and log.meta["manoeuvre"] == "training session debrief"
+    dt = np.diff(log.t)
+    assert log.t[-1] >= st[-1]["t_s"] - 1.0 and 0.07 < dt.min() and dt.max() < 1.0
+    assert len(log.t) == pytest.approx((log.t[-1] - log.t[0]) / 0.1 + 1, rel=0.05)
+    assert np.degrees(log.rudder).max() == pytest.approx(20.0, abs=1e-3)
+    turned = np.degrees(np.unwrap(log.psi))
+    assert turned[0] == pytest.approx(10.0, abs=0.5) and turned[-1] - turned[0] > 2.0   # positive rudder: to starboard
+    own = httpx.get(url, params={"control": s["control_token"]})           # the trainee page's link
+    assert own.status_code == 200 and own.content.count(b"\n") > 10
+    assert httpx.get(url, params={"control": "wrong-token-xyz"}).status_code == 401
+    assert httpx.get(url).status_code == 401
+    short = read_trial_log(httpx.get(url, params={"last_s": 2, "token": srv.trainee_token}).content, name="t.csv")
+    assert short.t[-1] - short.t[0] <= 2.0 + 1e-6 and len(short.t) >= 15
+    assert httpx.get(url, params={"last_s": -1}, headers=srv.headers()).status_code == 422
+    assert httpx.get(srv.url("/api/sessions/nope/track.csv"), headers=srv.headers()).status_code == 404
+    up = httpx.post(srv.url("/api/trials"), files={"file": ("track.csv", r.content, "text/csv")},
+                    headers=srv.headers("instructor"))
+    assert up.status_code == 201, up.text
+    assert httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers("instructor")).status_code == 204
+    assert httpx.get(url, headers=srv.headers()).status_code == 404
 
 
 def test_rest_auth_matrix(srv):
@@ -347,3 +384,5 @@ def test_thread_mode_steers_too(tmp_path):
             ws.send(json.dumps({"type": "command", "seq": 1, "rudder_deg": 20}))
             st = states_for(ws, 6.0)
         assert any(m["ack_seq"] == 1 for m in st) and dheading(h0, st[-1]["heading_deg"]) > 1.0
+        tr = httpx.get(srv.url(f"/api/sessions/{s['id']}/track.csv"), headers=srv.headers())
+        assert tr.status_code == 200 and tr.text.count("\n") > 40          # recorded from the ticks too

@@ -104,6 +104,12 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     wait_for(lambda: all(s["wind"]["speed_mps"] == 2.0 and s["wind"]["from_deg"] == 90.0
                          for s in httpx.get(srv.url("/api/sessions"), headers=srv.headers()).json()))
     wait_for(lambda: "2.0 m/s from 90°" in page.locator("#sessions").inner_text())
+    track = page.locator("#sessions tr", has_text="Charlie").locator("a.track")      # the debrief download
+    assert "/track.csv?token=" in track.get_attribute("href")
+    with page.expect_download() as dl:
+        track.click()
+    text = Path(dl.value.path()).read_text()
+    assert "# manoeuvre: training session Charlie" in text and "rudder_deg" in text
     wait_for(lambda: canvas_in_viewer(page), timeout=60)
     time.sleep(3.0)
     dismiss_viewer_notices(page)
@@ -164,4 +170,10 @@ def test_instructor_creates_and_deletes_a_session(browser, srv):
     page.keyboard.press("d")
     wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).json()
              ["state"]["rudder_cmd_deg"] == 5.0)
+    # the page's track link works with the session's control token alone (no role token here)
+    href = page.locator("#track").get_attribute("href")
+    assert page.locator("#track").is_visible() and "control=" in href and "token=" not in href
+    csv = page.evaluate("async (u) => { const r = await fetch(u); "
+                        "return r.status + ' ' + r.headers.get('content-type') + '\\n' + await r.text(); }", href)
+    assert csv.startswith("200 text/csv") and "# manoeuvre: training session Echo" in csv, csv[:200]
     page.close()
