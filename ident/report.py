@@ -227,6 +227,9 @@ def _validation_md(validation, figs) -> list:
                          f"{_num(e.get('heading_max_deg'), '{:.3f}')} | {_num(e.get('speed_rms_mps'), '{:.3f}')} / "
                          f"{_num(e.get('speed_max_mps'), '{:.3f}')} | {_num(e.get('track_rms_m'), '{:.2f}')} / "
                          f"{_num(e.get('track_max_m'), '{:.2f}')} |")
+    for tr in validation.get("trials", []):
+        if tr.get("speed_reference"):
+            lines += ["", f"{tr['name']}: speed reference is {tr['speed_reference']}."]
     lines += ["", f"| {col} | metric | identified | reference | difference | relative |",
               "|---|---|---:|---:|---:|---:|"]
     for tr in validation.get("trials", []):
@@ -295,7 +298,8 @@ _UNITS = {"u": ("m/s", 1.0), "v": ("m/s", 1.0), "r": ("deg/s", 180.0 / math.pi),
 
 
 def _noise_md(result) -> list:
-    """One line: the measurement noise std the method used per channel, and where it came from."""
+    """One line: the measurement noise std the method used per channel the trials log, and where
+    it came from."""
     extra = getattr(result, "extra", None) or {}
     noise = extra.get("noise")
     opts = getattr(result, "options", None) or {}
@@ -306,7 +310,8 @@ def _noise_md(result) -> list:
     else:
         from .ekf import DEFAULT_MEAS_STD
         used, how = {**DEFAULT_MEAS_STD, **(opts.get("meas_std") or {})}, "given (options meas_std, else the defaults)"
-    chans = [c for c in ("u", "v", "r", "psi", "x", "y") if c in used]
+    logged = {c for tr in (getattr(result, "trials", None) or []) for c in (tr.get("channels") or [])}
+    chans = [c for c in ("u", "v", "r", "psi", "x", "y") if c in used and (not logged or c in logged)]
     vals = ", ".join(f"{c} {used[c] * _UNITS[c][1]:.3g} {_UNITS[c][0]}" for c in chans)
     return [f"Measurement noise std, {how}: {vals}.", ""]
 

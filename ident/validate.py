@@ -113,9 +113,28 @@ def _rms(a) -> float:
     return float(math.sqrt(np.mean(np.square(a))))
 
 
+POSITION_SPEED_WINDOW_S = 4.0   # Savitzky-Golay window of the speed of a log that has only positions
+
+
 def _series_of_log(log) -> dict:
-    return {k: (None if getattr(log, k) is None else np.asarray(getattr(log, k), dtype=float))
-            for k in ("x", "y", "psi", "u", "v", "r")}
+    """The log's channels; u and v of a log with positions but no velocities (GNSS only) from a
+    Savitzky-Golay derivative of the positions (quadratic, POSITION_SPEED_WINDOW_S), rotated into
+    the body axes, so its speed over ground can be compared ("speed_from": "positions")."""
+    out = {k: (None if getattr(log, k) is None else np.asarray(getattr(log, k), dtype=float))
+           for k in ("x", "y", "psi", "u", "v", "r")}
+    t = np.asarray(log.t, dtype=float)
+    if out["u"] is None and out["x"] is not None and len(t) >= 5:
+        from scipy.signal import savgol_filter
+        h = float(np.median(np.diff(t)))
+        w = max(5, int(round(POSITION_SPEED_WINDOW_S / h)) | 1)      # odd, at least 5 samples
+        if w > len(t):
+            w = len(t) if len(t) % 2 else len(t) - 1
+        xd = savgol_filter(out["x"], w, 2, deriv=1, delta=h)
+        yd = savgol_filter(out["y"], w, 2, deriv=1, delta=h)
+        c, sn = np.cos(out["psi"]), np.sin(out["psi"])
+        out["u"], out["v"] = xd * c + yd * sn, -xd * sn + yd * c
+        out["speed_from"] = "positions"
+    return out
 
 
 def _series_of_states(X) -> dict:
@@ -193,6 +212,9 @@ def validate(model, logs, truth=None) -> dict:
             entry["closed_loop"] = None
             entry["metrics"] = None
             entry["note"] = "manoeuvre not recognised from meta: open-loop comparison only"
+        if series["log"].get("speed_from"):
+            entry["speed_reference"] = (f"the log's speed from its positions (Savitzky-Golay derivative, "
+                                        f"{POSITION_SPEED_WINDOW_S:g} s): it has no u, v")
         entry["series"] = series
         trials.append(entry)
     return {"reference": "truth" if truth is not None else "log", "trials": trials}

@@ -57,7 +57,25 @@ def test_identify_and_validate_gnss_only_logs(model):
         i = names.index(n)
         assert st[n] == "identified"
         assert abs(res.theta[i] - model.coefficients[n]) < 4 * res.std[i], n
+    from ident.report import _noise_md
+    assert _noise_md(res)[0].endswith(": psi 0.2 deg, x 0.5 m, y 0.5 m.")      # only the logged channels
     val = validate(res.model, [gnss_only(zigzag_trial(model, 20.0))])
     tr = val["trials"][0]
     assert "diverged" not in tr["open_loop"] and "diverged" not in tr["closed_loop"]
     assert tr["closed_loop"]["heading_rms_deg"] < 2.0 and tr["closed_loop"]["track_rms_m"] < 20.0
+    # the speed of the GNSS-only log comes from its positions: compared, and close to the truth's
+    assert "from its positions" in tr["speed_reference"]
+    assert tr["closed_loop"]["speed_rms_mps"] < 0.3 and tr["open_loop"]["speed_rms_mps"] < 0.3
+
+
+def test_speed_from_positions_matches_the_logged_speed(model):
+    from ident.validate import _series_of_log
+    log = NoiseModel(seed=5).apply(turning_trial(model, 25.0, wind=STEADY_WIND))
+    full, pos = _series_of_log(log), _series_of_log(gnss_only(log))
+    truth = _series_of_log(turning_trial(model, 25.0, wind=STEADY_WIND))
+    sp_true = np.hypot(truth["u"], truth["v"])
+    sp = np.hypot(pos["u"], pos["v"])
+    inner = slice(40, -40)                                 # away from the ends of the filter window
+    assert "speed_from" not in full and pos["speed_from"] == "positions"
+    assert np.sqrt(np.mean((sp - sp_true)[inner] ** 2)) < 0.1        # 0.5 m noise, 4 s window: about 0.07
+    assert np.sqrt(np.mean((pos["v"] - full["v"])[inner] ** 2)) < 0.3
