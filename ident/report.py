@@ -371,9 +371,9 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     if validation:
         if figures_dir is not None:
             figs = _figures(validation, Path(figures_dir), out_md.parent)
-        title = ("Validation on held-out manoeuvres" if validation.get("held_out", True)
-                 else "Validation on the fitted trials (none held out)")
-        md += [f"## {title}", ""] + _validation_md(validation, figs) + [""]
+        heading = ("Validation on held-out manoeuvres" if validation.get("held_out", True)
+                   else "Validation on the fitted trials (none held out)")
+        md += [f"## {heading}", ""] + _validation_md(validation, figs) + [""]
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text("\n".join(md) + "\n")
     from .validate import strip_series

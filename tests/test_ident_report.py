@@ -64,3 +64,9 @@ def test_validation_section_and_figures(fitted, tmp_path):
     assert "## Validation on held-out manoeuvres" in md and "first_overshoot_deg" in md
     assert doc["figures"] and all((tmp_path / f).stat().st_size > 10000 for f in doc["figures"])
     assert "series" not in json.loads((tmp_path / "r.json").read_text())["validation"]["trials"][0]
+    doc = write_report(res, tmp_path / "f.md", tmp_path / "f.json", validation={**v, "held_out": False},
+                       title="My title")
+    md = (tmp_path / "f.md").read_text()
+    assert md.startswith("# My title\n") and json.loads((tmp_path / "f.json").read_text())["title"] == "My title"
+    assert "## Validation on the fitted trials (none held out)" in md and "| fitted trial |" in md
+    assert "## Validation on held-out manoeuvres" not in md
