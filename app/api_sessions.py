@@ -2,8 +2,8 @@
 
 POST /api/sessions (any role) -> 201 {id, control_token, ...}; GET /api/sessions;
 GET /api/sessions/{id}; GET /api/sessions/{id}/track.csv (the session's recorded track as a trial
-log; a role token, by header or ``?token=``, or the session's own control token as ``?control=``); DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and
-PUT /api/wind (all sessions) (instructor); POST /api/sessions/{id}/scenario and POST /api/scenario
+log; a role token, by header or ``?token=``, or the session's own control token as ``?control=``);
+DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and PUT /api/wind (all sessions) (instructor); POST /api/sessions/{id}/scenario and POST /api/scenario
 (timed events, instructor).  Accepted sessions and their wind are kept in the store.
 """
 from __future__ import annotations
@@ -15,13 +15,10 @@ from typing import Literal
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
+from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
 
-from sim.triallog import trial_log_to_csv
-
-from fastapi.security import HTTPAuthorizationCredentials
-
-from .api_trials import _bearer
+from .api_trials import optional_role
 from .auth import Role, require_any, require_instructor
 from .protocol import state_dict
 from .sessions import Session
@@ -134,14 +131,12 @@ def get_session(session_id: str, request: Request, role: Role = Depends(require_
 async def get_session_track(session_id: str, request: Request,
                             last_s: float | None = Query(None, gt=0.0, le=86400.0, allow_inf_nan=False,
                                                          description="only the last seconds of the track"),
-                            token: str | None = Query(None, max_length=200, description="a role token (for links)"),
                             control: str | None = Query(None, max_length=200,
                                                         description="the session's control token (the trainee page)"),
-                            cred: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> Response:
+                            role: Role | None = Depends(optional_role)) -> Response:
     """The session's track at 10 Hz (the last ``track_s`` seconds, default 1800) in the trial-log
     format: state, actual controls and true wind; it can be uploaded as a trial (open-loop
     validation: its manoeuvre is not a zig-zag or a turning circle)."""
-    role = request.app.state.tokens.role_of(cred.credentials if cred else token)
     s = request.app.state.sessions.get(session_id)
     own = (s is not None and control is not None
            and secrets.compare_digest(control.encode(), s.control_token.encode()))

@@ -33,12 +33,16 @@ ID_PATTERN = r"^[0-9a-f]{16}$"
 _bearer = HTTPBearer(auto_error=False, description="the trainee or the instructor token")
 
 
-def require_reader(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer),
-                   token: str | None = Query(None, max_length=200,
-                                             description="the token, for clients that cannot set headers "
-                                                         "(EventSource, <img>)")) -> Role:
+def optional_role(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer),
+                  token: str | None = Query(None, max_length=200,
+                                            description="the token, for clients that cannot set headers "
+                                                        "(EventSource, <img>, links)")) -> Role | None:
+    """The role of the bearer token or of ``?token=``, or None (the handler decides)."""
+    return request.app.state.tokens.role_of(cred.credentials if cred else token)
+
+
+def require_reader(role: Role | None = Depends(optional_role)) -> Role:
     """Any role, by bearer token or ``?token=``; 401 otherwise."""
-    role = request.app.state.tokens.role_of(cred.credentials if cred else token)
     if role is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED,
                             "missing or invalid token (Authorization: Bearer <token> or ?token=)",

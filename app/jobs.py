@@ -1,8 +1,8 @@
 """Identification jobs: accepted in the database, run in worker processes, watched by a thread.
 
 ``JobManager(store, trials, models, settings)``: ``submit(trial_ids, method, options,
-held_out_ids)`` records a queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs already wait), ``cancel(id)``,
-``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
+held_out_ids)`` records a queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs
+already wait), ``cancel(id)``, ``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
 the server-sent events), ``start()`` / ``stop()`` (the lifespan).
 
 Each running job is one ``multiprocessing`` process of the 'spawn' context (at most
@@ -10,8 +10,7 @@ Each running job is one ``multiprocessing`` process of the 'spawn' context (at m
 entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
 and a shared ``Event`` as ``cancel``, re-simulates the held-out trials (else, said so in the
 report, the fitted ones) for validation, asks ``ident.advice`` which extra trial would inform
-most, writes the model
-file, the result and the report into a temporary directory and renames it to
+most, writes the model file, the result and the report into a temporary directory and renames it to
 ``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the job's own
 pipe, read by the monitor thread, which updates the database (the job row and
 the model row in one transaction) and wakes the subscribers.  Nothing of this runs on the event
@@ -481,15 +480,15 @@ class JobManager:
     def _launch(self, job: dict) -> None:
         jid = job["id"]
         trials, held_out = [], []
-        for tid in job["trial_ids"] + job["held_out_trial_ids"]:
-            rec = self.trials.get(tid)
-            if rec is None or not self.trials.file_path(rec).exists():
-                what = "held-out trial" if tid in job["held_out_trial_ids"] else "trial"
-                self._finish(jid, "failed", f"{what} {tid} is no longer stored (deleted after the job was "
-                                             "accepted)", "failed")
-                return
-            (held_out if tid in job["held_out_trial_ids"] else trials).append(
-                (tid, str(self.trials.file_path(rec)), rec["filename"]))
+        for ids, files, what in ((job["trial_ids"], trials, "trial"),
+                                 (job["held_out_trial_ids"], held_out, "held-out trial")):
+            for tid in ids:
+                rec = self.trials.get(tid)
+                if rec is None or not self.trials.file_path(rec).exists():
+                    self._finish(jid, "failed", f"{what} {tid} is no longer stored (deleted after the job "
+                                                 "was accepted)", "failed")
+                    return
+                files.append((tid, str(self.trials.file_path(rec)), rec["filename"]))
         base_id = job["options"].get("base_model_id") if isinstance(job["options"], dict) else None
         options = {k: v for k, v in job["options"].items() if k != "base_model_id"}
         base_path = None
