@@ -7,8 +7,11 @@ residuals are the measured channels minus the simulated ones divided by their no
 (heading differences wrapped to (-pi, pi]); a Gaussian prior on the free coefficients
 (mean: the base values, std: prior_std) adds one residual per coefficient, so directions
 the data does not inform stay at the prior.  Parameters are scaled as in the EKF
-(theta = theta0 + prior_std * z).  The covariance is s^2 (J^T J)^-1 from the Jacobian at the
-solution, s^2 = 2 cost / (residuals - parameters) (close to 1 when the noise std is right).
+(theta = theta0 + prior_std * z).  The covariance is (J_d^T J_d / s^2 + J_p^T J_p)^-1 from the
+data rows J_d and the prior rows J_p of the Jacobian at the solution, with the data's residual
+variance s^2 = |r_d|^2 / (data residuals - parameters) (close to 1 when the noise std is right):
+a misfit inflates what the data say, never the prior, so an uninformed coefficient keeps its
+prior std.
 """
 from __future__ import annotations
 
@@ -265,9 +268,11 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     sol = least_squares(lambda p: evaluate(p)[0], p0, jac=lambda p: evaluate(p)[1], max_nfev=max_nfev,
                         method="trf", x_scale=1.0)
     res, J = evaluate(sol.x)
-    dof = max(1, n_res - npar)
-    s2 = 2.0 * sol.cost / dof
-    cov_p = np.linalg.pinv(J.T @ J) * max(s2, 1e-300)
+    rd, Jd, Jp = res[:n_data], J[:n_data], J[n_data:]
+    s2 = float(rd @ rd) / max(1, n_data - npar)          # residual variance of the data (whitened)
+    # the data's information scaled by s2, the priors' as given: a coefficient (or initial state)
+    # the data do not inform keeps its prior std whatever s2 is
+    cov_p = np.linalg.pinv(Jd.T @ Jd / max(s2, 1e-300) + Jp.T @ Jp)
     th = theta.copy()
     th[free] = prior_mean + scale * sol.x[:nf]
     cov = cov_p[:nf, :nf] * np.outer(scale, scale)

@@ -101,6 +101,28 @@ def test_output_error_improves_on_perturbed_start(truth, logs):
     assert cov.shape == (3, 3) and np.all(np.diag(cov) > 0)
 
 
+def test_output_error_misfit_scales_the_data_not_the_prior(truth, logs):
+    """Told a noise std 4x too small, output error's s2 is about 16 and its covariance scales what
+    the data say by it: an informed coefficient's std is what it is with the right noise std, and
+    one the data do not inform (N_Hvvr in calm zig-zags) keeps its prior std, not 4x it."""
+    from sim.noise import NoiseModel
+    names = ["Y_Hv", "N_Hr", "C_R4", "N_Hvvr"]
+    noisy = [prepare_trial(NoiseModel(seed=k).apply(lg), k) for k, lg in enumerate(logs)]
+    free = [truth.coefficient_names.index(n) for n in names]
+    prior = 0.2 * np.abs(truth.theta[free])
+    out = {}
+    for label, f in (("right", 1.0), ("told 4x too small", 0.25)):
+        meas = {c: f * v for c, v in DEFAULT_MEAS_STD.items()}
+        _, cov, info = output_error.fit(truth, noisy, free, truth.theta.copy(), truth.theta[free], prior, meas,
+                                        max_nfev=10)
+        out[label] = (np.sqrt(np.diag(cov)), info["s2"])
+    (std_r, s2_r), (std_t, s2_t) = out["right"], out["told 4x too small"]
+    assert 0.8 < s2_r < 1.25 and 12.0 < s2_t < 20.0, (s2_r, s2_t)
+    np.testing.assert_allclose(std_t[:3], std_r[:3], rtol=0.1)           # informed: the same std
+    k = names.index("N_Hvvr")
+    assert 0.95 < std_r[k] / prior[k] <= 1.0 + 1e-9 and 0.95 < std_t[k] / prior[k] <= 1.0 + 1e-9
+
+
 def test_oe_method_through_identify(truth, logs):
     base = perturbed(truth, LINEAR[:3])
     res = identify(logs[1:], "oe", {"free": LINEAR[:3], "meas_std": TIGHT, "oe_max_nfev": 10, **FAST},
