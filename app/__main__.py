@@ -31,6 +31,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
     p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 20)")
     p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
+    p.add_argument("--track-s", type=float, help="seconds of each session's track kept for "
+                                                 "GET /api/sessions/{id}/track.csv (default 1800; 0: none)")
     p.add_argument("--public-url", help="base URL for the printed links")
     p.add_argument("--log-level", default="warning", help="uvicorn log level (default warning)")
     a = vars(p.parse_args(argv))

@@ -12,7 +12,7 @@ Phases: N = 10, 50, 100, 200, then N = 100 and 200 while a CPU-bound process run
 loop standing in for an identification job in its worker process).  Bounded: every phase lasts
 PHASE_S seconds and the script stops by itself.
 
-    python bench/bench_load.py [--phase-s 15] [--sizes 10,50,100,200] [--job-sizes 100,200]
+    python bench/bench_load.py [--phase-s 15] [--sizes 10,50,100,200] [--job-sizes 100,200] [--track-s S]
 
 The clients run on the same 2-core machine as the server (and any other work), so the figures
 include their CPU use.
@@ -175,7 +175,7 @@ class IdentJobs:
 
 
 def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
-        job_kind: str = "ident", physics_nice: int | None = None) -> list[tuple]:
+        job_kind: str = "ident", physics_nice: int | None = None, track_s: float | None = None) -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
@@ -183,7 +183,8 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                 srv = start_server(Path(d) / f"n{n}{'j' if with_job else ''}", viser=True,
                                    extra_args=("--max-sessions", str(max(n, 10)),
                                                *(("--physics-nice", str(physics_nice))
-                                                 if physics_nice is not None else ())),
+                                                 if physics_nice is not None else ()),
+                                               *(("--track-s", str(track_s)) if track_s is not None else ())),
                                    prefix=("nice", "-n", str(server_nice)) if server_nice else ())
                 job = ident = None
                 try:
@@ -275,6 +276,8 @@ def main(argv=None) -> int:
     p.add_argument("--server-nice", type=int, default=0, help="niceness of the server (negative needs CAP_SYS_NICE)")
     p.add_argument("--physics-nice", type=int, default=None,
                    help="the server's --physics-nice (default: the server's default, -10 when allowed)")
+    p.add_argument("--track-s", type=float, default=None,
+                   help="the server's --track-s (session-track recording; default: the server's, 1800; 0: off)")
     p.add_argument("--record-name", default="service-load", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
@@ -286,7 +289,7 @@ def main(argv=None) -> int:
         p.error("sizes must be within 1..500")
     load0 = os.getloadavg()[0]
     steps = step_table(sorted(set(sizes + job_sizes)))
-    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice)
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice, a.track_s)
     if not a.no_record:
         from bench._record import record
         record(a.record_name, markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))

@@ -373,6 +373,15 @@ def test_busy_viser_port_fails_clearly(tmp_path):
     assert f"viser port {port} on 127.0.0.1 is busy" in r.stderr
 
 
+def test_track_recording_can_be_turned_off(tmp_path):
+    """--track-s 0 (ACV_TRACK_S=0): no recording; the track endpoint says so (409)."""
+    with running_server(tmp_path, viser=False, extra_args=("--track-s", "0")) as srv:
+        s = create(srv)
+        time.sleep(1.0)
+        r = httpx.get(srv.url(f"/api/sessions/{s['id']}/track.csv"), headers=srv.headers())
+        assert r.status_code == 409 and "recording is off" in r.json()["detail"], r.text
+
+
 def test_thread_mode_steers_too(tmp_path):
     """--physics-thread: the real-time loop in a thread of the server instead of its own process."""
     with running_server(tmp_path, viser=False, extra_args=("--physics-thread",)) as srv:
