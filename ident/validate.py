@@ -170,12 +170,13 @@ def validate(model, logs, truth=None) -> dict:
         t = np.asarray(log.t, dtype=float)
         entry = {"name": name, "reference": "truth" if truth is not None else "log"}
         # open loop through the logged controls
-        series = {"t": t, "log": _series_of_log(log), "open_loop": None, "rudder_log": np.asarray(log.rudder)}
+        measured = _series_of_log(log)
+        series = {"t": t, "log": measured, "open_loop": None, "rudder_log": np.asarray(log.rudder)}
         if truth is not None:
             _, xr = simulate_log_scalar(truth, log, max_step_s=0.02)
             ref_ol = _series_of_states(xr)
         else:
-            ref_ol = _series_of_log(log)
+            ref_ol = measured
         try:
             _, xs = simulate_log_scalar(model, log, max_step_s=0.02)
             series["open_loop"] = ol = _series_of_states(xs)
@@ -191,7 +192,7 @@ def validate(model, logs, truth=None) -> dict:
                 mr = metrics_for_trajectory(trt)
                 series["truth"] = ref_cl
             else:
-                ref_cl = _series_of_log(log)
+                ref_cl = measured
                 mr = metrics_for_log(log)
             entry["manoeuvre"] = {k: v for k, v in spec.items() if k != "wind"} | {"wind": spec["wind"].to_dict()}
             try:
@@ -212,7 +213,7 @@ def validate(model, logs, truth=None) -> dict:
             entry["closed_loop"] = None
             entry["metrics"] = None
             entry["note"] = "manoeuvre not recognised from meta: open-loop comparison only"
-        if series["log"].get("speed_from"):
+        if measured.get("speed_from"):
             entry["speed_reference"] = (f"the log's speed from its positions (Savitzky-Golay derivative, "
                                         f"{POSITION_SPEED_WINDOW_S:g} s): it has no u, v")
         entry["series"] = series
