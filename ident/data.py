@@ -171,6 +171,15 @@ def prepare_trials(trials) -> list[TrialData]:
     return out
 
 
+def body_velocity_from_positions(t, x, y, psi0: float) -> tuple[float, float]:
+    """(u, v) at the start from straight-line fits of the positions over the samples given,
+    rotated into the body axes with the heading psi0 (a log with positions but no velocities)."""
+    t0 = np.asarray(t, dtype=float) - t[0]
+    xd, yd = np.polyfit(t0, x, 1)[0], np.polyfit(t0, y, 1)[0]
+    c, s_ = math.cos(psi0), math.sin(psi0)
+    return float(xd * c + yd * s_), float(-xd * s_ + yd * c)
+
+
 def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
     """First estimate of the filter's dynamic state (u, v, r, psi[, x, y]) and its variance
     from the first samples: measured values where present, otherwise finite differences of

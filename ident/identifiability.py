@@ -57,7 +57,7 @@ import numpy as np
 
 from sim.units import DEG, wrap_pi
 
-from .data import INITIAL_STATE_STD_FACTOR
+from .data import INITIAL_STATE_STD_FACTOR, body_velocity_from_positions
 
 CHANNELS = ("x", "y", "psi", "u", "v", "r")
 STATE_INDEX = {n: i for i, n in enumerate(CHANNELS)}
@@ -122,12 +122,11 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
                                            "nothing gives the initial speed of a re-simulation")
             x0["v"] = 0.0
         else:
-            xd, yd = slope(x), slope(y)
-            c, s_ = math.cos(psi[0]), math.sin(psi[0])
+            ub, vb = body_velocity_from_positions(t[:k], x[:k], y[:k], psi[0])
             if u is None:
-                x0["u"] = xd * c + yd * s_
+                x0["u"] = ub
             if v is None:
-                x0["v"] = -xd * s_ + yd * c
+                x0["v"] = vb
     if r is None:
         x0["r"] = slope(np.unwrap(psi))
     return np.array([float(x0[n]) for n in CHANNELS])

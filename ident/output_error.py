@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData
+from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData, body_velocity_from_positions
 from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
 from .errors import Cancelled, IdentificationError
 
@@ -38,11 +38,7 @@ def initial_state(trial: TrialData, fit_s: float = 1.0) -> list:
         p = np.polyfit(t[:k] - t[0], a, 1)
         s[STATE_INDEX[c]] = float(p[1])
     if "u" not in trial.channels and "x" in trial.channels:
-        xd = np.polyfit(t[:k] - t[0], trial.channel("x")[:k], 1)[0]
-        yd = np.polyfit(t[:k] - t[0], trial.channel("y")[:k], 1)[0]
-        psi = s[3]
-        s[0] = float(xd * math.cos(psi) + yd * math.sin(psi))
-        s[1] = float(-xd * math.sin(psi) + yd * math.cos(psi))
+        s[0], s[1] = body_velocity_from_positions(t[:k], trial.channel("x")[:k], trial.channel("y")[:k], s[3])
     if "r" not in trial.channels and "psi" in trial.channels:
         s[2] = float(np.polyfit(t[:k] - t[0], trial.channel("psi")[:k], 1)[0])
     return s
