@@ -139,6 +139,8 @@ class ModelStore:
                                          "trials": [t.get("name") for t in v.get("trials", [])]}
         return {"model_id": model_id, "method": rep.get("method"), "counts": rep.get("counts"),
                 "warnings": rep.get("warnings", []), "coefficients": rows, "validation": validation,
+                "trials": [{k: t.get(k) for k in ("name", "samples", "duration_s", "channels", "channel_samples")}
+                           for t in rep.get("trials", [])],
                 "advice": _advice_brief(rep.get("advice")),
                 "combinations": rep.get("combinations", []), "figures": figures, "markdown": md,
                 "html": markdown_to_html(md, lambda src: figure_url(Path(src).name))}

@@ -188,17 +188,17 @@ NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its 
 
 def nis_warnings(history) -> list:
     """Warnings for the trials whose mean normalised innovation squared on the EKF's last pass
-    is far above its expectation (the number of measured channels m): the model (structure,
+    is far above its expectation (the mean number of channels per update m): the model (structure,
     fixed coefficients) or the noise settings do not match those data, so the estimates and
     their intervals are not to be trusted even though the filter did not diverge."""
     if not history:
         return []
     out = []
     for tr in history[-1]["trials"]:
-        m, nis = len(tr["channels"]), tr["nis_mean"]
+        m, nis = tr.get("nis_expected", len(tr["channels"])), tr["nis_mean"]
         if math.isfinite(nis) and nis > NIS_WARN_FACTOR * m:
             out.append(f"EKF, trial {tr['name']}: mean normalised innovation {nis:.3g} on the last pass for "
-                       f"{m} channels (expected about {m}): the model or the noise settings (meas_std, "
+                       f"{m:.3g} channels per sample (expected about {m:.3g}): the model or the noise settings (meas_std, "
                        "state_q) do not match these data; treat the estimates and their intervals with caution")
     return out
 
@@ -355,6 +355,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     model = base_model.with_coefficients(theta, name=f"{base_model.name}-{method}")
     trials_info = [{"name": tr.name, "hash": tr.digest, "samples": len(tr), "duration_s": tr.duration,
                     "channels": list(tr.channels), "max_rudder_deg": math.degrees(tr.max_rudder),
+                    "channel_samples": {c: int(k) for c, k in zip(tr.channels, tr.observed.sum(axis=0))},
                     "excited": tr.excited} for tr in data]
     result = IdentificationResult(model=model, names=names, theta=theta, std=std, cov=cov,
                                   prior_std=ps_full, free=free_names, method=method, warnings=warnings,
@@ -456,7 +457,8 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                 prog.report(total_done, msg)
                 ev = max(1, len(tr) // 100)
                 rec["trials"].append({
-                    "name": tr.name, "nis_mean": run.nis_mean, "channels": list(tr.channels),
+                    "name": tr.name, "nis_mean": run.nis_mean, "nis_expected": run.nis_expected,
+                    "channels": list(tr.channels),
                     "nis_t": tr.t[1::ev].tolist(), "nis": run.nis[::ev].tolist(),
                     "t": run.t_hist.tolist(),
                     "theta": {names[i]: (theta[i] + scale[j] * run.z_hist[:, j]).tolist()

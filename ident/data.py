@@ -39,7 +39,9 @@ CONSTANT_RANGE = {"u": 1e-6, "v": 1e-9, "r": 1e-9, "psi": 1e-9, "x": 1e-6, "y": 
 @dataclass
 class TrialData:
     """One trial as arrays: t (N,) s; meas (N, m) the measured channels ``channels`` (SI, in
-    CHANNELS order, psi unwrapped); controls (N, 4); wind (N, 2)."""
+    CHANNELS order, psi unwrapped), NaN where a channel has no sample at that time (sensors at
+    different rates: every estimator uses only the samples there are); controls (N, 4); wind
+    (N, 2), finite everywhere."""
 
     name: str
     t: np.ndarray
@@ -61,6 +63,23 @@ class TrialData:
 
     def channel(self, name: str) -> np.ndarray | None:
         return self.meas[:, self.channels.index(name)] if name in self.channels else None
+
+    @property
+    def observed(self) -> np.ndarray:
+        """(N, m) bool: where each measured channel has a sample."""
+        return np.isfinite(self.meas)
+
+    @property
+    def complete(self) -> bool:
+        return bool(np.all(np.isfinite(self.meas)))
+
+    def filled_channel(self, name: str) -> np.ndarray | None:
+        """The channel with its gaps linearly interpolated (held at the ends)."""
+        a = self.channel(name)
+        if a is None:
+            return None
+        ok = np.isfinite(a)
+        return a if ok.all() else np.interp(self.t, self.t[ok], a[ok])
 
     @property
     def max_rudder(self) -> float:
@@ -121,20 +140,38 @@ def prepare_trial(obj, k: int = 0) -> TrialData:
     meas = np.column_stack([np.asarray(getattr(log, c), dtype=float) for c in channels])
     controls = np.asarray(log.controls(), dtype=float)
     wind = np.asarray(log.wind(), dtype=float)
-    labels = [*channels, "rudder", "pitch_p", "pitch_s", "bow", "wind_speed", "wind_from"]
-    allv = np.column_stack([meas, controls, wind])
+    labels = ["rudder", "pitch_p", "pitch_s", "bow", "wind_speed", "wind_from"]
+    allv = np.column_stack([controls, wind])
     bad = ~np.isfinite(allv)
     if bad.any():
         i, j = map(int, np.argwhere(bad)[0])
-        raise IdentificationError(f"channel {labels[j]!r} is not a finite number (NaN or inf) at sample "
-                                  f"{i}", trial=name, time_s=float(t[i]))
+        raise IdentificationError(f"input {labels[j]!r} is not a finite number (NaN or inf) at sample "
+                                  f"{i}; controls and wind need a value at every sample", trial=name,
+                                  time_s=float(t[i]))
+    # a measured channel: NaN is "no sample at this time"; inf is an error; at least 2 samples
+    if np.any(np.isinf(meas)):
+        i, j = map(int, np.argwhere(np.isinf(meas))[0])
+        raise IdentificationError(f"channel {channels[j]!r} is infinite at sample {i}", trial=name,
+                                  time_s=float(t[i]))
+    ok = np.isfinite(meas)
+    for j, c in enumerate(channels):
+        if np.count_nonzero(ok[:, j]) < 2:
+            raise IdentificationError(f"channel {c!r} has {np.count_nonzero(ok[:, j])} samples; a measured "
+                                      "channel needs at least 2 (leave it out if it was not measured)",
+                                      trial=name)
+    for a, b in (("x", "y"), ("u", "v")):
+        if a in channels and np.any(ok[:, channels.index(a)] != ok[:, channels.index(b)]):
+            i = int(np.argmax(ok[:, channels.index(a)] != ok[:, channels.index(b)]))
+            raise IdentificationError(f"channels {a!r} and {b!r} must be sampled together; sample {i} has one "
+                                      "without the other", trial=name, time_s=float(t[i]))
     if "psi" in channels:
         j = channels.index("psi")
-        meas[:, j] = np.unwrap(meas[:, j])
+        meas[ok[:, j], j] = np.unwrap(meas[ok[:, j], j])
     warnings = []
     for j, c in enumerate(channels):
-        if np.ptp(meas[:, j]) < CONSTANT_RANGE[c]:
-            warnings.append(f"trial {name!r}: channel {c!r} is constant ({meas[0, j]:.6g}); it carries "
+        col = meas[ok[:, j], j]
+        if np.ptp(col) < CONSTANT_RANGE[c]:
+            warnings.append(f"trial {name!r}: channel {c!r} is constant ({col[0]:.6g}); it carries "
                             "no information about the motion")
     if "u" not in channels and "x" not in channels:
         warnings.append(f"trial {name!r}: neither velocities (u, v) nor positions (x, y) are measured; "
@@ -145,8 +182,11 @@ def prepare_trial(obj, k: int = 0) -> TrialData:
         warnings.append(f"trial {name!r}: a gap of {dt[i]:.2f} s at t={t[i]:.2f} s (median step "
                         f"{med:.3f} s)")
     r = meas[:, channels.index("r")] if "r" in channels else None
-    if r is None and "psi" in channels:
-        r = np.gradient(meas[:, channels.index("psi")], t)
+    if r is not None:
+        r = r[np.isfinite(r)]
+    elif "psi" in channels:
+        j = channels.index("psi")
+        r = np.gradient(meas[ok[:, j], j], t[ok[:, j]])
     excited = not (np.ptp(controls[:, 0]) < EXCITATION_RUDDER_RAD
                    and (r is None or np.ptp(r) < EXCITATION_YAW_RATE))
     if not excited:
@@ -180,10 +220,32 @@ def body_velocity_from_positions(t, x, y, psi0: float) -> tuple[float, float]:
     return float(xd * c + yd * s_), float(-xd * s_ + yd * c)
 
 
+def start_fit(t, a, fit_s: float, min_samples: int = 3) -> tuple[float, float] | None:
+    """(value at t[0], slope) of a straight-line fit of channel ``a`` over its samples in the
+    first ``fit_s`` seconds (at least ``min_samples`` of them, taking later ones when the window
+    has fewer; NaN marks a missing sample); (its value, 0) with one sample, None with none."""
+    t = np.asarray(t, dtype=float)
+    ok = np.nonzero(np.isfinite(a))[0]
+    if ok.size == 0:
+        return None
+    if ok.size == 1:
+        return float(a[ok[0]]), 0.0
+    k = max(min(min_samples, ok.size), int(np.searchsorted(t[ok], t[0] + fit_s, side="right")))
+    sel = ok[:k]
+    slope, value = np.polyfit(t[sel] - t[0], np.asarray(a, dtype=float)[sel], 1)
+    return float(value), float(slope)
+
+
+# growth of an unmeasured-at-the-start channel's uncertainty per second of age of its first sample
+_START_DRIFT = {"u": 1.0, "v": 1.0, "r": 1.0 * DEG, "psi": 5.0 * DEG, "x": 30.0, "y": 30.0}
+
+
 def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
     """First estimate of the filter's dynamic state (u, v, r, psi[, x, y]) and its variance
-    from the first samples: measured values where present, otherwise finite differences of
-    the positions / heading (velocities), or zero with a wide variance."""
+    from the first samples: measured values where present (None: the variance is the channel's
+    measurement noise; a channel whose first sample comes later starts from that sample with a
+    variance grown by its age), otherwise finite differences of the positions / heading
+    (velocities), or zero with a wide variance."""
     t = trial.t
     k = min(len(t) - 1, 5)
     h = t[k] - t[0]
@@ -193,18 +255,31 @@ def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
     for c in CHANNELS[:nd]:
         i = STATE_INDEX[c]
         col = trial.channel(c)
-        if col is not None:
+        if col is None:
+            var[i] = wide[i]
+        elif math.isfinite(col[0]):
             x0[i], var[i] = float(col[0]), None
         else:
-            var[i] = wide[i]
+            j = int(np.argmax(np.isfinite(col)))
+            x0[i] = float(col[j])
+            var[i] = min(wide[i] if i < 4 else math.inf, (_START_DRIFT[c] * (t[j] - t[0])) ** 2) or None
     if trial.channel("u") is None and trial.channel("x") is not None:
         psi = x0[3]
-        xd = (trial.channel("x")[k] - trial.channel("x")[0]) / h
-        yd = (trial.channel("y")[k] - trial.channel("y")[0]) / h
+        x, y = trial.channel("x"), trial.channel("y")
+        if trial.complete:
+            xd = (x[k] - x[0]) / h
+            yd = (y[k] - y[0]) / h
+        else:                      # positions at their own rate: a fit over their first samples
+            xd = start_fit(t, x, 0.5)[1]
+            yd = start_fit(t, y, 0.5)[1]
         x0[0] = xd * math.cos(psi) + yd * math.sin(psi)
         x0[1] = -xd * math.sin(psi) + yd * math.cos(psi)
         var[0] = var[1] = 1.0
     if trial.channel("r") is None and trial.channel("psi") is not None:
-        x0[2] = float((trial.channel("psi")[k] - trial.channel("psi")[0]) / h)
+        psi = trial.channel("psi")
+        if trial.complete:
+            x0[2] = float((psi[k] - psi[0]) / h)
+        else:
+            x0[2] = start_fit(t, psi, 0.5)[1]
         var[2] = (1.0 * DEG) ** 2
     return x0, var

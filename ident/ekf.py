@@ -346,10 +346,18 @@ class TrialRun:
     states: np.ndarray
     smoothed: np.ndarray | None = None
     smoothed_std: np.ndarray | None = None
+    dof: np.ndarray | None = None      # channels in each update (NIS 0 where there were none)
 
     @property
     def nis_mean(self) -> float:
         return float(np.mean(self.nis)) if len(self.nis) else float("nan")
+
+    @property
+    def nis_expected(self) -> float:
+        """The mean NIS of a consistent filter: the mean number of channels per update."""
+        if self.dof is None:
+            return float(len(self.channels))
+        return float(np.mean(self.dof)) if len(self.dof) else float("nan")
 
 
 # ----------------------------------------------------------------------------------------
@@ -452,7 +460,10 @@ class AugmentedEKF:
                                       trial=trial.name)
         qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])
         qz = st.theta_q ** 2
-        nis_limit = st.nis_factor * float(chi2.ppf(0.999, m))
+        # divergence limit by the number of channels in an update (fewer where a sample is missing)
+        nis_limits = [0.0] + [st.nis_factor * float(chi2.ppf(0.999, d)) for d in range(1, m + 1)]
+        gaps = not trial.complete
+        full = trial.observed.all(axis=1).tolist() if gaps else None
         limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
 
         # controls and wind at the start, middle and end of each interval (ident.ekf.hold_inputs)
@@ -500,6 +511,7 @@ class AugmentedEKF:
             Ps_f = np.empty((N, n, n)); Ps_p = np.empty((N, n, n)); Fs = np.empty((N, nd, n))
 
         nis = np.empty(N - 1)
+        dof = np.full(N - 1, m, dtype=np.int64)     # channels in each update
         hist_k = list(range(0, N, max(1, hist_every)))
         z_hist = np.empty((len(hist_k), nf))
         hi = 0
@@ -607,19 +619,21 @@ class AugmentedEKF:
             # ---- update (eq. 15: K = P C^T [C P C^T + R]^-1; X += K (y - h(X)))
             if compiled:        # the same update in ident.ekf_kernel (y, x, z and theta too)
                 sa[:] = s
-                e, info = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z, thv,
-                                    theta0, scale, free)
+                e, info, mk = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z,
+                                        thv, theta0, scale, free)
                 if info:
                     fail("the innovation covariance C P C^T + R is not positive definite", k)
                 s = sa.tolist()
                 if k > 0:
-                    nis[k - 1] = e
+                    nis[k - 1], dof[k - 1] = e, mk
                     if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
                         fail("the filter produced NaN or infinity (state or covariance)", k)
-                    if e > nis_limit:
+                    if mk == 0:
+                        pass
+                    elif e > nis_limits[mk]:
                         over += 1
                         if over >= st.nis_steps:
-                            fail(_nis_reason(nis_limit, over, e), k)
+                            fail(_nis_reason(nis_limits[mk], over, e), k)
                     else:
                         over = 0
                 if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
@@ -636,46 +650,54 @@ class AugmentedEKF:
                 if tick is not None and (k + 1) % tick_every == 0:
                     tick(k + 1)
                 continue
-            zk = meas[k]
-            yl = [zk[i] - s[idl[i]] for i in range(m)]
-            if ipsi >= 0:
-                yl[ipsi] = wrap(yl[ipsi])
-            yv[:] = yl
-            if contiguous:                              # P C^T is the view P[:, :m]
-                np.add(Pmm_v, Rm, out=S)
+            if gaps and not full[k]:                    # some channels not measured at k
+                e, mk = update_subset(P, s, z, trial.meas[k], idx, rdiag, ipsi)
+                if math.isnan(e):
+                    fail("the innovation covariance C P C^T + R is not positive definite", k)
             else:
-                P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
-                PCt.take(idx, axis=0, out=S)            # C P C^T
-                S += Rm
-            L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
-            if info != 0:
-                fail("the innovation covariance C P C^T + R is not positive definite", k)
-            Kt, info = dpotrs(L, PCtT, lower=1)         # K^T = S^-1 (P C^T)^T
-            K = Kt.T
-            np.dot(K, yv, out=dx)
-            dxl = dx.tolist()
-            # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
-            np.dot(K, S, out=U)
-            U *= 0.5
-            U -= PCt
-            np.dot(K, UT, out=V)
-            P += V
-            P += VT
-            for i in range(nd):
-                s[i] += dxl[i]
-            z += dz
-            if k > 0:
+                mk = m
+                zk = meas[k]
+                yl = [zk[i] - s[idl[i]] for i in range(m)]
+                if ipsi >= 0:
+                    yl[ipsi] = wrap(yl[ipsi])
+                yv[:] = yl
+                if contiguous:                              # P C^T is the view P[:, :m]
+                    np.add(Pmm_v, Rm, out=S)
+                else:
+                    P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
+                    PCt.take(idx, axis=0, out=S)            # C P C^T
+                    S += Rm
+                L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
+                if info != 0:
+                    fail("the innovation covariance C P C^T + R is not positive definite", k)
+                Kt, info = dpotrs(L, PCtT, lower=1)         # K^T = S^-1 (P C^T)^T
+                K = Kt.T
+                np.dot(K, yv, out=dx)
+                dxl = dx.tolist()
+                # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
+                np.dot(K, S, out=U)
+                U *= 0.5
+                U -= PCt
+                np.dot(K, UT, out=V)
+                P += V
+                P += VT
+                for i in range(nd):
+                    s[i] += dxl[i]
+                z += dz
                 # NIS = y^T S^-1 y, with S^-1 y = R^-1 (y - C K y) (C K = I - R S^-1; R diagonal)
                 e = 0.0
                 for i in range(m):
                     e += yl[i] * (yl[i] - dxl[idl[i]]) / rdiag[i]
-                nis[k - 1] = e
+            if k > 0:
+                nis[k - 1], dof[k - 1] = e, mk
                 if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
                     fail("the filter produced NaN or infinity (state or covariance)", k)
-                if e > nis_limit:
+                if mk == 0:
+                    pass
+                elif e > nis_limits[mk]:
                     over += 1
                     if over >= st.nis_steps:
-                        fail(_nis_reason(nis_limit, over, e), k)
+                        fail(_nis_reason(nis_limits[mk], over, e), k)
                 else:
                     over = 0
             if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
@@ -700,12 +722,47 @@ class AugmentedEKF:
         states = np.array(slist)
         self.z = z
         self.Pzz = 0.5 * (P[nd:, nd:] + P[nd:, nd:].T)
-        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, z_hist=z_hist,
+        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, dof=dof, z_hist=z_hist,
                        t_hist=t[hist_k], states=states)
         if store:
             xs, Pd = rts_smooth(xs_f, Ps_f, xs_p, Ps_p, Fs, nd)
             run.smoothed, run.smoothed_std = xs[:, :nd], np.sqrt(np.clip(Pd, 0, None))
         return run
+
+
+def update_subset(P, s, z, zk, idx, rdiag, ipsi) -> tuple[float, int]:
+    """Measurement update (eq. 15) with only the channels measured at this sample (zk finite):
+    the same equations as the full update of ``AugmentedEKF.run_trial`` on the rows of C and R
+    that remain.  Updates P (Joseph form), the dynamic state list s and z in place; returns
+    (NIS, number of channels used); with no channel, nothing changes and NIS is 0; NIS is NaN
+    (and nothing changes) when C P C^T + R is not positive definite."""
+    sel = np.nonzero(np.isfinite(zk))[0]
+    if sel.size == 0:
+        return 0.0, 0
+    nd = P.shape[0] - len(z)
+    ii = np.asarray(idx)[sel]
+    y = np.asarray(zk, dtype=float)[sel] - np.asarray(s, dtype=float)[ii]
+    if ipsi >= 0 and ipsi in sel:
+        j = int(np.nonzero(sel == ipsi)[0][0])
+        y[j] = wrap(y[j])
+    Rk = np.diag(np.asarray(rdiag, dtype=float)[sel])
+    PCt = P[:, ii]                                   # P C^T
+    S = PCt[ii, :] + Rk                              # C P C^T + R
+    L, info = dpotrf(S, lower=1)
+    if info != 0:
+        return math.nan, int(sel.size)
+    Kt, _ = dpotrs(L, PCt.T, lower=1)                # K^T = S^-1 (P C^T)^T
+    K = Kt.T
+    dx = K @ y
+    U = 0.5 * K @ S - PCt                            # Joseph form: P + K U^T + U K^T
+    V = K @ U.T
+    P += V
+    P += V.T
+    for i in range(nd):
+        s[i] += float(dx[i])
+    z += dx[nd:]
+    w = np.linalg.solve(S, y)
+    return float(y @ w), int(sel.size)
 
 
 def trial_delay(trial: TrialData, delay: float | None) -> float:

@@ -140,15 +140,17 @@ def wrap(a):
 def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, scale, free):
     """Measurement update (eq. 15) of sample k for C selecting the states ``idx``; R = diag(rdiag).
 
+    Only the channels with a sample at k take part (a NaN in meas[k] is a channel not measured
+    at that time: C and R shrink to the rest; with none, nothing changes).
     x: the dynamic state (predicted in, updated out); the innovation y = meas[k] - C x, its
-    heading component (index ipsi, if >= 0) wrapped to (-pi, pi];
+    heading component (channel ipsi, if >= 0) wrapped to (-pi, pi];
 
-    S = C P C^T + R = L L^T (Cholesky; returns (nan, 1) if S is not positive definite);
+    S = C P C^T + R = L L^T (Cholesky; returns (nan, 1, mk) if S is not positive definite);
     K = P C^T S^-1; dx = K y; Joseph form (I - K C) P (I - K C)^T + K R K^T = P + K U^T + U K^T
     with U = K S / 2 - P C^T (exactly symmetric by construction);
     x[:nd] += dx[:nd]; z += dx[nd:]; theta[free] = theta0[free] + scale z (eq. 18).
     KT, UT: (m, n) work arrays, K and U transposed (contiguous rows for the rank-2m update).
-    Returns (NIS = y^T S^-1 y, 0)."""
+    Returns (NIS = y^T S^-1 y, 0, mk) with mk the number of channels used (NIS 0 when mk = 0)."""
     n = P.shape[0]
     m = idx.shape[0]
     nf = z.shape[0]
@@ -157,33 +159,43 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
             or UT.shape[0] != m or UT.shape[1] != n or dx.shape[0] != n or x.shape[0] < nd
             or meas.shape[1] != m or rdiag.shape[0] != m or free.shape[0] != nf):
         raise ValueError("ekf_kernel.update: work array shapes do not match P and the measurement")
-    y = np.empty(m)
+    sel = np.empty(m, dtype=np.int64)       # the channels measured at k
+    mk = 0
     for a in range(m):
-        y[a] = meas[k, a] - x[idx[a]]
-    if ipsi >= 0:
-        y[ipsi] = wrap(y[ipsi])
+        if np.isfinite(meas[k, a]):
+            sel[mk] = a
+            mk += 1
     for i in range(n):
-        for a in range(m):
-            PCt[i, a] = P[i, idx[a]]
-    for a in range(m):
-        for b in range(m):
-            S[a, b] = PCt[idx[a], b]
-        S[a, a] += rdiag[a]
+        dx[i] = 0.0
+    if mk == 0:
+        return 0.0, 0, 0
+    y = np.empty(mk)
+    for a in range(mk):
+        y[a] = meas[k, sel[a]] - x[idx[sel[a]]]
+        if sel[a] == ipsi:
+            y[a] = wrap(y[a])
+    for i in range(n):
+        for a in range(mk):
+            PCt[i, a] = P[i, idx[sel[a]]]
+    for a in range(mk):
+        for b in range(mk):
+            S[a, b] = PCt[idx[sel[a]], b]
+        S[a, a] += rdiag[sel[a]]
     # Cholesky S = L L^T (lower triangle)
-    L = np.zeros((m, m))
-    for a in range(m):
+    L = np.zeros((mk, mk))
+    for a in range(mk):
         for b in range(a + 1):
             acc = S[a, b]
             for q in range(b):
                 acc -= L[a, q] * L[b, q]
             if a == b:
                 if not acc > 0.0:
-                    return np.nan, 1
+                    return np.nan, 1, mk
                 L[a, a] = np.sqrt(acc)
             else:
                 L[a, b] = acc / L[b, b]
     # K^T = S^-1 (P C^T)^T: forward then back substitution, for all states at once
-    for a in range(m):
+    for a in range(mk):
         for i in range(n):
             KT[a, i] = PCt[i, a]
         for q in range(a):
@@ -193,8 +205,8 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
         c = 1.0 / L[a, a]
         for i in range(n):
             KT[a, i] *= c
-    for a in range(m - 1, -1, -1):
-        for q in range(a + 1, m):
+    for a in range(mk - 1, -1, -1):
+        for q in range(a + 1, mk):
             c = L[q, a]
             for i in range(n):
                 KT[a, i] -= c * KT[q, i]
@@ -203,31 +215,29 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
             KT[a, i] *= c
     # NIS = y^T S^-1 y = |L^-1 y|^2
     nis = 0.0
-    w = np.empty(m)
-    for a in range(m):
+    w = np.empty(mk)
+    for a in range(mk):
         acc = y[a]
         for q in range(a):
             acc -= L[a, q] * w[q]
         w[a] = acc / L[a, a]
         nis += w[a] * w[a]
-    for i in range(n):
-        dx[i] = 0.0
-    for a in range(m):
+    for a in range(mk):
         c = y[a]
         for i in range(n):
             dx[i] += KT[a, i] * c
     # U = K S / 2 - P C^T  (as U^T = S K^T / 2 - (P C^T)^T, S symmetric)
-    for a in range(m):
+    for a in range(mk):
         for i in range(n):
             UT[a, i] = -PCt[i, a]
-        for b in range(m):
+        for b in range(mk):
             c = 0.5 * S[a, b]
             for i in range(n):
                 UT[a, i] += c * KT[b, i]
     # P += K U^T + U K^T: entry (j, i) adds the same two products as (i, j) in the other
     # order, and a + b == b + a exactly, so P stays exactly symmetric
     for i in range(n):
-        for a in range(m):
+        for a in range(mk):
             ka = KT[a, i]
             ua = UT[a, i]
             for j in range(n):
@@ -237,7 +247,7 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
     for j in range(nf):
         z[j] += dx[nd + j]
         thv[free[j]] = theta0[free[j]] + scale[j] * z[j]
-    return nis, 0
+    return nis, 0, mk
 
 
 def warm() -> bool:

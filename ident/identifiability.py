@@ -57,7 +57,7 @@ import numpy as np
 
 from sim.units import DEG, wrap_pi
 
-from .data import INITIAL_STATE_STD_FACTOR, body_velocity_from_positions
+from .data import INITIAL_STATE_STD_FACTOR, body_velocity_from_positions, start_fit
 
 CHANNELS = ("x", "y", "psi", "u", "v", "r")
 STATE_INDEX = {n: i for i, n in enumerate(CHANNELS)}
@@ -96,8 +96,10 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
     """(x, y, psi, u, v, r) at the log's first sample: measured channels as logged; u and v, where
     not logged, from straight-line fits of the positions over the first ``fit_s`` seconds rotated
     into the body axes (a GNSS-only log); r, where not logged, from the heading's slope; x, y
-    where not logged 0 (only the track's origin).  IdentifiabilityError when neither u nor the
-    positions are logged (nothing gives the speed), or the heading is missing."""
+    where not logged 0 (only the track's origin).  A channel with no sample in the first row
+    (sensors at different rates) starts from a straight-line fit of its first samples
+    (ident.data.start_fit).  IdentifiabilityError when neither u nor the positions are logged
+    (nothing gives the speed), or the heading is missing."""
     name = (log.meta or {}).get("manoeuvre", "?")
     t = np.asarray(log.t, dtype=float)
     k = max(3, int(np.searchsorted(t, t[0] + fit_s, side="right")))
@@ -106,29 +108,39 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
         a = getattr(log, n, None)
         return None if a is None else np.asarray(a, dtype=float)
 
-    def slope(a):
-        return float(np.polyfit(t[:k] - t[0], a[:k], 1)[0])
+    def first(a):
+        if a is None:
+            return None
+        if math.isfinite(a[0]):
+            return float(a[0])
+        return start_fit(t, a, fit_s)[0]
 
     psi = col("psi")
     if psi is None:
         raise IdentifiabilityError(f"log {name!r} has no 'psi' channel: cannot start a re-simulation")
     x, y, u, v, r = col("x"), col("y"), col("u"), col("v"), col("r")
-    x0 = {"x": 0.0 if x is None else x[0], "y": 0.0 if y is None else y[0], "psi": psi[0],
-          "u": None if u is None else u[0], "v": None if v is None else v[0], "r": None if r is None else r[0]}
+    x0 = {"x": first(x) if x is not None else 0.0, "y": first(y) if y is not None else 0.0,
+          "psi": first(psi), "u": first(u), "v": first(v), "r": first(r)}
     if u is None or v is None:
         if x is None or y is None:
             if u is None:
                 raise IdentifiabilityError(f"log {name!r} has neither a 'u' channel nor positions (x, y): "
                                            "nothing gives the initial speed of a re-simulation")
             x0["v"] = 0.0
+        elif np.all(np.isfinite(x[:k])):
+            ub, vb = body_velocity_from_positions(t[:k], x[:k], y[:k], x0["psi"])
+            x0["u"] = ub if u is None else x0["u"]
+            x0["v"] = vb if v is None else x0["v"]
         else:
-            ub, vb = body_velocity_from_positions(t[:k], x[:k], y[:k], psi[0])
-            if u is None:
-                x0["u"] = ub
-            if v is None:
-                x0["v"] = vb
+            xd, yd = start_fit(t, x, fit_s)[1], start_fit(t, y, fit_s)[1]
+            c, s_ = math.cos(x0["psi"]), math.sin(x0["psi"])
+            x0["u"] = xd * c + yd * s_ if u is None else x0["u"]
+            x0["v"] = -xd * s_ + yd * c if v is None else x0["v"]
     if r is None:
-        x0["r"] = slope(np.unwrap(psi))
+        if np.all(np.isfinite(psi)):
+            x0["r"] = float(np.polyfit(t[:k] - t[0], np.unwrap(psi)[:k], 1)[0])
+        else:                                   # psi of a TrialLog is continuous (unwrapped)
+            x0["r"] = start_fit(t, psi, fit_s)[1]
     return np.array([float(x0[n]) for n in CHANNELS])
 
 
@@ -252,7 +264,8 @@ def sensitivity(model, log, free_idx, scale, noise_std=None, rel_step: float = 1
     rows, rows0 = [], []
     for ch in measured_channels(log):
         y = xs[:, STATE_INDEX[ch], :]                                  # (K, M)
-        w = math.sqrt(stride) / noise[ch]
+        # rows of the samples the channel has (zero rows elsewhere: no information)
+        w = (math.sqrt(stride) / noise[ch]) * observed_rows(log, ch, stride)[:, None]
         rows.append((y[:, 1:m0:2] - y[:, 2:m0:2]) / (2.0 * rel_step) * w)   # d y / d z_j  (z = theta/scale)
         if initial_state:
             rows0.append((y[:, m0::2] - y[:, m0 + 1::2]) / 2e-3 * w)   # d y / d (x0_i / sigma_i)
@@ -325,18 +338,26 @@ class Identifiability:
         }
 
 
+def observed_rows(log, ch: str, stride: int = 1) -> np.ndarray:
+    """(K,) 1.0 where channel ``ch`` has a sample at t[::stride], 0.0 where it has none."""
+    a = np.asarray(getattr(log, ch), dtype=float)[::max(1, int(stride))]
+    return np.isfinite(a).astype(float)
+
+
 def whitened_residuals(log, xs, noise_std=None, stride: int = 1) -> np.ndarray:
     """Measured minus simulated channels (rows as in ``sensitivity``: channel-major, samples
-    t[::stride], heading differences wrapped), each divided by its noise std."""
+    t[::stride], heading differences wrapped), each divided by its noise std; 0 where the
+    channel has no sample."""
     noise = dict(DEFAULT_NOISE_STD, **(noise_std or {}))
     out = []
     for ch in measured_channels(log):
         d = np.asarray(getattr(log, ch), dtype=float)[::max(1, int(stride))] - xs[:, STATE_INDEX[ch]]
-        out.append((wrap_pi(d) if ch == "psi" else d) / noise[ch])
+        d = (wrap_pi(d) if ch == "psi" else d) / noise[ch]
+        out.append(np.where(np.isfinite(d), d, 0.0))
     return np.concatenate(out)
 
 
-def residual_factors(log, e, S0=None, factor: float = INITIAL_STATE_STD_FACTOR) -> dict:
+def residual_factors(log, e, S0=None, factor: float = INITIAL_STATE_STD_FACTOR, stride: int = 1) -> dict:
     """Per measured channel, the rms of the whitened residuals e (after the best linearised
     correction of the initial state where S0 is given): about 1 when the model follows the
     data to the assumed noise, larger when model or discretisation error dominates."""
@@ -345,7 +366,11 @@ def residual_factors(log, e, S0=None, factor: float = INITIAL_STATE_STD_FACTOR) 
         e = e - S0 @ q
     chs = measured_channels(log)
     K = len(e) // max(1, len(chs))
-    return {ch: float(np.sqrt(np.mean(e[i * K:(i + 1) * K] ** 2))) for i, ch in enumerate(chs)}
+    out = {}
+    for i, ch in enumerate(chs):
+        ok = observed_rows(log, ch, stride) > 0          # rms over the samples the channel has
+        out[ch] = float(np.sqrt(np.mean(e[i * K:(i + 1) * K][ok] ** 2)))
+    return out
 
 
 def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: int = 1,
@@ -375,7 +400,7 @@ def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: i
                                  initial_state=True)
         if residual_noise:
             rho = residual_factors(lg, whitened_residuals(lg, xs, noise_std, stride),
-                                   S0 if initial_state == "estimated" else None)
+                                   S0 if initial_state == "estimated" else None, stride=stride)
             scale = {ch: (r if r > RESIDUAL_MARGIN else 1.0) for ch, r in rho.items()}
             if factors_out is not None:
                 factors_out.append(rho)
@@ -499,7 +524,7 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     else:
         residual_levels = None
     channels = sorted({c for lg in trials for c in measured_channels(lg)})
-    nsamp = sum(len(lg.t) for lg in trials)
+    nsamp = sum(len(lg.t) for lg in trials)   # sample times (a channel may have fewer: rates)
     Sz = np.concatenate(blocks, axis=0)
     n = len(free)
     _, s, Vt = np.linalg.svd(Sz, full_matrices=False)

@@ -40,10 +40,13 @@ class LSResult:
 def smoothed_motion(trial: TrialData, window_s: float = 1.0, polyorder: int = 3):
     """(t, S (6, N) state x, y, psi, u, v, r; acc (3, N) u', v', r'; controls (4, N); wind
     (2, N)) on a uniform grid, smoothed with a Savitzky-Golay filter of ``window_s`` and with
-    half a window trimmed at both ends (where the filter is one-sided)."""
+    half a window trimmed at both ends (where the filter is one-sided).  A channel that misses
+    samples (sensors at different rates) is first interpolated linearly between its samples."""
     t = trial.t
     h = float(np.median(np.diff(t)))
     meas, C, W = trial.meas, trial.controls, trial.wind
+    if not trial.complete:       # channels at their own rates: interpolate each between its samples
+        meas = np.column_stack([trial.filled_channel(c) for c in trial.channels])
     if np.max(np.abs(np.diff(t) - h)) > 0.01 * h:        # resample onto a uniform grid
         tu = np.arange(t[0], t[-1] + 0.5 * h, h)
         meas = np.column_stack([np.interp(tu, t, meas[:, j]) for j in range(meas.shape[1])])

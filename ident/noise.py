@@ -31,11 +31,18 @@ MIN_DIFFERENCES = 30
 
 
 def third_differences(tr: TrialData, channel: str) -> np.ndarray:
-    """The channel's third differences over runs of equal sample steps (empty if absent)."""
+    """The channel's third differences over runs of equal sample steps (empty if absent); a
+    channel that misses samples (sensors at different rates) is taken at its own samples."""
     y = tr.channel(channel)
-    if y is None or len(y) < 4:
+    if y is None:
         return np.empty(0)
-    h = np.diff(tr.t)
+    t = tr.t
+    ok = np.isfinite(y)
+    if not ok.all():
+        y, t = y[ok], t[ok]
+    if len(y) < 4:
+        return np.empty(0)
+    h = np.diff(t)
     same = (np.abs(h[1:-1] - h[:-2]) <= 1e-6 * h[:-2]) & (np.abs(h[2:] - h[:-2]) <= 1e-6 * h[:-2])
     d = y[3:] - 3.0 * y[2:-1] + 3.0 * y[1:-2] - y[:-3]
     return d[same & np.isfinite(d)]
@@ -47,6 +54,8 @@ def quantum(trials: list, channel: str) -> float:
     q = math.inf
     for tr in trials:
         y = tr.channel(channel)
+        if y is not None:
+            y = y[np.isfinite(y)]
         if y is not None and len(y) > 1:
             d = np.abs(np.diff(y))
             d = d[d > 0]

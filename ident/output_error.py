@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData, body_velocity_from_positions
+from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData, body_velocity_from_positions, start_fit
 from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
 from .errors import Cancelled, IdentificationError
 
@@ -33,6 +33,17 @@ def initial_state(trial: TrialData, fit_s: float = 1.0) -> list:
     t = trial.t
     k = max(3, int(np.searchsorted(t, t[0] + fit_s)))
     s = [0.0] * 6
+    if not trial.complete:              # channels at their own rates: fits over the samples there are
+        fits = {c: start_fit(t, trial.channel(c), fit_s) or (0.0, 0.0) for c in trial.channels}
+        for c, (value, _) in fits.items():
+            s[STATE_INDEX[c]] = value
+        if "u" not in trial.channels and "x" in trial.channels:
+            xd, yd = fits["x"][1], fits["y"][1]
+            cp, sp = math.cos(s[3]), math.sin(s[3])
+            s[0], s[1] = xd * cp + yd * sp, -xd * sp + yd * cp
+        if "r" not in trial.channels and "psi" in trial.channels:
+            s[2] = fits["psi"][1]
+        return s
     for c in trial.channels:
         a = trial.channel(c)[:k]
         p = np.polyfit(t[:k] - t[0], a, 1)
@@ -202,7 +213,9 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     cols = [[STATE_INDEX[c] for c in tr.channels] for tr in trials]
     sig = [np.array([meas_std[c] for c in tr.channels]) for tr in trials]
     ipsi = [tr.channels.index("psi") if "psi" in tr.channels else -1 for tr in trials]
-    n_data = sum(len(tr) * len(tr.channels) for tr in trials)
+    obs = [tr.observed for tr in trials]             # (N, m): a channel may miss samples (rates)
+    n_obs = sum(int(o.sum()) for o in obs)           # the data residuals that count
+    n_data = sum(len(tr) * len(tr.channels) for tr in trials)   # rows (0 where no sample)
     npar = nf + 6 * nt
     n_res = n_data + npar
     calls = {"n": 0}
@@ -232,16 +245,19 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
             q = p[nf + 6 * i: nf + 6 * i + 6]
             s0 = s_est[i] + s_scale * q
             sim, Sz, S0 = simulate_sensitivities(lin, fp, WsM, th, tr, s0, hold, max_substep, delay)
-            dlt = sim[:, c] - tr.meas
+            ob = obs[i]
+            dlt = sim[:, c] - np.where(ob, tr.meas, 0.0)
             if ip >= 0:
                 dlt[:, ip] = np.angle(np.exp(1j * dlt[:, ip]))
             dlt = dlt / sg
             bad = ~np.isfinite(dlt)
             dlt[bad] = 1e6               # a diverging candidate: large, finite residuals
+            dlt[~ob] = 0.0               # no sample: no residual
             m = len(c)
             res.append(dlt.ravel())
-            Jz = (Sz[:, c, :] / sg[None, :, None]).reshape(-1, nf)
-            J0 = ((S0[:, c, :] * s_scale[None, None, :]) / sg[None, :, None]).reshape(-1, 6)
+            Jz = (Sz[:, c, :] / sg[None, :, None]) * ob[:, :, None]
+            J0 = ((S0[:, c, :] * s_scale[None, None, :]) / sg[None, :, None]) * ob[:, :, None]
+            Jz, J0 = Jz.reshape(-1, nf), J0.reshape(-1, 6)
             Jz[~np.isfinite(Jz)] = 0.0
             J0[~np.isfinite(J0)] = 0.0
             n = len(tr) * m
@@ -265,7 +281,7 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
                         method="trf", x_scale=1.0)
     res, J = evaluate(sol.x)
     rd, Jd, Jp = res[:n_data], J[:n_data], J[n_data:]
-    s2 = float(rd @ rd) / max(1, n_data - npar)          # residual variance of the data (whitened)
+    s2 = float(rd @ rd) / max(1, n_obs - npar)           # residual variance of the data (whitened)
     # the data's information scaled by s2, the priors' as given: a coefficient (or initial state)
     # the data do not inform keeps its prior std whatever s2 is
     cov_p = np.linalg.pinv(Jd.T @ Jd / max(s2, 1e-300) + Jp.T @ Jp)
@@ -274,7 +290,7 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     cov = cov_p[:nf, :nf] * np.outer(scale, scale)
     info = {"cost": float(sol.cost), "nfev": int(sol.nfev), "njev": int(sol.njev or 0), "status": int(sol.status),
             "message": str(sol.message), "s2": float(s2),
-            "residual_rms": float(np.sqrt(np.mean(res[:n_data] ** 2))), "cost_start": float(0.5 * r0 @ r0),
+            "residual_rms": float(np.sqrt(float(rd @ rd) / max(1, n_obs))), "cost_start": float(0.5 * r0 @ r0),
             "initial_states": [(s_est[i] + s_scale * sol.x[nf + 6 * i: nf + 6 * i + 6]).tolist()
                                for i in range(nt)]}
     return th, cov, info

@@ -230,6 +230,8 @@ def _validation_md(validation, figs) -> list:
     for tr in validation.get("trials", []):
         if tr.get("speed_reference"):
             lines += ["", f"{tr['name']}: speed reference is {tr['speed_reference']}."]
+        if tr.get("gaps"):
+            lines += ["", f"{tr['name']}: {tr['gaps']}."]
     lines += ["", f"| {col} | metric | identified | reference | difference | relative |",
               "|---|---|---:|---:|---:|---:|"]
     for tr in validation.get("trials", []):
@@ -316,6 +318,23 @@ def _noise_md(result) -> list:
     return [f"Measurement noise std, {how}: {vals}.", ""]
 
 
+def _trials_md(result) -> list:
+    """The fitted trials: samples, duration and channels; a channel logged at a lower rate than
+    the rows shows its own number of samples and rate."""
+    trials = getattr(result, "trials", None) or []
+    if not trials:
+        return []
+    out = ["## Trials fitted", "", "| trial | samples | duration [s] | channels |", "|---|---|---|---|"]
+    for tr in trials:
+        n, dur, cs = tr.get("samples", 0), tr.get("duration_s", 0.0), tr.get("channel_samples") or {}
+        parts = []
+        for c in tr.get("channels", []):
+            k = cs.get(c, n)
+            parts.append(c if k >= n else f"{c} ({k} samples, about {(k - 1) / dur:.3g} Hz)" if dur > 0 else c)
+        out.append(f"| {tr.get('name', '?')} | {n} | {dur:.1f} | {', '.join(parts)} |")
+    return out + [""]
+
+
 def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
                  advice=None, title: str = "Identification report", notes: list | None = None,
                  compare: list | None = None) -> dict:
@@ -336,6 +355,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
         md.append(f"- warning: {w}")
     for n in notes or []:
         md.append(f"- {n}")
+    md += [""] + _trials_md(result)
     md += ["", "## Coefficients (shaped like the seed's Table 1)", "",
            "Estimate and standard deviation from the method; the 95% interval is estimate ± 1.96 std; "
            "post./prior std is the linearised posterior over prior standard deviation from the trials' "
@@ -381,6 +401,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
            "coefficients": rows, "combinations": combos, "counts": counts,
            "warnings": list(getattr(result, "warnings", []) or []),
            "noise": (getattr(result, "extra", None) or {}).get("noise"),
+           "trials": list(getattr(result, "trials", None) or []),
            "identifiability": {k: v for k, v in ident.items() if k not in ("singular_vectors", "correlation")},
            "advice": advice, "validation": strip_series(validation) if validation else None,
            "compare": compare_rows,

@@ -169,8 +169,15 @@ def validate(model, logs, truth=None) -> dict:
             raise ValidationError(f"held-out log {name!r} is too short ({len(log.t)} samples)")
         t = np.asarray(log.t, dtype=float)
         entry = {"name": name, "reference": "truth" if truth is not None else "log"}
+        # a channel logged at a lower rate is compared through its interpolation between samples
+        # (the re-simulations start from the samples themselves: initial_state_of)
+        if not log.complete:
+            entry["gaps"] = ("channels logged at lower rates ("
+                             + ", ".join(f"{c}: {k} of {len(t)} rows" for c, k in log.sample_counts().items()
+                                         if k < len(t))
+                             + ") are interpolated linearly between their samples for the comparison")
         # open loop through the logged controls
-        measured = _series_of_log(log)
+        measured = _series_of_log(log.filled())
         series = {"t": t, "log": measured, "open_loop": None, "rudder_log": np.asarray(log.rudder)}
         if truth is not None:
             _, xr = simulate_log_scalar(truth, log, max_step_s=0.02)
@@ -184,7 +191,7 @@ def validate(model, logs, truth=None) -> dict:
         except (IdentifiabilityError, FloatingPointError, OverflowError) as e:
             entry["open_loop"] = {"diverged": str(e)}
         # closed loop: fly the manoeuvre again
-        spec = manoeuvre_of(log)
+        spec = manoeuvre_of(log.filled())
         if spec is not None:
             if truth is not None:
                 trt = fly(truth, log, spec)

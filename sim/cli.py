@@ -24,7 +24,8 @@ from . import manoeuvres, physics
 from .integrate import DEFAULT_ACTUATORS
 from .modelfile import ModelFileError, load_named
 from .noise import NoiseModel
-from .triallog import TrialLog, TrialLogError, read_schedule, write_trial_log
+from .triallog import (CHANNEL_GROUPS, TrialLog, TrialLogError, read_schedule, with_channel_rates,
+                       write_trial_log)
 from .units import DEG
 from .wind import WindScenario, parse_wind
 
@@ -74,6 +75,25 @@ def _wind(s: str) -> WindScenario:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _channel_hz(s: str) -> dict:
+    """"x=1,u=5" -> {"x": 1.0, "u": 5.0} (sim.triallog.with_channel_rates)."""
+    out = {}
+    for part in s.split(","):
+        key, sep, val = part.strip().partition("=")
+        key = key.strip()
+        if not sep or key not in CHANNEL_GROUPS:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r}: expected CHANNEL=HZ with CHANNEL one of "
+                                             f"{', '.join(CHANNEL_GROUPS)}, e.g. x=1,u=5")
+        try:
+            hz = float(val)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r}: {val.strip()!r} is not a number of Hz") from None
+        if not (math.isfinite(hz) and hz > 0):
+            raise argparse.ArgumentTypeError(f"{part.strip()!r}: the rate must be a positive number of Hz")
+        out[key] = hz
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     g = common.add_argument_group("craft, environment and log")
@@ -102,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gust speed bound [m/s] (seed section IV: 1)")
     g.add_argument("--gust-dir", type=_nonneg, default=0.0,
                    help="gust direction bound [deg] (seed section IV: 5)")
+    g.add_argument("--channel-hz", type=_channel_hz, default={}, metavar="CH=HZ,...",
+                   help="log some channels at lower rates, as separate sensors would, e.g. x=1,u=5: "
+                        "positions (x and y) at 1 Hz, velocities (u and v) at 5 Hz; channels x, psi, "
+                        "u, r; the other rows get empty cells")
     g.add_argument("--out", metavar="FILE.csv", help="trial log to write (CSV)")
 
     p = argparse.ArgumentParser(prog="acv-sim", description="Simulate an ACV manoeuvre, write "
@@ -288,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
         del meta["params"]
     truth = TrialLog.from_trajectory(traj, meta)
     logged = noise.apply(truth)
+    if a.channel_hz:
+        logged = with_channel_rates(logged, a.channel_hz)
+        meta["channel_hz"] = ",".join(f"{k}={v:g}" for k, v in a.channel_hz.items())
+        logged.meta["channel_hz"] = meta["channel_hz"]
     if a.out is not None:
         try:
             write_trial_log(logged, a.out)

@@ -393,7 +393,10 @@ def _dispatch(t, x, y, psi, u, v, r, rudder, manoeuvre):
 
 def metrics_for_log(log) -> dict:
     """Metrics of a TrialLog, chosen by log.meta["manoeuvre"] ("zigzag 15/15", "turning circle
-    10"), else detected from the rudder (two or more reversals: zig-zag; held: turn)."""
+    10"), else detected from the rudder (two or more reversals: zig-zag; held: turn).  A channel
+    logged at a lower rate than the rows (empty cells) is interpolated between its samples."""
+    if hasattr(log, "filled"):
+        log = log.filled()
     return _dispatch(log.t, log.x, log.y, log.psi, log.u, log.v, log.r, log.rudder,
                      str((log.meta or {}).get("manoeuvre", "")))
 

@@ -33,6 +33,11 @@ KNOWN_COLUMNS = COLUMNS + GEO_COLUMNS
 ALWAYS_REQUIRED = ("time_s", "heading_deg", "rudder_deg", "pitch_port", "pitch_stbd")
 SCHEDULE_REQUIRED = ("time_s", "rudder_deg", "pitch_port", "pitch_stbd")
 SCHEDULE_COLUMNS = SCHEDULE_REQUIRED + ("bow_thruster",)
+# Measured channels may have empty cells: no sample at that time (sensors at different rates).
+# Time, controls and wind need a value in every row (the model is driven by them).
+MEASURED_COLUMNS = ("x_m", "y_m", "lat_deg", "lon_deg", "heading_deg", "u_mps", "v_mps", "r_degps")
+PAIRS = (("x_m", "y_m"), ("lat_deg", "lon_deg"), ("u_mps", "v_mps"))
+MIN_CHANNEL_SAMPLES = 2        # a measured column needs at least this many values
 
 RUDDER_LIMIT_DEG = 45.0        # |rudder_deg| above this is an error (actuators stop at 30)
 UNIT_TOLERANCE = 1e-3          # pitch and bow thruster may exceed [-1, 1] by this much
@@ -67,7 +72,12 @@ class TrialLog:
     """A trial in SI: t [s]; x, y [m north, east] or None; psi [rad, from north clockwise,
     continuous (unwrapped)]; u, v [m/s body] or None; r [rad/s] or None; rudder [rad];
     pitch_p, pitch_s [-1..1]; bow [-1..1] (zeros when the file has none); wind_speed [m/s]
-    and wind_from [rad, direction it comes from] or None; meta (str keys); warnings."""
+    and wind_from [rad, direction it comes from] or None; meta (str keys); warnings.
+
+    A measured channel (x, y, psi, u, v, r) may hold NaN where the log has no sample at that
+    time (an empty cell: sensors logged at different rates); x and y, u and v are missing
+    together.  Time, controls and wind are finite in every row.  ``observed(name)`` is the
+    mask of samples, ``complete`` says whether there is no gap, ``filled()`` interpolates."""
 
     t: np.ndarray
     psi: np.ndarray
@@ -116,6 +126,36 @@ class TrialLog:
         """Names (sim.state.STATE_NAMES order) of the measured state channels present."""
         return tuple(n for n in STATE_NAMES if getattr(self, n) is not None)
 
+    def observed(self, name: str) -> np.ndarray:
+        """(N,) bool: the samples where channel ``name`` (x, y, psi, u, v, r) has a value."""
+        a = getattr(self, name)
+        if a is None:
+            return np.zeros(len(self.t), dtype=bool)
+        return np.isfinite(a)
+
+    @property
+    def complete(self) -> bool:
+        """True when every measured channel present has a value in every row."""
+        return all(bool(np.all(np.isfinite(getattr(self, c)))) for c in self.channels)
+
+    def sample_counts(self) -> dict:
+        """{channel: number of samples} of the measured channels present."""
+        return {c: int(np.count_nonzero(np.isfinite(getattr(self, c)))) for c in self.channels}
+
+    def filled(self) -> "TrialLog":
+        """This log with every gap of a measured channel filled by linear interpolation in time
+        between its samples (held constant before the first and after the last), for uses that
+        need a value in every row: manoeuvre metrics, plots, smoothing.  ``self`` when complete."""
+        if self.complete:
+            return self
+        changes = {}
+        for c in self.channels:
+            a = getattr(self, c)
+            ok = np.isfinite(a)
+            if not ok.all():
+                changes[c] = np.interp(self.t, self.t[ok], a[ok])
+        return self.copy(**changes)
+
     def controls(self) -> np.ndarray:
         """(N, 4): rudder [rad], pitch_p, pitch_s, bow."""
         return np.column_stack([self.rudder, self.pitch_p, self.pitch_s, self.bow])
@@ -145,6 +185,35 @@ class TrialLog:
                    meta={**dict(traj.meta or {}), **dict(meta or {})})
 
 
+# the measured channels that are sampled together (one sensor)
+CHANNEL_GROUPS = {"x": ("x", "y"), "y": ("x", "y"), "psi": ("psi",), "u": ("u", "v"),
+                  "v": ("u", "v"), "r": ("r",)}
+
+
+def with_channel_rates(log: TrialLog, rates_hz: dict) -> TrialLog:
+    """A copy of ``log`` with some measured channels kept at lower rates, as sensors at
+    different rates would log them: ``{"x": 1.0, "u": 2.0}`` keeps the positions (x and y
+    together) at 1 Hz and the velocities (u and v) at 2 Hz, the first row of each 1/rate
+    interval from the log's start; NaN (an empty cell in the file) elsewhere.  A rate at or
+    above the log's own keeps every row."""
+    changes = {}
+    t = np.asarray(log.t, dtype=float)
+    for key, hz in rates_hz.items():
+        if key not in CHANNEL_GROUPS:
+            raise ValueError(f"unknown channel {key!r}; one of {', '.join(CHANNEL_GROUPS)}")
+        hz = float(hz)
+        if not (math.isfinite(hz) and hz > 0):
+            raise ValueError(f"rate of {key!r} must be a positive number of Hz, got {hz}")
+        slot = np.floor((t - t[0]) * hz + 1e-9)
+        keep = np.concatenate([[True], np.diff(slot) > 0])
+        for c in CHANNEL_GROUPS[key]:
+            a = getattr(log, c)
+            if a is None:
+                raise ValueError(f"the log has no {c!r} channel to thin")
+            changes[c] = np.where(keep, a, math.nan)
+    return log.copy(**changes)
+
+
 # -- writing ------------------------------------------------------------------------------
 def _meta_text(v) -> str:
     return " ".join(str(v).split())   # one line, no control characters
@@ -172,8 +241,14 @@ def trial_log_to_csv(log: TrialLog) -> str:
     fmt = ",".join(c[2] for c in cols)
     data = np.column_stack([c[1] for c in cols])
     data = np.where(data == 0.0, 0.0, data)            # no "-0" in the file
-    out += [fmt % tuple(row) for row in data.tolist()]
+    rows = [fmt % tuple(row) for row in data.tolist()]
+    if not np.all(np.isfinite(data)):                  # a gap in a measured channel: empty cell
+        rows = [_NAN_CELL.sub("", ln) for ln in rows]
+    out += rows
     return "\n".join(out) + "\n"
+
+
+_NAN_CELL = re.compile(r"(?:(?<=,)|^)nan(?=,|$)")
 
 
 def write_trial_log(log: TrialLog, path) -> None:
@@ -222,11 +297,16 @@ class _Table:
     header_row: int              # line number of the header
     names: list                  # column names in file order
     rows: np.ndarray             # (N,) line numbers of the data rows
-    data: np.ndarray             # (N, ncol) floats, all finite
+    data: np.ndarray             # (N, ncol) floats: finite, or NaN where ``empty``
     warnings: list
+    empty: np.ndarray | None = None   # (N, ncol) bool: empty cells (allowed columns only)
 
 
-def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -> _Table:
+def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
+                 may_be_empty: tuple = ()) -> _Table:
+    """The header and the numbers.  Cells of the columns named in ``may_be_empty`` may be
+    empty (NaN in ``data``, True in ``empty``); any other empty cell, an unparsable one or a
+    non-finite number (``nan``, ``inf`` written out) is an error naming its line and column."""
     if "\r" in text:                      # CRLF, or old Mac CR-only line ends
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
@@ -289,18 +369,35 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log") -
         more = f"(missing from column {col!r} on)" if got < ncol else f"(extra after {col!r})"
         raise TrialLogError(f"{got} cells, the header has {ncol} {more}", row=int(rows[j]),
                             column=col, name=name)
+    allowed = np.array([c in may_be_empty for c in names], dtype=bool)
+    empty = None
     if cells:
+        flat = ",".join(cells).split(",")
         try:
-            data = np.array(",".join(cells).split(","), dtype=float).reshape(len(cells), ncol)
+            data = np.array(flat, dtype=float).reshape(len(cells), ncol)
         except ValueError:
-            data = _parse_cells(cells, rows, names, name)
+            data = None
+        if data is None and allowed.any():         # empty cells where they are allowed?
+            txt = np.char.strip(np.array(flat)).reshape(len(cells), ncol)
+            blank = txt == ""
+            if not np.any(blank & ~allowed[None, :]):
+                try:
+                    data = np.where(blank, "nan", txt).astype(float)
+                    empty = blank if blank.any() else None
+                except ValueError:
+                    data = None
+        if data is None:
+            data = _parse_cells(cells, rows, names, name, allowed)
     else:
         data = np.zeros((0, ncol))
-    if not np.all(np.isfinite(data)):
-        i, j = np.argwhere(~np.isfinite(data))[0]
+    bad = ~np.isfinite(data)
+    if empty is not None:
+        bad &= ~empty
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
         raise TrialLogError(f"{data[i, j]!s} is not a finite number", row=int(rows[i]),
                             column=names[j], name=name)
-    return _Table(name, meta, header_row, names, rows, data, [])
+    return _Table(name, meta, header_row, names, rows, data, [], empty)
 
 
 def _is_number(s: str) -> bool:
@@ -311,7 +408,7 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _parse_cells(cells, rows, names, name) -> np.ndarray:
+def _parse_cells(cells, rows, names, name, allowed) -> np.ndarray:
     """The slow path: parse cell by cell and raise on the first bad cell in file order."""
     out = np.empty((len(cells), len(names)))
     for i, (line, row) in enumerate(zip(cells, rows)):
@@ -320,7 +417,16 @@ def _parse_cells(cells, rows, names, name) -> np.ndarray:
                 v = float(c)
             except ValueError:
                 shown = c.strip()[:30]
-                msg = "empty cell" if not shown else f"{shown!r} is not a number"
+                if not shown and allowed[j]:
+                    out[i, j] = math.nan
+                    continue
+                if not shown:
+                    ok = [m for m in MEASURED_COLUMNS if m in names]
+                    msg = ("empty cell (only measured channels may be empty"
+                           + (f": {', '.join(ok)}" if ok else "")
+                           + "; time, controls and wind need a value in every row)")
+                else:
+                    msg = f"{shown!r} is not a number"
                 raise TrialLogError(msg, row=int(row), column=col, name=name) from None
             if not math.isfinite(v):       # a NaN before the unparsable cell comes first
                 raise TrialLogError(f"{v!s} is not a finite number", row=int(row), column=col,
@@ -371,13 +477,52 @@ def _require_rows(tab: _Table, n_min: int, what: str):
                             row=int(tab.rows[-1]), name=tab.name)
 
 
+def _check_gaps(tab: _Table, use_geo: bool) -> list:
+    """Empty cells of the measured columns: the two of a pair empty together, every column
+    with at least MIN_CHANNEL_SAMPLES values.  Returns one note per column with gaps."""
+    empty = tab.empty
+    for a, b in PAIRS:
+        if a in tab.names and b in tab.names:
+            ea, eb = empty[:, tab.names.index(a)], empty[:, tab.names.index(b)]
+            odd = np.nonzero(ea != eb)[0]
+            if odd.size:
+                i = int(odd[0])
+                full, gap = (b, a) if ea[i] else (a, b)
+                raise TrialLogError(f"empty cell, but {full!r} has a value in this row: {a!r} "
+                                    f"and {b!r} are sampled together (both empty or both given)",
+                                    row=int(tab.rows[i]), column=gap, name=tab.name)
+    notes = []
+    n = len(tab.rows)
+    t = tab.data[:, tab.names.index("time_s")] if "time_s" in tab.names else None
+    second = {b for _, b in PAIRS}
+    for c in MEASURED_COLUMNS:
+        if c not in tab.names or (c in ("lat_deg", "lon_deg") and not use_geo):
+            continue
+        ok = ~empty[:, tab.names.index(c)]
+        k = int(np.count_nonzero(ok))
+        if k < MIN_CHANNEL_SAMPLES:
+            raise TrialLogError(f"only {k} of {n} rows have a value; a measured column needs at "
+                                f"least {MIN_CHANNEL_SAMPLES} (leave the column out if it was not "
+                                "measured)", row=tab.header_row, column=c, name=tab.name)
+        if k < n and c not in second:
+            label = next((f"{a!r} and {b!r}" for a, b in PAIRS if a == c), f"{c!r}")
+            rate = ""
+            if t is not None:
+                span = float(t[ok][-1] - t[ok][0])
+                if span > 0:
+                    rate = f" (about {(k - 1) / span:.3g} Hz)"
+            notes.append(f"{tab.name}: {label} have a value in {k} of {n} rows{rate}; the empty "
+                         "cells are times they were not measured")
+    return notes
+
+
 # -- reading: the trial log ---------------------------------------------------------------
 def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_ROWS) -> TrialLog:
     """Read a trial log from a path (str or PathLike), CSV text (a str with a newline or a
     comma) or bytes.  Raises ``TrialLogError`` naming the line and column of the first
     problem; unknown columns are ignored with a message in ``.warnings``."""
     text, name = _source_text(source, name)
-    tab = _parse_table(text, name, max_rows)
+    tab = _parse_table(text, name, max_rows, may_be_empty=MEASURED_COLUMNS)
     have = set(tab.names)
     hr = tab.header_row
 
@@ -403,6 +548,8 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
         warnings.append(f"{name}: both x_m/y_m and lat_deg/lon_deg given; lat/lon ignored")
 
     _require_rows(tab, 2, "trial log")
+    if tab.empty is not None:
+        warnings += _check_gaps(tab, use_geo)
     _check_time(tab)
     _check_range(tab, "heading_deg", *HEADING_RANGE_DEG,
                  f"the heading range [{HEADING_RANGE_DEG[0]:g}, {HEADING_RANGE_DEG[1]:g}] deg")
@@ -413,11 +560,13 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
     if use_geo:
         _check_range(tab, "lat_deg", -90.0, 90.0, "[-90, 90] deg")
         _check_range(tab, "lon_deg", -180.0, 360.0, "[-180, 360] deg")
-        x, y = latlon_to_local(_col(tab, "lat_deg"), _col(tab, "lon_deg"))
-        meta.setdefault("origin_lat_deg", f"{_col(tab, 'lat_deg')[0]:.9g}")
-        meta.setdefault("origin_lon_deg", f"{_col(tab, 'lon_deg')[0]:.9g}")
+        lat, lon = _col(tab, "lat_deg"), _col(tab, "lon_deg")
+        i0 = int(np.argmax(np.isfinite(lat)))           # the first fix (rows may be empty)
+        x, y = latlon_to_local(lat, lon, lat[i0], lon[i0])
+        meta.setdefault("origin_lat_deg", f"{lat[i0]:.9g}")
+        meta.setdefault("origin_lon_deg", f"{lon[i0]:.9g}")
         meta.setdefault("position_from", "lat_deg/lon_deg, equirectangular plane at the first fix")
-        extent = float(np.max(np.hypot(x, y)))
+        extent = float(np.nanmax(np.hypot(x, y)))
         if extent > GEO_EXTENT_WARN_M:
             warnings.append(f"{name}: the track reaches {extent / 1000:.0f} km from the first "
                             "fix; the equirectangular plane loses accuracy beyond about "
@@ -428,12 +577,15 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
         x = y = None
 
     heading = _col(tab, "heading_deg")
-    jump = np.abs(np.mod(np.diff(heading) + 180.0, 360.0) - 180.0)
+    hok = np.nonzero(np.isfinite(heading))[0]         # rows with a heading sample
+    jump = np.abs(np.mod(np.diff(heading[hok]) + 180.0, 360.0) - 180.0)
     if jump.size and jump.max() > HEADING_JUMP_WARN_DEG:
         i = int(np.argmax(jump)) + 1
-        warnings.append(f"{name}: line {int(tab.rows[i])}: the heading changes by "
-                        f"{jump[i - 1]:.0f} deg from the previous row; the reader unwraps it "
-                        "assuming less than 180 deg between rows (log faster?)")
+        warnings.append(f"{name}: line {int(tab.rows[hok[i]])}: the heading changes by "
+                        f"{jump[i - 1]:.0f} deg from the previous sample; the reader unwraps it "
+                        "assuming less than 180 deg between samples (log faster?)")
+    psi = np.full(len(heading), math.nan)
+    psi[hok] = np.unwrap(heading[hok] * DEG)
 
     def opt(c, scale=1.0):
         return _col(tab, c) * scale if c in have else None
@@ -442,7 +594,7 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
     return TrialLog(
         t=_col(tab, "time_s").copy(), x=None if x is None else np.array(x),
         y=None if y is None else np.array(y),
-        psi=np.unwrap(heading * DEG), u=opt("u_mps"), v=opt("v_mps"),
+        psi=psi, u=opt("u_mps"), v=opt("v_mps"),
         r=opt("r_degps", DEG), rudder=_col(tab, "rudder_deg") * DEG,
         pitch_p=np.clip(_col(tab, "pitch_port"), -1, 1),
         pitch_s=np.clip(_col(tab, "pitch_stbd"), -1, 1),

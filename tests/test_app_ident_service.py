@@ -181,7 +181,9 @@ def test_bad_files_get_4xx_naming_row_and_column(srv, logs, trial_ids):
     before = httpx.get(srv.url("/api/trials"), headers=srv.headers()).json()
     nan, nan_line = set_cell(p, 40, "u_mps", "nan")
     back, back_line = set_cell(p, 100, "time_s", "1.0")
+    blank, blank_line = set_cell(p, 70, "rudder_deg", "")       # an input may not be empty
     cases = {
+        "empty rudder cell": (blank, 422, blank_line, "rudder_deg"),
         "not csv": (b'{"this": "is json, not a trial log"}\n', 422, None, None),
         "html": (b"<html><body>hello</body></html>\n", 422, None, None),
         "binary": (bytes(range(256)) * 40, 422, None, None),
@@ -241,6 +243,27 @@ def test_malformed_requests(srv, logs):
 
 
 # -- identification, model, report, session -------------------------------------------------------
+def test_a_multirate_log_uploads_and_identifies(srv, tmp_path):
+    """Positions at 1 Hz and velocities at 2 Hz in a 10 Hz log (empty cells): accepted with a
+    note, identified from the samples there are, and the report counts each channel's samples."""
+    p = tmp_path / "zigzag_mr.csv"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert acv_sim(["zigzag", "20", "--duration-s", "60", "--seed", "7", "--channel-hz", "x=1,u=2",
+                        "--out", str(p)]) == 0
+    r = upload(srv, p.name, p.read_bytes())
+    assert r.status_code == 201, r.text
+    t = r.json()
+    assert t["rows"] == 601 and any("have a value in 61 of 601 rows" in w for w in t["warnings"]), t["warnings"]
+    jid = start_job(srv, [t["id"]], method="ls", options={})
+    j = wait_status(srv, jid, ("done", "failed"), timeout=240)
+    assert j["status"] == "done", j
+    rep = httpx.get(srv.url(f"/api/models/{j['model_id']}/report"), headers=srv.headers()).json()
+    tr = rep["trials"][0]
+    assert tr["samples"] == 601 and tr["channel_samples"]["x"] == 61 and tr["channel_samples"]["u"] == 121
+    assert "x (61 samples, about 1 Hz)" in rep["markdown"]
+    assert "are interpolated linearly between their samples" in rep["markdown"]     # the validation says so
+
+
 def test_ekf_identification_to_a_flown_model(srv, trial_ids):
     jid = start_job(srv, trial_ids)
     ev = events(srv, jid)
