@@ -21,6 +21,42 @@ from .identifiability import _prior_array, analyse, sensitivity_blocks
 from .trials import turning_trial, zigzag_trial
 
 RANK = {"not identified": 0, "combination": 1, "identified": 2}
+GROUPS = (("x", "y"), ("psi",), ("u", "v"), ("r",))
+GROUP_LABEL = {"x": "positions (x, y)", "psi": "heading", "u": "velocities (u, v)", "r": "yaw rate"}
+
+
+def sensors_of(trials) -> dict:
+    """The sensors of the given trials, for logging the candidates the same way: {"absent": the
+    channel groups no given trial logs ("x" for x, y; "u" for u, v; "r"), "hz": {group: rate}}
+    for the groups logged at a lower rate than the rows (the lowest rate among the trials)."""
+    absent, hz = [], {}
+    for g in GROUPS:
+        logged = [lg for lg in trials if getattr(lg, g[0], None) is not None]
+        if not logged and g[0] != "psi":
+            absent.append(g[0])
+            continue
+        for lg in logged:
+            a = np.asarray(getattr(lg, g[0]), dtype=float)
+            ok = np.isfinite(a)
+            if not ok.all() and ok.sum() > 1:
+                t = np.asarray(lg.t, dtype=float)[ok]
+                rate = (ok.sum() - 1) / float(t[-1] - t[0])
+                hz[g[0]] = float(min(hz.get(g[0], math.inf), rate))
+    return {"absent": absent, "hz": hz}
+
+
+def with_sensors(log: TrialLog, sensors: dict) -> TrialLog:
+    """``log`` (a candidate, every channel at its rows' rate) as the given trials' sensors would
+    have logged it: the absent channels dropped, the slower ones thinned to their rate."""
+    from sim.triallog import with_channel_rates
+
+    drop = {}
+    for g in sensors.get("absent", []):
+        for c in next(gr for gr in GROUPS if gr[0] == g):
+            drop[c] = None
+    out = log.copy(**drop) if drop else log
+    hz = {g: r for g, r in (sensors.get("hz") or {}).items() if g not in drop}
+    return with_channel_rates(out, hz) if hz else out
 
 
 def candidate_trials(model, wind_speed_mps: float = 10.0) -> list:
@@ -67,7 +103,12 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
             v[free.index(n)] = 1.0
             dirs.append(([n], v))
     dirs = [(m, v / np.linalg.norm(v)) for m, v in dirs]
-    cands = candidate_trials(model) if candidates is None else candidates
+    sensors = sensors_of(trials)
+    same = bool(sensors["absent"] or sensors["hz"])
+    if candidates is None:              # log the candidates with the sensors of the given trials
+        cands = [(n, with_sensors(lg, sensors)) for n, lg in candidate_trials(model)]
+    else:
+        cands = candidates
     rows, analyses = [], []
     for name, log in cands:
         cb = sensitivity_blocks(model, [log], free, p, noise_std, stride, max_step_s)[0]
@@ -101,8 +142,12 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
                   f"({rows[0]['improved']} status{'' if rows[0]['improved'] == 1 else 'es'} improved)." if rows
                   else "No candidate given.")
                + (" Still confounded after it: " + "; ".join(f"{', '.join(m)} ({note})" for m, note in left) + "."
-                  if left else ""))
-    return {"summary": summary, "candidates": rows, "demonstration": demo}
+                  if left else "")
+               + (" The candidates are judged as logged with the sensors of the given trials ("
+                  + "; ".join([f"no {GROUP_LABEL[g]}" for g in sensors["absent"]]
+                              + [f"{GROUP_LABEL[g]} at {r:.3g} Hz" for g, r in sensors["hz"].items()])
+                  + ")." if same and candidates is None else ""))
+    return {"summary": summary, "candidates": rows, "demonstration": demo, "sensors": sensors}
 
 
 def advise_result(result, trials, candidates=None) -> dict:

@@ -282,3 +282,25 @@ def test_acv_sim_writes_and_acv_ident_fits_a_multirate_log(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "sim.cli", "zigzag", "15", "--channel-hz", "x=0"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "positive number of Hz" in bad.stderr
+
+
+def test_advice_judges_the_candidates_with_the_given_trials_sensors(model):
+    from ident.advice import advise, sensors_of, with_sensors
+    from ident.trials import zigzag_set
+    given = [with_channel_rates(lg.copy(u=None, v=None), {"x": 1.0}) for lg in zigzag_set(model)]
+    sens = sensors_of(given)
+    assert sens["absent"] == ["u"] and sens["hz"] == {"x": pytest.approx(1.0)}
+    cand = with_sensors(turning_trial(model, 25.0, wind=STEADY_WIND), sens)
+    assert cand.u is None and cand.v is None and cand.r is not None
+    assert cand.sample_counts()["x"] == pytest.approx((cand.t[-1] - cand.t[0]) + 1, abs=1)
+    a = advise(model, given, candidates=None)
+    assert "as logged with the sensors of the given trials (no velocities (u, v); positions (x, y) at 1 Hz)" \
+        in a["summary"], a["summary"]
+    full = advise(model, zigzag_set(model))             # every channel at 10 Hz: nothing to say about sensors
+    assert "sensors of the given trials" not in full["summary"]
+    # what a candidate informs is computed from the samples those sensors would give
+    from ident.identifiability import sensitivity_blocks
+    free = ["Y_Hv", "N_Hv", "X_Hu", "C_R1"]
+    raw = turning_trial(model, 25.0, wind=STEADY_WIND)
+    b_raw, b_thin = (sensitivity_blocks(model, [lg], free, None, stride=2, max_step_s=0.2)[0] for lg in (raw, cand))
+    assert np.linalg.norm(b_thin) < 0.9 * np.linalg.norm(b_raw)
