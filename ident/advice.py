@@ -158,6 +158,10 @@ def advise_result(result, trials, candidates=None) -> dict:
     free = list(result.free)
     prior = {n: float(result.prior_std[names.index(n)]) for n in free}
     noise = {**DEFAULT_MEAS_STD, **((getattr(result, "options", None) or {}).get("meas_std") or {})}
+    found = (getattr(result, "extra", None) or {}).get("outliers")
+    if found:                           # the samples the identification left out, left out here too
+        from .outliers import without
+        trials = without(list(trials), found)
     return advise(result.model, trials, free, prior, noise_std=noise, candidates=candidates)
 
 

@@ -87,6 +87,10 @@ class IdentifyOptions:
     oe_start: "ekf" (default) or "ls": where the output-error refinement starts.
     oe_max_nfev: evaluations allowed to scipy.optimize.least_squares (30).
     identifiability: call ident.identifiability.analyse on the result (True).
+    outliers: "reject" (default: samples further than outlier_threshold times the channel's noise
+        from what their neighbouring samples say are left out, ident.outliers; listed in the
+        warnings and in extra["outliers"]) or "keep".
+    outlier_threshold: that factor (8.0).
     """
 
     free: list | None = None
@@ -113,6 +117,8 @@ class IdentifyOptions:
     oe_start: str = "ekf"
     oe_max_nfev: int = 30
     identifiability: bool = True
+    outliers: str = "reject"
+    outlier_threshold: float = 8.0
 
     @classmethod
     def from_any(cls, options) -> "IdentifyOptions":
@@ -138,10 +144,10 @@ class IdentifyOptions:
         for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
                               ("hold", ("linear", "zoh", "staircase")), ("covariance", ("block", "dense")),
                               ("oe_start", ("ekf", "ls")), ("kernel", KERNELS),
-                              ("noise", ("given", "estimate"))):
+                              ("noise", ("given", "estimate")), ("outliers", ("reject", "keep"))):
             if getattr(self, name) not in allowed:
                 bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s"):
+        for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s", "outlier_threshold"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(f"{name} must be a positive number, got {v!r}")
@@ -264,6 +270,13 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
         extra["noise"] = {"method": "estimated from the trials (ident.noise)", "estimated": est,
                           "given": given, "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}
         warnings += notes
+    if opts.outliers == "reject":
+        from .outliers import reject, without
+        data, found, notes = reject(data, DEFAULT_MEAS_STD, threshold=opts.outlier_threshold)
+        warnings += notes
+        if found:
+            extra["outliers"] = {str(k): v for k, v in found.items()}
+            logs = without(logs, found)
     if opts.free is None:       # all, except zeros without a prior std (no scale to start from)
         held = [n for n, v in zip(names, base_model.theta) if v == 0.0 and n not in opts.prior_std]
         if held:

@@ -86,6 +86,8 @@ def cmd_fit(a) -> int:
         options["passes"] = a.passes
     if a.noise:
         options["noise"] = a.noise
+    if a.outliers:
+        options["outliers"] = a.outliers
     bar = TerminalProgress(enabled=not a.no_progress)
     try:
         result = identify(logs, method=a.method, options=options, progress=bar, base_model=base)
@@ -164,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--noise", choices=("given", "estimate"),
                    help="measurement noise: 'given' (options meas_std, else the defaults) or 'estimate' "
                         "(from the logs; ident.noise)")
+    f.add_argument("--outliers", choices=("reject", "keep"),
+                   help="samples far from what their neighbours say (a GNSS jump): 'reject' (default: left "
+                        "out, listed in the warnings; ident.outliers) or 'keep'")
     f.add_argument("--options", help="JSON file of identify options (ident.api.IdentifyOptions)")
     f.add_argument("--name", help="name of the identified model")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
