@@ -127,3 +127,21 @@ def without(logs: list, found: dict) -> list:
             ch[c] = a
         out.append(lg.copy(**ch))
     return out
+
+
+def clean_log(log, floors: dict, threshold: float = THRESHOLD, max_fraction: float = MAX_FRACTION):
+    """One trial log (sim.triallog.TrialLog) with its outliers set to NaN, as ``reject`` does for
+    the trial data: (log, number of samples left out per channel)."""
+    counts, changes = {}, {}
+    bad = {c: find(log.t, getattr(log, c), floors[c], threshold=threshold) for c in log.channels}
+    for c in list(bad):
+        p = PAIRS.get(c)
+        if p in bad:
+            bad[c] = bad[c] | bad[p]
+    for c, m in bad.items():
+        a = np.asarray(getattr(log, c), dtype=float)
+        n_have = int(np.isfinite(a).sum())
+        if m.any() and m.sum() <= max_fraction * n_have and n_have - m.sum() >= 2:
+            changes[c] = np.where(m, np.nan, a)
+            counts[c] = int(m.sum())
+    return (log.copy(**changes) if changes else log), counts

@@ -232,6 +232,8 @@ def _validation_md(validation, figs) -> list:
             lines += ["", f"{tr['name']}: speed reference is {tr['speed_reference']}."]
         if tr.get("gaps"):
             lines += ["", f"{tr['name']}: {tr['gaps']}."]
+        if tr.get("outlier_note"):
+            lines += ["", f"{tr['name']}: {tr['outlier_note']}."]
     lines += ["", f"| {col} | metric | identified | reference | difference | relative |",
               "|---|---|---:|---:|---:|---:|"]
     for tr in validation.get("trials", []):

@@ -169,8 +169,17 @@ def validate(model, logs, truth=None) -> dict:
             raise ValidationError(f"held-out log {name!r} is too short ({len(log.t)} samples)")
         t = np.asarray(log.t, dtype=float)
         entry = {"name": name, "reference": "truth" if truth is not None else "log"}
+        # outliers of the log (a GNSS jump) are left out of the comparison, as identify does
+        from .ekf import DEFAULT_MEAS_STD
+        from .outliers import clean_log
+        log, left_out = clean_log(log, DEFAULT_MEAS_STD)
+        if left_out:
+            entry["outliers"] = left_out
         # a channel logged at a lower rate is compared through its interpolation between samples
         # (the re-simulations start from the samples themselves: initial_state_of)
+        if left_out:
+            entry["outlier_note"] = ("outlier samples left out of the comparison (ident.outliers): "
+                                     + ", ".join(f"{c} {k}" for c, k in left_out.items()))
         if not log.complete:
             entry["gaps"] = ("channels logged at lower rates ("
                              + ", ".join(f"{c}: {k} of {len(t)} rows" for c, k in log.sample_counts().items()

@@ -104,3 +104,13 @@ def test_bad_option(model):
         ident.identify(fit_set(model)[:1], method="ls", base_model=model, options={"outliers": "drop"})
     with pytest.raises(IdentificationError, match="outlier_threshold must be a positive number"):
         ident.identify(fit_set(model)[:1], method="ls", base_model=model, options={"outlier_threshold": 0})
+
+
+def test_validation_leaves_a_held_out_logs_outliers_out(model):
+    from ident.validate import validate
+    from ident.trials import turning_trial
+    clean = NoiseModel(seed=6).apply(turning_trial(model, 20.0))
+    jumpy, rows = with_jumps([clean])
+    vc, vj = validate(model, [clean])["trials"][0], validate(model, [jumpy[0]])["trials"][0]
+    assert vj["outliers"] == {"x": 6, "y": 6, "r": 2} and "outliers" not in vc
+    assert vj["open_loop"]["track_max_m"] == pytest.approx(vc["open_loop"]["track_max_m"], rel=0.05)
