@@ -211,26 +211,27 @@ def prepare_trials(trials) -> list[TrialData]:
     return out
 
 
-def body_velocity_from_positions(t, x, y, psi0: float) -> tuple[float, float]:
-    """(u, v) at the start from straight-line fits of the positions over the samples given,
-    rotated into the body axes with the heading psi0 (a log with positions but no velocities)."""
-    t0 = np.asarray(t, dtype=float) - t[0]
-    xd, yd = np.polyfit(t0, x, 1)[0], np.polyfit(t0, y, 1)[0]
+def body_velocity_from_positions(t, x, y, psi0: float, fit_s: float, side: str = "right") -> tuple[float, float]:
+    """(u, v) at the start from straight-line fits of the positions over their samples in the first
+    ``fit_s`` seconds (``start_fit``), rotated into the body axes with the heading psi0 (a log with
+    positions but no velocities)."""
+    xd, yd = start_fit(t, x, fit_s, side=side)[1], start_fit(t, y, fit_s, side=side)[1]
     c, s_ = math.cos(psi0), math.sin(psi0)
     return float(xd * c + yd * s_), float(-xd * s_ + yd * c)
 
 
-def start_fit(t, a, fit_s: float, min_samples: int = 3) -> tuple[float, float] | None:
+def start_fit(t, a, fit_s: float, min_samples: int = 3, side: str = "right") -> tuple[float, float] | None:
     """(value at t[0], slope) of a straight-line fit of channel ``a`` over its samples in the
-    first ``fit_s`` seconds (at least ``min_samples`` of them, taking later ones when the window
-    has fewer; NaN marks a missing sample); (its value, 0) with one sample, None with none."""
+    first ``fit_s`` seconds (``side`` "right": up to and including t[0] + fit_s, "left":
+    before it; at least ``min_samples`` of them, taking later ones when the window has fewer;
+    NaN marks a missing sample); (its value, 0) with one sample, None with none."""
     t = np.asarray(t, dtype=float)
     ok = np.nonzero(np.isfinite(a))[0]
     if ok.size == 0:
         return None
     if ok.size == 1:
         return float(a[ok[0]]), 0.0
-    k = max(min(min_samples, ok.size), int(np.searchsorted(t[ok], t[0] + fit_s, side="right")))
+    k = max(min(min_samples, ok.size), int(np.searchsorted(t[ok], t[0] + fit_s, side=side)))
     sel = ok[:k]
     slope, value = np.polyfit(t[sel] - t[0], np.asarray(a, dtype=float)[sel], 1)
     return float(value), float(slope)
@@ -269,11 +270,10 @@ def initial_dynamic_state(trial: TrialData, nd: int) -> tuple[list, list]:
         if trial.complete:
             xd = (x[k] - x[0]) / h
             yd = (y[k] - y[0]) / h
+            x0[0] = xd * math.cos(psi) + yd * math.sin(psi)
+            x0[1] = -xd * math.sin(psi) + yd * math.cos(psi)
         else:                      # positions at their own rate: a fit over their first samples
-            xd = start_fit(t, x, 0.5)[1]
-            yd = start_fit(t, y, 0.5)[1]
-        x0[0] = xd * math.cos(psi) + yd * math.sin(psi)
-        x0[1] = -xd * math.sin(psi) + yd * math.cos(psi)
+            x0[0], x0[1] = body_velocity_from_positions(t, x, y, psi, 0.5)
         var[0] = var[1] = 1.0
     if trial.channel("r") is None and trial.channel("psi") is not None:
         psi = trial.channel("psi")

@@ -102,7 +102,6 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
     (nothing gives the speed), or the heading is missing."""
     name = (log.meta or {}).get("manoeuvre", "?")
     t = np.asarray(log.t, dtype=float)
-    k = max(3, int(np.searchsorted(t, t[0] + fit_s, side="right")))
 
     def col(n):
         a = getattr(log, n, None)
@@ -111,13 +110,14 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
     def first(a):
         if a is None:
             return None
-        if math.isfinite(a[0]):
-            return float(a[0])
-        return start_fit(t, a, fit_s)[0]
+        return float(a[0]) if math.isfinite(a[0]) else start_fit(t, a, fit_s)[0]
 
     psi = col("psi")
     if psi is None:
         raise IdentifiabilityError(f"log {name!r} has no 'psi' channel: cannot start a re-simulation")
+    ok = np.isfinite(psi)
+    psi = psi.copy()
+    psi[ok] = np.unwrap(psi[ok])
     x, y, u, v, r = col("x"), col("y"), col("u"), col("v"), col("r")
     x0 = {"x": first(x) if x is not None else 0.0, "y": first(y) if y is not None else 0.0,
           "psi": first(psi), "u": first(u), "v": first(v), "r": first(r)}
@@ -127,20 +127,12 @@ def initial_state_of(log, fit_s: float = INITIAL_FIT_S) -> np.ndarray:
                 raise IdentifiabilityError(f"log {name!r} has neither a 'u' channel nor positions (x, y): "
                                            "nothing gives the initial speed of a re-simulation")
             x0["v"] = 0.0
-        elif np.all(np.isfinite(x[:k])):
-            ub, vb = body_velocity_from_positions(t[:k], x[:k], y[:k], x0["psi"])
+        else:
+            ub, vb = body_velocity_from_positions(t, x, y, x0["psi"], fit_s)
             x0["u"] = ub if u is None else x0["u"]
             x0["v"] = vb if v is None else x0["v"]
-        else:
-            xd, yd = start_fit(t, x, fit_s)[1], start_fit(t, y, fit_s)[1]
-            c, s_ = math.cos(x0["psi"]), math.sin(x0["psi"])
-            x0["u"] = xd * c + yd * s_ if u is None else x0["u"]
-            x0["v"] = -xd * s_ + yd * c if v is None else x0["v"]
     if r is None:
-        if np.all(np.isfinite(psi)):
-            x0["r"] = float(np.polyfit(t[:k] - t[0], np.unwrap(psi)[:k], 1)[0])
-        else:                                   # psi of a TrialLog is continuous (unwrapped)
-            x0["r"] = start_fit(t, psi, fit_s)[1]
+        x0["r"] = start_fit(t, psi, fit_s)[1]
     return np.array([float(x0[n]) for n in CHANNELS])
 
 

@@ -64,48 +64,60 @@ def find(t, y, floor: float, window_s: float = WINDOW_S, threshold: float = THRE
     return out
 
 
+def outlier_rows(t, columns: dict, floors: dict, window_s: float = WINDOW_S, threshold: float = THRESHOLD,
+                 max_fraction: float = MAX_FRACTION) -> tuple[dict, dict]:
+    """The outliers of one trial's measured channels ``columns`` ({channel: (N,) array, NaN: no
+    sample}): ({channel: sorted sample indices} to leave out, {channel: (count, samples)} of the
+    channels where more than ``max_fraction`` would go and none is left out).  x and y, u and v
+    go together."""
+    bad = {c: find(t, a, floors[c], window_s, threshold) for c, a in columns.items()}
+    for c in list(bad):
+        p = PAIRS.get(c)
+        if p in bad:
+            bad[c] = bad[c] | bad[p]
+    rows, refused = {}, {}
+    for c, m in bad.items():
+        n_bad, n_have = int(m.sum()), int(np.isfinite(columns[c]).sum())
+        if not n_bad:
+            continue
+        if n_bad > max_fraction * n_have or n_have - n_bad < 2:
+            refused[c] = (n_bad, n_have)
+        else:
+            rows[c] = np.nonzero(m)[0].tolist()
+    return rows, refused
+
+
+def _notes(name, t, rows, refused, threshold, max_fraction) -> list:
+    out = [f"trial {name!r}: channel {c!r} has {n} of {have} samples beyond {threshold:g} times its noise from "
+           f"what their neighbours say: more than {100 * max_fraction:g} %, so none is left out; check the log "
+           "and the noise settings" for c, (n, have) in refused.items()]
+    for c, r in rows.items():
+        if c in ("y", "v") and PAIRS[c] in rows:
+            continue
+        label = f"{c}, {PAIRS[c]}" if c in PAIRS and PAIRS[c] in rows else c
+        times = ", ".join(f"{t[i]:.1f}" for i in r[:5]) + (" ..." if len(r) > 5 else "")
+        out.append(f"trial {name!r}: {len(r)} outlier sample{'s' if len(r) != 1 else ''} of {label} left out "
+                   f"(t = {times} s): beyond {threshold:g} times the channel's noise from what the neighbouring "
+                   "samples say")
+    return out
+
+
 def reject(data: list, floors: dict, window_s: float = WINDOW_S, threshold: float = THRESHOLD,
            max_fraction: float = MAX_FRACTION) -> tuple[list, dict, list]:
-    """Leave the outliers out of every trial: (new TrialData list, {trial index: {channel: [sample
-    indices]}}, warnings)."""
+    """Leave the outliers out of every trial (ident.data.TrialData): (new TrialData list, {trial
+    index: {channel: [sample indices]}}, warnings)."""
     import dataclasses
 
     out, found, warnings = [], {}, []
     for k, tr in enumerate(data):
-        bad = {}
-        for j, c in enumerate(tr.channels):
-            m = find(tr.t, tr.meas[:, j], floors[c], window_s, threshold)
-            if m.any():
-                bad[c] = m
-        for c in list(bad):                       # a pair goes together
-            p = PAIRS.get(c)
-            if p in tr.channels:
-                bad[p] = bad.get(p, np.zeros(len(tr), dtype=bool)) | bad[c]
-        meas = tr.meas
-        rows = {}
-        for c, m in bad.items():
-            j = tr.channels.index(c)
-            n_have = int(np.isfinite(meas[:, j]).sum())
-            if m.sum() > max_fraction * n_have or n_have - m.sum() < 2:
-                warnings.append(f"trial {tr.name!r}: channel {c!r} has {int(m.sum())} of {n_have} samples beyond "
-                                f"{threshold:g} times its noise from what their neighbours say: more than "
-                                f"{100 * max_fraction:g} %, so none is left out; check the log and the noise "
-                                "settings")
-                continue
-            if meas is tr.meas:
-                meas = tr.meas.copy()
-            meas[m, j] = np.nan
-            rows[c] = np.nonzero(m)[0].tolist()
+        cols = {c: tr.meas[:, j] for j, c in enumerate(tr.channels)}
+        rows, refused = outlier_rows(tr.t, cols, floors, window_s, threshold, max_fraction)
+        warnings += _notes(tr.name, tr.t, rows, refused, threshold, max_fraction)
         if rows:
             found[k] = rows
+            meas = tr.meas.copy()
             for c, r in rows.items():
-                if c in ("y", "v") and PAIRS[c] in rows:
-                    continue
-                label = f"{c}, {PAIRS[c]}" if c in PAIRS and PAIRS[c] in rows else c
-                times = ", ".join(f"{tr.t[i]:.1f}" for i in r[:5]) + (" ..." if len(r) > 5 else "")
-                warnings.append(f"trial {tr.name!r}: {len(r)} outlier sample{'s' if len(r) != 1 else ''} of "
-                                f"{label} left out (t = {times} s): beyond {threshold:g} times the channel's "
-                                "noise from what the neighbouring samples say")
+                meas[r, tr.channels.index(c)] = np.nan
             tr = dataclasses.replace(tr, meas=meas)
         out.append(tr)
     return out, found, warnings
@@ -132,16 +144,8 @@ def without(logs: list, found: dict) -> list:
 def clean_log(log, floors: dict, threshold: float = THRESHOLD, max_fraction: float = MAX_FRACTION):
     """One trial log (sim.triallog.TrialLog) with its outliers set to NaN, as ``reject`` does for
     the trial data: (log, number of samples left out per channel)."""
-    counts, changes = {}, {}
-    bad = {c: find(log.t, getattr(log, c), floors[c], threshold=threshold) for c in log.channels}
-    for c in list(bad):
-        p = PAIRS.get(c)
-        if p in bad:
-            bad[c] = bad[c] | bad[p]
-    for c, m in bad.items():
-        a = np.asarray(getattr(log, c), dtype=float)
-        n_have = int(np.isfinite(a).sum())
-        if m.any() and m.sum() <= max_fraction * n_have and n_have - m.sum() >= 2:
-            changes[c] = np.where(m, np.nan, a)
-            counts[c] = int(m.sum())
-    return (log.copy(**changes) if changes else log), counts
+    rows, _ = outlier_rows(log.t, {c: np.asarray(getattr(log, c), dtype=float) for c in log.channels}, floors,
+                           threshold=threshold, max_fraction=max_fraction)
+    if not rows:
+        return log, {}
+    return without([log], {0: rows})[0], {c: len(r) for c, r in rows.items()}

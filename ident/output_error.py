@@ -28,30 +28,18 @@ from .errors import Cancelled, IdentificationError
 
 def initial_state(trial: TrialData, fit_s: float = 1.0) -> list:
     """(u, v, r, psi, x, y) at the first sample: a straight-line fit over the first fit_s
-    seconds of each measured channel (noise averaged out); unmeasured ones from the kinematics
-    or zero."""
+    seconds of each measured channel's samples (noise averaged out; ident.data.start_fit, which
+    takes a channel logged at a lower rate over its first samples); unmeasured ones from the
+    kinematics or zero."""
     t = trial.t
-    k = max(3, int(np.searchsorted(t, t[0] + fit_s)))
     s = [0.0] * 6
-    if not trial.complete:              # channels at their own rates: fits over the samples there are
-        fits = {c: start_fit(t, trial.channel(c), fit_s) or (0.0, 0.0) for c in trial.channels}
-        for c, (value, _) in fits.items():
-            s[STATE_INDEX[c]] = value
-        if "u" not in trial.channels and "x" in trial.channels:
-            xd, yd = fits["x"][1], fits["y"][1]
-            cp, sp = math.cos(s[3]), math.sin(s[3])
-            s[0], s[1] = xd * cp + yd * sp, -xd * sp + yd * cp
-        if "r" not in trial.channels and "psi" in trial.channels:
-            s[2] = fits["psi"][1]
-        return s
     for c in trial.channels:
-        a = trial.channel(c)[:k]
-        p = np.polyfit(t[:k] - t[0], a, 1)
-        s[STATE_INDEX[c]] = float(p[1])
+        s[STATE_INDEX[c]] = (start_fit(t, trial.channel(c), fit_s, side="left") or (0.0, 0.0))[0]
     if "u" not in trial.channels and "x" in trial.channels:
-        s[0], s[1] = body_velocity_from_positions(t[:k], trial.channel("x")[:k], trial.channel("y")[:k], s[3])
+        s[0], s[1] = body_velocity_from_positions(t, trial.channel("x"), trial.channel("y"), s[3], fit_s,
+                                                  side="left")
     if "r" not in trial.channels and "psi" in trial.channels:
-        s[2] = float(np.polyfit(t[:k] - t[0], trial.channel("psi")[:k], 1)[0])
+        s[2] = start_fit(t, trial.channel("psi"), fit_s, side="left")[1]
     return s
 
 
