@@ -7,8 +7,9 @@ header row carry metadata; then one row per sample.  Columns (units at the edge,
     [bow_thruster]  [wind_speed_mps]  [wind_from_deg]      (lat_deg, lon_deg instead of x/y)
 
 Required: time_s, heading_deg, rudder_deg, pitch_port, pitch_stbd, and u_mps + v_mps or
-x_m + y_m (or lat_deg + lon_deg).  The full contract, with every error and an example
-message, is docs/trial-log-format.md.  The reader validates the header in Python, parses the
+x_m + y_m (or lat_deg + lon_deg).  A measured channel's cell may be empty (no sample at that
+time: sensors at different rates; NaN in the TrialLog).  The full contract, with every error
+and an example message, is docs/trial-log-format.md.  The reader validates the header in Python, parses the
 numbers with numpy in one go, checks the ranges vectorised, and only on an error walks the
 cells to name the first bad row and column.
 """
