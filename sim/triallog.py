@@ -8,7 +8,9 @@ header row carry metadata; then one row per sample.  Columns (units at the edge,
 
 Required: time_s, heading_deg, rudder_deg, pitch_port, pitch_stbd, and u_mps + v_mps or
 x_m + y_m (or lat_deg + lon_deg).  A measured channel's cell may be empty (no sample at that
-time: sensors at different rates; NaN in the TrialLog).  The full contract, with every error
+time: sensors at different rates; NaN in the TrialLog); metadata ``gnss_offset_m`` and
+``velocity_offset_m`` (forward, starboard of the CG) move positions and velocities from their
+sensors to the CG (sim.sensors).  The full contract, with every error
 and an example message, is docs/trial-log-format.md.  The reader validates the header in Python, parses the
 numbers with numpy in one go, checks the ranges vectorised, and only on an error walks the
 cells to name the first bad row and column.
@@ -301,6 +303,7 @@ class _Table:
     data: np.ndarray             # (N, ncol) floats: finite, or NaN where ``empty``
     warnings: list
     empty: np.ndarray | None = None   # (N, ncol) bool: empty cells (allowed columns only)
+    meta_rows: dict = field(default_factory=dict)   # metadata key -> its line number
 
 
 def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
@@ -312,6 +315,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
     meta: dict = {}
+    meta_rows: dict = {}
     h = 0                                 # index of the header line
     while h < len(lines):
         s = lines[h].strip()
@@ -323,6 +327,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
                 key, _, val = body.partition(":")
                 if key.strip():
                     meta[key.strip()] = val.strip()
+                    meta_rows[key.strip()] = h + 1
         h += 1
     if h == len(lines):
         raise TrialLogError(f"empty {what}: no header row (the first line that is not blank "
@@ -398,7 +403,7 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
         i, j = np.argwhere(bad)[0]
         raise TrialLogError(f"{data[i, j]!s} is not a finite number", row=int(rows[i]),
                             column=names[j], name=name)
-    return _Table(name, meta, header_row, names, rows, data, [], empty)
+    return _Table(name, meta, header_row, names, rows, data, [], empty, meta_rows)
 
 
 def _is_number(s: str) -> bool:
@@ -476,6 +481,62 @@ def _require_rows(tab: _Table, n_min: int, what: str):
     if n < n_min:
         raise TrialLogError(f"only {n} data row; a {what} needs at least {n_min}",
                             row=int(tab.rows[-1]), name=tab.name)
+
+
+OFFSET_KEYS = {"gnss_offset_m": "positions", "velocity_offset_m": "velocities"}
+
+
+def _offset(tab: _Table, meta: dict, key: str):
+    """(forward, starboard) [m] of the metadata line ``key: FORWARD, STARBOARD``, or None."""
+    from .sensors import MAX_OFFSET_M
+
+    if key not in meta:
+        return None
+    parts = [p.strip() for p in str(meta[key]).replace(";", ",").split(",")]
+    try:
+        fwd, stbd = (float(p) for p in parts)
+    except ValueError:
+        raise TrialLogError(f"metadata {key!r}: expected 'FORWARD, STARBOARD' in metres from the CG "
+                            f"(e.g. '8.5, -1.2'), got {meta[key]!r}", row=tab.meta_rows.get(key),
+                            name=tab.name) from None
+    if not (math.isfinite(fwd) and math.isfinite(stbd)) or max(abs(fwd), abs(stbd)) > MAX_OFFSET_M:
+        raise TrialLogError(f"metadata {key!r}: {meta[key]!r} is not within +-{MAX_OFFSET_M:g} m of the CG "
+                            "(metres, body axes: forward, starboard)", row=tab.meta_rows.get(key), name=tab.name)
+    return fwd, stbd
+
+
+def _to_cg(tab: _Table, meta: dict, warnings: list, t, x, y, psi, u, v, r):
+    """Positions and velocities moved from their sensors to the CG where the metadata give the
+    sensors' places (``gnss_offset_m``, ``velocity_offset_m``: forward, starboard [m]);
+    sim.sensors has the kinematics.  The key is replaced by a ``*_reference`` line saying what
+    was done, so a written log is read back unchanged."""
+    from .sensors import cg_position, cg_velocity
+
+    def filled(a):
+        ok = np.isfinite(a)
+        return a if ok.all() else np.interp(t, t[ok], a[ok])
+
+    for key, what in OFFSET_KEYS.items():
+        off = _offset(tab, meta, key)
+        if off is None:
+            continue
+        have = x if what == "positions" else u
+        if have is None:
+            warnings.append(f"{tab.name}: metadata {key!r} given but the log has no {what}; ignored")
+            continue
+        fwd, stbd = off
+        if what == "positions":
+            x, y = cg_position(x, y, filled(psi), fwd, stbd)
+            ref = "position_reference"
+            src = "a GNSS antenna"
+        else:
+            rate = filled(r) if r is not None else np.gradient(filled(psi), t)
+            u, v = cg_velocity(u, v, rate, fwd, stbd)
+            ref = "velocity_reference"
+            src = "a speed sensor" + ("" if r is not None else " (yaw rate from the heading's slope)")
+        del meta[key]
+        meta[ref] = f"CG, moved from {src} at {fwd:g} m forward, {stbd:g} m to starboard ({key})"
+    return x, y, u, v
 
 
 def _check_gaps(tab: _Table, use_geo: bool) -> list:
@@ -591,12 +652,14 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
     def opt(c, scale=1.0):
         return _col(tab, c) * scale if c in have else None
 
+    u, v, r = opt("u_mps"), opt("v_mps"), opt("r_degps", DEG)
+    x, y, u, v = _to_cg(tab, meta, warnings, _col(tab, "time_s"), x, y, psi, u, v, r)
     wf = opt("wind_from_deg", DEG)
     return TrialLog(
         t=_col(tab, "time_s").copy(), x=None if x is None else np.array(x),
         y=None if y is None else np.array(y),
-        psi=psi, u=opt("u_mps"), v=opt("v_mps"),
-        r=opt("r_degps", DEG), rudder=_col(tab, "rudder_deg") * DEG,
+        psi=psi, u=u, v=v,
+        r=r, rudder=_col(tab, "rudder_deg") * DEG,
         pitch_p=np.clip(_col(tab, "pitch_port"), -1, 1),
         pitch_s=np.clip(_col(tab, "pitch_stbd"), -1, 1),
         bow=np.clip(_col(tab, "bow_thruster"), -1, 1) if "bow_thruster" in have else None,

@@ -1,0 +1,105 @@
+"""Sensors away from the CG (sim.sensors, and the trial-log metadata gnss_offset_m and
+velocity_offset_m): signs, consistency with the kinematics, the reader, and what an uncorrected
+antenna offset does to an identification."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import ident
+from ident.trials import fit_set, reference_model, turning_trial
+from sim.noise import NoiseModel
+from sim.sensors import cg_position, cg_velocity, sensor_position, sensor_velocity
+from sim.triallog import TrialLogError, read_trial_log, trial_log_to_csv
+
+
+@pytest.fixture(scope="module")
+def model():
+    return reference_model()
+
+
+@pytest.mark.parametrize("psi_deg,fwd,stbd,dx,dy", [
+    (0.0, 10.0, 0.0, 10.0, 0.0),      # heading north: forward is north
+    (90.0, 10.0, 0.0, 0.0, 10.0),     # heading east: forward is east
+    (0.0, 0.0, 2.0, 0.0, 2.0),        # heading north: starboard is east
+    (90.0, 0.0, 2.0, -2.0, 0.0),      # heading east: starboard is south
+])
+def test_signs_of_the_antenna_position(psi_deg, fwd, stbd, dx, dy):
+    xa, ya = sensor_position(100.0, 50.0, math.radians(psi_deg), fwd, stbd)
+    assert (xa - 100.0, ya - 50.0) == (pytest.approx(dx, abs=1e-12), pytest.approx(dy, abs=1e-12))
+    assert cg_position(xa, ya, math.radians(psi_deg), fwd, stbd) == (pytest.approx(100.0), pytest.approx(50.0))
+
+
+def test_velocity_offset_matches_the_kinematics_of_the_position_offset(model):
+    """Differentiate the antenna's track of a turning circle and rotate it into the body axes:
+    that is sensor_velocity at the same point (ties both conventions to psi' = r)."""
+    lg = turning_trial(model, 25.0, log_dt=0.02)
+    fwd, stbd = 8.0, -1.5
+    xa, ya = sensor_position(lg.x, lg.y, lg.psi, fwd, stbd)
+    xd, yd = np.gradient(xa, lg.t), np.gradient(ya, lg.t)
+    c, s = np.cos(lg.psi), np.sin(lg.psi)
+    ub, vb = xd * c + yd * s, -xd * s + yd * c
+    ua, va = sensor_velocity(lg.u, lg.v, lg.r, fwd, stbd)
+    k = slice(5, -5)
+    assert np.max(np.abs(ub[k] - ua[k])) < 2e-3 and np.max(np.abs(vb[k] - va[k])) < 2e-3
+    assert np.max(np.abs(va - lg.v)) > 0.5          # a turn: the bow moves to starboard faster than the CG
+    u, v = cg_velocity(ua, va, lg.r, fwd, stbd)
+    np.testing.assert_allclose(np.column_stack([u, v]), np.column_stack([lg.u, lg.v]), atol=1e-12)
+
+
+def _antenna_log(lg, fwd, stbd, meta, uv=True):
+    xa, ya = sensor_position(lg.x, lg.y, lg.psi, fwd, stbd)
+    ch = dict(x=xa, y=ya)
+    if uv:
+        ch["u"], ch["v"] = sensor_velocity(lg.u, lg.v, lg.r, fwd, stbd)
+    else:
+        ch["u"] = ch["v"] = None
+    return lg.copy(**ch, meta={**lg.meta, **meta})
+
+
+def test_the_reader_moves_positions_and_velocities_to_the_cg(model):
+    lg = turning_trial(model, 25.0)
+    text = trial_log_to_csv(_antenna_log(lg, 8.5, -1.2, {"gnss_offset_m": "8.5, -1.2"}))
+    text = text.replace("# gnss_offset_m: 8.5, -1.2", "# gnss_offset_m: 8.5, -1.2\n# velocity_offset_m: 8.5; -1.2")
+    back = read_trial_log(text)
+    assert np.max(np.abs(back.x - lg.x)) < 1e-3 and np.max(np.abs(back.v - lg.v)) < 1e-5
+    assert "gnss_offset_m" not in back.meta and "8.5 m forward, -1.2 m to starboard" in back.meta["position_reference"]
+    assert "velocity_reference" in back.meta
+    again = read_trial_log(trial_log_to_csv(back))            # written back: not moved twice
+    assert np.max(np.abs(again.x - back.x)) < 1e-3
+
+
+@pytest.mark.parametrize("value,words", [("8.5", "expected 'FORWARD, STARBOARD'"), ("a, b", "expected"),
+                                         ("500, 0", r"within \+-100 m"), ("nan, 0", "within")])
+def test_bad_offsets_name_their_line(model, value, words):
+    text = trial_log_to_csv(turning_trial(model, 25.0).copy(meta={"gnss_offset_m": value}))
+    with pytest.raises(TrialLogError, match=words) as ei:
+        read_trial_log(text, name="a.csv")
+    assert ei.value.row == 2 and "a.csv, line 2" in str(ei.value)
+
+
+def test_an_offset_without_its_channels_is_a_warning(model):
+    lg = turning_trial(model, 25.0).copy(x=None, y=None, meta={"gnss_offset_m": "5, 0"})
+    back = read_trial_log(trial_log_to_csv(lg))
+    assert any("'gnss_offset_m' given but the log has no positions" in w for w in back.warnings)
+
+
+def test_an_uncorrected_antenna_offset_biases_the_identification(model):
+    """GNSS-only logs (positions, heading, yaw rate) of an antenna 8 m forward of the CG: read
+    without the offset the estimates are off by over a hundred standard deviations; with it they
+    are within the intervals."""
+    clean = fit_set(model, None)
+    names = list(model.coefficient_names)
+    worst = {}
+    for label, meta in (("raw", {}), ("corrected", {"gnss_offset_m": "8, 0"})):
+        logs = [read_trial_log(trial_log_to_csv(NoiseModel(seed=k).apply(_antenna_log(lg, 8.0, 0.0, meta, uv=False))))
+                for k, lg in enumerate(clean)]
+        r = ident.identify(logs, method="ekf", base_model=model)
+        st = r.identifiability["status"]
+        z = [abs(r.theta[names.index(n)] - model.coefficients[n]) / r.std[names.index(n)]
+             for n in r.free if st[n] == "identified"]
+        assert len(z) >= 18
+        worst[label] = max(z)
+    assert worst["raw"] > 20.0 and worst["corrected"] < 4.5, worst
