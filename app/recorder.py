@@ -3,7 +3,8 @@
 ``TrackRecorder.record(session_id, snapshot)`` is called with every state frame (the physics
 process's frames in the default mode, every tick in the threaded mode) and keeps one row per
 ``RECORD_DT_S`` of session time: the first frame at or after the next due time, so in the
-default mode (frames on the 20 Hz stream ticks of the 50 Hz loop) the rows are 0.08-0.12 s apart.
+default mode (frames on the 20 Hz stream ticks of the 50 Hz loop) the rows are 0.08-0.12 s apart;
+a first frame off that grid (the recorder joined late) is skipped up to the next grid point.
 A row is the state after the tick and the actuator positions and true wind of that tick.  Rows
 are float32 (times float64) in chunks of ``CHUNK_ROWS``; a session keeps its last ``max_s`` seconds (setting
 ``track_s``; 0 turns recording off); the oldest chunk goes first.  In memory only: a restart or
@@ -59,6 +60,10 @@ class TrackRecorder:
             tr = self._tracks.get(session_id)
             if tr is None:
                 tr = self._tracks[session_id] = _Track()
+                g = t / self.dt
+                if abs(g - round(g)) > 0.2:        # the first frame seen is off the grid: start at the next
+                    tr.due = math.ceil(g) * self.dt  # grid point, so every row is on the dt grid (+- jitter)
+                    return
             if t < tr.due - _EPS:
                 return
             tr.due = (math.floor(t / self.dt + _EPS) + 1) * self.dt     # the next multiple of dt

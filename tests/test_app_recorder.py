@@ -33,6 +33,18 @@ def test_rows_every_tenth_of_a_second_from_20_hz_frames():
     assert a[5, 1] == pytest.approx(10.0 * a[5, 0], rel=1e-6)       # x = 10 t, stored float32
 
 
+@pytest.mark.parametrize("t0", [0.06, 0.04, 0.55])
+def test_a_first_frame_off_the_grid_starts_the_track_at_the_next_grid_point(t0):
+    """A session whose first frame the recorder sees at an odd time (it joined late): no short
+    first interval, every row on the 0.1 s grid (seen in CI: a 0.06 s first step)."""
+    rec = TrackRecorder()
+    for t in [t0 + k * 0.05 for k in range(200)]:
+        rec.record("a", snap(round(t, 9)))
+    d = np.diff(rec.array("a")[:, 0])
+    assert rec.array("a")[0, 0] >= math.ceil(t0 / 0.1 - 1e-9) * 0.1 - 1e-9
+    assert d.min() > 0.07 and d.max() < 0.13
+
+
 def test_heading_stays_continuous_across_north():
     rec = TrackRecorder()
     for k, t in enumerate(np.arange(0.0, 60.0, 0.1)):
