@@ -45,10 +45,13 @@ covariance prediction (eq. 15, P(k+1|k) = Phi P Phi^T + Q) is done block-wise:
 The measurement picks channels of the state (C is a selection), so C P C^T and P C^T are
 slices.  The update is the Joseph form (I - K C) P (I - K C)^T + K R K^T, expanded for a
 selection C as P + K U^T + U K^T with U = K S / 2 - P C^T, which keeps P symmetric by
-construction.  Divergence detection: a NaN anywhere, the state leaving the physical range,
+construction.  A channel with no sample at a time (a log from sensors at different rates, an
+outlier left out: NaN in the trial data) drops out of that update: C and R keep the rows of the
+channels measured there (``update_subset``, and the same in ident.ekf_kernel.update); a sample
+with none is a pure prediction.  Divergence detection: a NaN in the state or covariance, the state leaving the physical range,
 P not positive definite (Cholesky every ``check_every`` steps and at the end of every
 trial), or the normalised innovation squared above ``nis_factor`` times its 99.9 % chi-square
-quantile for ``nis_steps`` steps in a row; each raises IdentificationError with the trial,
+quantile (for the number of channels in that update) for ``nis_steps`` steps in a row; each raises IdentificationError with the trial,
 the time and the reason.
 
 Implementation: the model's forces, the linearisation (f, A, phi) and the RK4 step are Python
