@@ -77,8 +77,13 @@ MIGRATIONS: list[tuple[str, str]] = [
     ("jobs held-out trials", """
         ALTER TABLE jobs ADD COLUMN held_out_ids_json TEXT NOT NULL DEFAULT '[]';
     """),
+    # each measured channel's number of samples (fewer than the rows: logged at a lower rate)
+    ("trial channel samples", """
+        ALTER TABLE trials ADD COLUMN samples_json TEXT NOT NULL DEFAULT '{}';
+    """),
 ]
-"""(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials."""
+"""(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
+trials' per-channel sample counts."""
 
 
 class StoreError(RuntimeError):

@@ -43,10 +43,11 @@ class TrialTooLarge(ValueError):
 
 
 def summary(log: TrialLog) -> dict:
-    """rows, duration_s, channels, warnings, meta of a parsed log (JSON-able)."""
+    """rows, duration_s, channels, samples (per channel), warnings, meta of a parsed log (JSON-able)."""
     t = log.t
     return {"rows": int(len(t)), "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
-            "channels": list(log.channels), "warnings": [str(w) for w in log.warnings],
+            "channels": list(log.channels), "samples": log.sample_counts(),
+            "warnings": [str(w) for w in log.warnings],
             "meta": {str(k): (v if isinstance(v, (str, int, float, bool)) or v is None else str(v))
                      for k, v in (log.meta or {}).items()}}
 
@@ -139,6 +140,7 @@ class TrialStore:
     def _out(r: dict) -> dict:
         return {"id": r["id"], "filename": r["filename"], "size_bytes": r["size_bytes"], "rows": r["rows"],
                 "duration_s": r["duration_s"], "channels": json.loads(r["channels_json"]),
+                "samples": json.loads(r.get("samples_json") or "{}"),
                 "warnings": json.loads(r["warnings_json"]), "meta": json.loads(r["meta_json"]),
                 "sha256": r["sha256"], "created_at": r["created_at"]}
 
@@ -196,10 +198,11 @@ class TrialStore:
             with self.store.transaction() as db:
                 db.execute("DELETE FROM trials WHERE id = ?", (tid,))   # a row whose file was lost
                 db.execute("INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, "
-                           "channels_json, warnings_json, meta_json, created_at) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                           "channels_json, samples_json, warnings_json, meta_json, created_at) "
+                           "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                            (tid, sha, filename, upload.size, s["rows"], s["duration_s"],
-                            json.dumps(s["channels"]), json.dumps(s["warnings"]), json.dumps(s["meta"]),
-                            time.time()))
+                            json.dumps(s["channels"]), json.dumps(s.get("samples", {})), json.dumps(s["warnings"]),
+                            json.dumps(s["meta"]), time.time()))
                 os.replace(upload.path, final)       # inside the transaction: no row without its file
                 _fsync_dir(self.dir)
         except BaseException:

@@ -44,10 +44,22 @@
     } else row.append(el("td"));
     return row;
   }
+  // "x y (1 Hz) psi u v (2 Hz) r": a channel logged at a lower rate than the rows shows its rate
+  function channelText(rec) {
+    const n = rec.samples || {}, out = [];
+    rec.channels.forEach((c, i) => {
+      out.push(c);
+      const k = n[c], next = rec.channels[i + 1];
+      const pair = (c === "x" && next === "y") || (c === "u" && next === "v");
+      if (typeof k === "number" && k < rec.rows && !pair && rec.duration_s > 0)
+        out[out.length - 1] += ` (${Number(((k - 1) / rec.duration_s).toPrecision(3))} Hz)`;
+    });
+    return out.join(" ");
+  }
   function showTrial(rec, use) {
     trials.set(rec.id, { rec, use });
     const w = rec.warnings || [];
-    trialRow(rec.id, rec.filename, [String(rec.rows), ACV.fmt(rec.duration_s, 1), rec.channels.join(" ")],
+    trialRow(rec.id, rec.filename, [String(rec.rows), ACV.fmt(rec.duration_s, 1), channelText(rec)],
              w.length ? "warn" : "ok", w.length ? "valid; " + w.join("; ") : "valid", use);
   }
 

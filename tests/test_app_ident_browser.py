@@ -6,6 +6,8 @@ read the coefficient table and the validation plots, start a session with the mo
 click.  Screenshot to the test artifacts (docs/img/identify.png with ACV_UPDATE_SCREENSHOTS=1)."""
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import httpx
@@ -14,7 +16,8 @@ import pytest
 from conftest import CHROMIUM, publish_screenshot
 from servers import running_server
 from sim.modelfile import default_model
-from test_app_ident_service import make_logs, set_cell
+from sim.cli import main as acv_sim
+from test_app_ident_service import ZIGZAGS, make_logs, set_cell
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
 
@@ -36,6 +39,9 @@ DROP_JS = """([name, text]) => {
 
 def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_path, artifacts_dir):
     logs = make_logs(tmp_path)
+    with contextlib.redirect_stdout(io.StringIO()):          # the held-out one from a 1 Hz GNSS
+        assert acv_sim(["zigzag", *ZIGZAGS[2], "--duration-s", "60", "--seed", "2", "--channel-hz", "x=1",
+                        "--out", str(logs[2])]) == 0
     bad, bad_line = set_cell(logs[0], 30, "v_mps", "nan")
     (tmp_path / "bad.csv").write_bytes(bad)
     page = browser.new_page(viewport={"width": 1500, "height": 1000})
@@ -54,6 +60,9 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     assert rows.count() == 4
     stored = httpx.get(srv.url("/api/trials"), headers=srv.headers()).json()
     assert sorted(t["filename"] for t in stored) == sorted(p.name for p in logs)
+    gnss = page.locator("#trials tr", has_text=logs[2].name).inner_text()
+    assert "x y (1 Hz) psi u v r" in gnss, gnss                 # a channel at a lower rate shows its rate
+    assert "x y psi u v r" in page.locator("#trials tr", has_text=logs[0].name).inner_text()
 
     page.locator("#trials tr", has_text=logs[2].name).locator("select.use").select_option("hold")
     page.select_option("#method", "ekf")

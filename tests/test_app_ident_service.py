@@ -254,6 +254,9 @@ def test_a_multirate_log_uploads_and_identifies(srv, tmp_path):
     assert r.status_code == 201, r.text
     t = r.json()
     assert t["rows"] == 601 and any("have a value in 61 of 601 rows" in w for w in t["warnings"]), t["warnings"]
+    assert t["samples"] == {"x": 61, "y": 61, "psi": 601, "u": 121, "v": 121, "r": 601}
+    listed = httpx.get(srv.url(f"/api/trials/{t['id']}"), headers=srv.headers("trainee")).json()
+    assert listed["samples"] == t["samples"]
     jid = start_job(srv, [t["id"]], method="ls", options={})
     j = wait_status(srv, jid, ("done", "failed"), timeout=240)
     assert j["status"] == "done", j

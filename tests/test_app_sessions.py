@@ -310,6 +310,28 @@ def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
     db.commit()
     db.close()
     st = Store(path)
-    assert st.version == len(MIGRATIONS) == 5
+    assert st.version == len(MIGRATIONS) == 6
     row = st.one("SELECT * FROM jobs WHERE id = 'j-000000000001'")
     assert _json.loads(row["trial_ids_json"]) == ["abc"] and _json.loads(row["held_out_ids_json"]) == []
+
+
+def test_a_version_5_database_keeps_its_trials_through_migration_6(tmp_path):
+    """Trials stored before the per-channel sample counts (schema 5) stay, with samples {}."""
+    import sqlite3
+
+    from app.trials import TrialStore
+
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    for _, sql in MIGRATIONS[:5]:
+        db.executescript(sql)
+    db.execute("PRAGMA user_version=5")
+    db.execute("INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "
+               "warnings_json, meta_json, created_at) VALUES ('0123456789abcdef', '0123456789abcdef00', "
+               "'a.csv', 10, 5, 0.4, '[\"x\", \"y\", \"psi\"]', '[]', '{}', 1.0)")
+    db.commit()
+    db.close()
+    st = Store(path)
+    assert st.version == 6
+    rec = TrialStore.__new__(TrialStore)._out(st.one("SELECT * FROM trials WHERE id = '0123456789abcdef'"))
+    assert rec["channels"] == ["x", "y", "psi"] and rec["samples"] == {} and rec["rows"] == 5
