@@ -64,7 +64,9 @@ class IdentifyOptions:
     meas_std: measurement noise std per channel (u, v [m/s], r [rad/s], psi [rad], x, y [m]);
         missing ones default to sim.noise.NoiseModel's defaults (or, with noise "estimate", to
         the estimate).
-    noise: "given" (default: meas_std and the defaults) or "estimate": each channel's noise std
+    noise: "given" (default: meas_std and the defaults; the logs' own noise is checked and a
+        channel whose noise is more than twice the assumed std gets a warning, ident.noise.check:
+        its intervals would be too narrow) or "estimate": each channel's noise std
         estimated from the trials themselves (ident.noise: robust spread of third differences;
         channels given in meas_std keep the given value); the estimate is in the result's
         extra["noise"] and the report.
@@ -269,6 +271,10 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
         opts = dataclasses.replace(opts, meas_std={**est, **given})
         extra["noise"] = {"method": "estimated from the trials (ident.noise)", "estimated": est,
                           "given": given, "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}
+        warnings += notes
+    else:                       # is the noise assumed as large as the logs' own? (too small: intervals too narrow)
+        from .noise import check as noise_check
+        _, notes = noise_check(data, {**DEFAULT_MEAS_STD, **opts.meas_std}, DEFAULT_MEAS_STD)
         warnings += notes
     if opts.outliers == "reject":
         from .outliers import reject, without

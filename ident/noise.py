@@ -64,8 +64,11 @@ def quantum(trials: list, channel: str) -> float:
     return 0.0 if math.isinf(q) else q
 
 
-def estimate(trials: list, defaults: dict, floor_fraction: float = FLOOR_FRACTION) -> tuple[dict, list]:
-    """({channel: std (SI)} for the channels measured in any trial, notes)."""
+def estimate(trials: list, defaults: dict, floor_fraction: float = FLOOR_FRACTION,
+             measured: set | None = None) -> tuple[dict, list]:
+    """({channel: std (SI)} for the channels measured in any trial, notes).  ``measured``, if
+    given, receives the channels whose value is a measurement (not the default for too few
+    samples, not the floor)."""
     std, notes = {}, []
     for ch in CHANNELS:
         if not any(ch in tr.channels for tr in trials):
@@ -82,5 +85,28 @@ def estimate(trials: list, defaults: dict, floor_fraction: float = FLOOR_FRACTIO
             notes.append(f"noise of {ch}: none measurable (estimate {s:.3g}; noise-free or coarsely quantised "
                          f"data), set to {floor:.3g} ({floor_fraction:g} of the default)")
             s = floor
+        elif measured is not None:
+            measured.add(ch)
         std[ch] = s
     return std, notes
+
+
+CHECK_FACTOR = 2.0   # a logged noise this many times the assumed one gets a warning (ident.api.identify)
+
+
+def check(trials: list, used: dict, defaults: dict, factor: float = CHECK_FACTOR) -> tuple[dict, list]:
+    """Whether the noise the estimators assume (``used``) is as large as the logs' own: ({channel:
+    estimate} of the channels measured, warnings for those whose estimate is more than ``factor``
+    times the assumed std -- there the standard deviations and intervals come out too narrow)."""
+    from .report import _UNITS
+
+    seen: set = set()
+    est, _ = estimate(trials, defaults, measured=seen)
+    warnings = []
+    for ch in CHANNELS:
+        if ch in seen and est[ch] > factor * used[ch]:
+            unit, k = _UNITS[ch]
+            warnings.append(f"measurement noise of {ch}: the logs' own is about {est[ch] * k:.3g} {unit} (ident.noise), "
+                            f"{est[ch] / used[ch]:.1f} times the {used[ch] * k:.3g} {unit} assumed, so the standard "
+                            "deviations and intervals are too narrow; give meas_std or use noise 'estimate'")
+    return {c: est[c] for c in seen}, warnings

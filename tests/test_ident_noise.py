@@ -93,3 +93,22 @@ def test_quantised_log_gets_its_rounding_noise(clean):
     slow.meas[:, j] = np.round(slow.meas[:, j] / (20 * q)) * (20 * q)
     est2, _ = estimate([slow], DEFAULT_MEAS_STD)
     assert est2["psi"] >= 20 * q / np.sqrt(12.0) * (1 - 1e-12)
+
+
+@pytest.mark.parametrize("heading_deg,position_m,warned", [(0.2, 0.5, set()), (0.6, 2.0, {"psi", "x", "y"}),
+                                                           (0.2, 1.5, {"x", "y"})])
+def test_identify_warns_when_the_logs_are_noisier_than_assumed(truth, clean, heading_deg, position_m, warned):
+    """With noise 'given', the logs' own noise is checked against the assumed one: more than twice
+    as large is a warning naming the channel (intervals would be too narrow)."""
+    logs = [NoiseModel(position_m, heading_deg, 0.1, 0.05, seed=k).apply(lg) for k, lg in enumerate(clean)]
+    res = identify(logs, method="ls", base_model=truth, options={"identifiability": False})
+    got = {w.split()[3].rstrip(":") for w in res.warnings if w.startswith("measurement noise of ")}
+    assert got == warned, res.warnings
+    told = identify(logs, method="ls", base_model=truth,
+                    options={"identifiability": False, "meas_std": {"x": 2.0, "y": 2.0, "psi": np.radians(0.6)}})
+    assert not [w for w in told.warnings if w.startswith("measurement noise of ")]
+
+
+def test_noise_free_logs_are_not_warned_about(truth, clean):
+    res = identify(clean, method="ls", base_model=truth, options={"identifiability": False})
+    assert not [w for w in res.warnings if w.startswith("measurement noise of ")]
