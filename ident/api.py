@@ -192,13 +192,17 @@ class IdentifyOptions:
 
 
 NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its expectation m
+LEVEL_WARN = 3.0          # a channel's mean y^2 / S above this (its innovations 1.7x their expected size)
 
 
 def nis_warnings(history) -> list:
     """Warnings for the trials whose mean normalised innovation squared on the EKF's last pass
     is far above its expectation (the mean number of channels per update m): the model (structure,
     fixed coefficients) or the noise settings do not match those data, so the estimates and
-    their intervals are not to be trusted even though the filter did not diverge."""
+    their intervals are not to be trusted even though the filter did not diverge; and for those
+    with a channel whose innovations' mean y^2 / S is above LEVEL_WARN (its innovations larger
+    than model and noise allow), naming the channels.  A few channels high and the rest near 1
+    points at those sensors (noise, place on the craft, time base)."""
     if not history:
         return []
     out = []
@@ -208,6 +212,17 @@ def nis_warnings(history) -> list:
             out.append(f"EKF, trial {tr['name']}: mean normalised innovation {nis:.3g} on the last pass for "
                        f"{m:.3g} channels per sample (expected about {m:.3g}): the model or the noise settings (meas_std, "
                        "state_q) do not match these data; treat the estimates and their intervals with caution")
+        lv = tr.get("innovation_levels") or {}
+        high = {c: v for c, v in lv.items() if v > LEVEL_WARN}
+        if high:
+            rest = ", ".join(f"{c} {v:.2g}" for c, v in lv.items() if c not in high)
+            hint = ("check those channels' noise (meas_std), a sensor away from the CG (metadata gnss_offset_m, "
+                    "velocity_offset_m) or their time base" if rest else
+                    "the model (structure, fixed coefficients) or the noise settings do not fit these data")
+            out.append(f"EKF, trial {tr['name']}: the innovations of {', '.join(high)} are "
+                       + ", ".join(f"{v:.2g}" for v in high.values())
+                       + f" times their expected variance on the last pass (1 when model and noise fit"
+                       + (f"; {rest}" if rest else "") + f"): {hint}")
     return out
 
 
@@ -477,6 +492,7 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                 ev = max(1, len(tr) // 100)
                 rec["trials"].append({
                     "name": tr.name, "nis_mean": run.nis_mean, "nis_expected": run.nis_expected,
+                    "innovation_levels": run.levels,
                     "channels": list(tr.channels),
                     "nis_t": tr.t[1::ev].tolist(), "nis": run.nis[::ev].tolist(),
                     "t": run.t_hist.tolist(),

@@ -48,7 +48,9 @@ selection C as P + K U^T + U K^T with U = K S / 2 - P C^T, which keeps P symmetr
 construction.  A channel with no sample at a time (a log from sensors at different rates, an
 outlier left out: NaN in the trial data) drops out of that update: C and R keep the rows of the
 channels measured there (``update_subset``, and the same in ident.ekf_kernel.update); a sample
-with none is a pure prediction.  Divergence detection: a NaN in the state or covariance, the state leaving the physical range,
+with none is a pure prediction.  Each channel's mean of y_a^2 / S_aa over its updates is kept
+(``TrialRun.levels``: about 1 when model and noise fit; ident.api warns above 3 and names the
+channels).  Divergence detection: a NaN in the state or covariance, the state leaving the physical range,
 P not positive definite (Cholesky every ``check_every`` steps and at the end of every
 trial), or the normalised innovation squared above ``nis_factor`` times its 99.9 % chi-square
 quantile (for the number of channels in that update) for ``nis_steps`` steps in a row; each raises IdentificationError with the trial,
@@ -350,6 +352,7 @@ class TrialRun:
     smoothed: np.ndarray | None = None
     smoothed_std: np.ndarray | None = None
     dof: np.ndarray | None = None      # channels in each update (NIS 0 where there were none)
+    levels: dict | None = None         # per channel: mean of y^2 / S over its updates (1 if consistent)
 
     @property
     def nis_mean(self) -> float:
@@ -515,6 +518,8 @@ class AugmentedEKF:
 
         nis = np.empty(N - 1)
         dof = np.full(N - 1, m, dtype=np.int64)     # channels in each update
+        csum = np.zeros(m)                          # per channel: sum of y_a^2 / S_aa, and the count
+        ccount = np.zeros(m, dtype=np.int64)
         hist_k = list(range(0, N, max(1, hist_every)))
         z_hist = np.empty((len(hist_k), nf))
         hi = 0
@@ -623,7 +628,7 @@ class AugmentedEKF:
             if compiled:        # the same update in ident.ekf_kernel (y, x, z and theta too)
                 sa[:] = s
                 e, info, mk = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z,
-                                        thv, theta0, scale, free)
+                                        thv, theta0, scale, free, csum, ccount)
                 if info:
                     fail("the innovation covariance C P C^T + R is not positive definite", k)
                 s = sa.tolist()
@@ -654,7 +659,7 @@ class AugmentedEKF:
                     tick(k + 1)
                 continue
             if gaps and not full[k]:                    # some channels not measured at k
-                e, mk = update_subset(P, s, z, trial.meas[k], idx, rdiag, ipsi)
+                e, mk = update_subset(P, s, z, trial.meas[k], idx, rdiag, ipsi, csum, ccount)
                 if math.isnan(e):
                     fail("the innovation covariance C P C^T + R is not positive definite", k)
             else:
@@ -670,6 +675,9 @@ class AugmentedEKF:
                     P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
                     PCt.take(idx, axis=0, out=S)            # C P C^T
                     S += Rm
+                for i in range(m):                          # innovation levels, y_a^2 / S_aa per channel
+                    csum[i] += yl[i] * yl[i] / S[i, i]
+                ccount += 1
                 L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
                 if info != 0:
                     fail("the innovation covariance C P C^T + R is not positive definite", k)
@@ -725,7 +733,8 @@ class AugmentedEKF:
         states = np.array(slist)
         self.z = z
         self.Pzz = 0.5 * (P[nd:, nd:] + P[nd:, nd:].T)
-        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, dof=dof, z_hist=z_hist,
+        levels = {c: float(csum[i] / ccount[i]) for i, c in enumerate(trial.channels) if ccount[i]}
+        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, dof=dof, levels=levels, z_hist=z_hist,
                        t_hist=t[hist_k], states=states)
         if store:
             xs, Pd = rts_smooth(xs_f, Ps_f, xs_p, Ps_p, Fs, nd)
@@ -733,7 +742,7 @@ class AugmentedEKF:
         return run
 
 
-def update_subset(P, s, z, zk, idx, rdiag, ipsi) -> tuple[float, int]:
+def update_subset(P, s, z, zk, idx, rdiag, ipsi, csum=None, ccount=None) -> tuple[float, int]:
     """Measurement update (eq. 15) with only the channels measured at this sample (zk finite):
     the same equations as the full update of ``AugmentedEKF.run_trial`` on the rows of C and R
     that remain.  Updates P (Joseph form), the dynamic state list s and z in place; returns
@@ -751,6 +760,9 @@ def update_subset(P, s, z, zk, idx, rdiag, ipsi) -> tuple[float, int]:
     Rk = np.diag(np.asarray(rdiag, dtype=float)[sel])
     PCt = P[:, ii]                                   # P C^T
     S = PCt[ii, :] + Rk                              # C P C^T + R
+    if csum is not None:                             # innovation levels, y_a^2 / S_aa per channel
+        csum[sel] += y * y / np.diag(S)
+        ccount[sel] += 1
     L, info = dpotrf(S, lower=1)
     if info != 0:
         return math.nan, int(sel.size)

@@ -137,7 +137,7 @@ def wrap(a):
 
 
 @_jit
-def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, scale, free):
+def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, scale, free, csum, ccount):
     """Measurement update (eq. 15) of sample k for C selecting the states ``idx``; R = diag(rdiag).
 
     Only the channels with a sample at k take part (a NaN in meas[k] is a channel not measured
@@ -150,6 +150,7 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
     with U = K S / 2 - P C^T (exactly symmetric by construction);
     x[:nd] += dx[:nd]; z += dx[nd:]; theta[free] = theta0[free] + scale z (eq. 18).
     KT, UT: (m, n) work arrays, K and U transposed (contiguous rows for the rank-2m update).
+    csum, ccount (m,): each channel's y_a^2 / S_aa and count are added (innovation levels).
     Returns (NIS = y^T S^-1 y, 0, mk) with mk the number of channels used (NIS 0 when mk = 0)."""
     n = P.shape[0]
     m = idx.shape[0]
@@ -157,7 +158,8 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
     nd = n - nf
     if (PCt.shape[0] != n or PCt.shape[1] != m or S.shape[0] != m or KT.shape[0] != m or KT.shape[1] != n
             or UT.shape[0] != m or UT.shape[1] != n or dx.shape[0] != n or x.shape[0] < nd
-            or meas.shape[1] != m or rdiag.shape[0] != m or free.shape[0] != nf):
+            or meas.shape[1] != m or rdiag.shape[0] != m or free.shape[0] != nf or csum.shape[0] != m
+            or ccount.shape[0] != m):
         raise ValueError("ekf_kernel.update: work array shapes do not match P and the measurement")
     sel = np.empty(m, dtype=np.int64)       # the channels measured at k
     mk = 0
@@ -181,6 +183,9 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
         for b in range(mk):
             S[a, b] = PCt[idx[sel[a]], b]
         S[a, a] += rdiag[sel[a]]
+        if S[a, a] > 0.0:
+            csum[sel[a]] += y[a] * y[a] / S[a, a]
+            ccount[sel[a]] += 1
     # Cholesky S = L L^T (lower triangle)
     L = np.zeros((mk, mk))
     for a in range(mk):
@@ -264,7 +269,7 @@ def warm() -> bool:
     predict(P, Ftot, Mbuf, np.zeros(nd), 0.0)
     update(P, np.zeros(6), np.zeros((1, m)), 0, 3, np.arange(m), np.ones(m), np.empty((n, m)), np.empty((m, m)),
            np.empty((m, n)), np.empty((m, n)), np.empty(n), np.zeros(nf), np.zeros(3), np.zeros(3), np.ones(nf),
-           np.arange(nf))
+           np.arange(nf), np.zeros(m), np.zeros(m, dtype=np.int64))
     return True
 
 

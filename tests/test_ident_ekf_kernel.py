@@ -96,7 +96,7 @@ def test_kernel_rejects_mismatched_work_arrays():
         ekf_kernel.update(P, np.zeros(6), np.zeros((3, m)), 0, 3, np.arange(m), np.ones(m),
                           np.empty((n, m)), np.empty((m, m)), np.empty((n, m)),   # K^T given as (n, m)
                           np.empty((m, n)), np.empty(n), np.zeros(n - nd), np.zeros(6), np.zeros(6),
-                          np.ones(n - nd), np.arange(n - nd))
+                          np.ones(n - nd), np.arange(n - nd), np.zeros(m), np.zeros(m, dtype=np.int64))
     with pytest.raises(ValueError, match="shapes"):
         ekf_kernel.predict(P, np.zeros((nd, n)), np.zeros((nd, n - 1)), np.zeros(nd), 0.0)
 

@@ -145,18 +145,28 @@ def test_update_subset_is_the_textbook_update(zk):
     zk = np.array(zk, dtype=float)
     xe, Pe, ne, me = _joseph(P0, x0, zk, idx, rdiag, ipsi)
     P, s, z = P0.copy(), list(x0[:nd]), x0[nd:].copy()
-    nis, mk = update_subset(P, s, z, zk, idx, rdiag, ipsi)
+    cs, cc = np.zeros(4), np.zeros(4, dtype=np.int64)
+    nis, mk = update_subset(P, s, z, zk, idx, rdiag, ipsi, cs, cc)
     assert mk == me
+    ok = np.isfinite(zk)                          # innovation levels: y_a^2 / S_aa of the channels used
+    S_diag = np.diag(P0)[:4] + rdiag
+    y = zk - x0[:4]
+    y[3] = (y[3] + math.pi) % (2 * math.pi) - math.pi
+    np.testing.assert_allclose(cs, np.where(ok, y * y / S_diag, 0.0), rtol=1e-12, atol=0)
+    assert np.array_equal(cc, ok.astype(int))
     np.testing.assert_allclose(np.concatenate([s, z]), xe, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(P, Pe, rtol=1e-10, atol=1e-12)
     assert nis == pytest.approx(ne, rel=1e-10, abs=1e-14)
     if ekf_kernel.AVAILABLE:            # the compiled update: the same numbers
         P2, xa, z2, th = P0.copy(), np.concatenate([x0[:nd], [0.0, 0.0]]), x0[nd:].copy(), np.zeros(nf)
         m = 4
+        cs2, cc2 = np.zeros(m), np.zeros(m, dtype=np.int64)
         e, info, mk2 = ekf_kernel.update(P2, xa, zk[None, :], 0, ipsi, idx.astype(np.int64), rdiag,
                                          np.empty((n, m)), np.empty((m, m)), np.empty((m, n)), np.empty((m, n)),
-                                         np.empty(n), z2, th, np.zeros(nf), np.ones(nf), np.arange(nf))
+                                         np.empty(n), z2, th, np.zeros(nf), np.ones(nf), np.arange(nf), cs2, cc2)
         assert info == 0 and mk2 == me
+        np.testing.assert_allclose(cs2, cs, rtol=1e-12, atol=0)
+        assert np.array_equal(cc2, cc)
         np.testing.assert_allclose(np.concatenate([xa[:nd], z2]), xe, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(P2, Pe, rtol=1e-10, atol=1e-12)
         assert e == pytest.approx(ne, rel=1e-10, abs=1e-14)

@@ -102,4 +102,12 @@ def test_an_uncorrected_antenna_offset_biases_the_identification(model):
              for n in r.free if st[n] == "identified"]
         assert len(z) >= 18
         worst[label] = max(z)
+        lv = [t["innovation_levels"] for t in r.history[-1]["trials"]]
+        warned = [w for w in r.warnings if "the innovations of" in w]
+        if label == "raw":          # the EKF's per-channel innovation levels say the data do not fit
+            assert max(max(t["x"], t["y"]) for t in lv) > 3.0, lv
+            named = {c.strip() for w in warned for c in w.split("the innovations of ")[1].split(" are ")[0].split(",")}
+            assert {"x", "y"} & named, warned
+        else:
+            assert all(0.7 < v < 1.4 for t in lv for v in t.values()) and not warned, (lv, warned)
     assert worst["raw"] > 20.0 and worst["corrected"] < 4.5, worst
