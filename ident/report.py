@@ -334,7 +334,7 @@ def _trials_md(result) -> list:
             k = cs.get(c, n)
             parts.append(c if k >= n else f"{c} ({k} samples, about {(k - 1) / dur:.3g} Hz)" if dur > 0 else c)
         out.append(f"| {tr.get('name', '?')} | {n} | {dur:.1f} | {', '.join(parts)} |")
-    return out + [""]
+    return out
 
 
 def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
