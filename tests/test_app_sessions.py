@@ -294,22 +294,29 @@ def test_divergence_is_reported_by_the_physics_process():
         rs.stop()
 
 
+def _old_database(path, version: int, insert: str) -> Store:
+    """A database written by an older service (schema ``version``) with one row, opened (and so
+    migrated) by today's Store."""
+    import sqlite3
+
+    db = sqlite3.connect(path)
+    for _, sql in MIGRATIONS[:version]:
+        db.executescript(sql)
+    db.execute(f"PRAGMA user_version={version}")
+    db.execute(insert)
+    db.commit()
+    db.close()
+    return Store(path)
+
+
 def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
     """A data directory of the service before held-out trials (schema 4): its jobs stay and read
     as holding nothing out."""
     import json as _json
-    import sqlite3
 
-    path = tmp_path / "old.sqlite"
-    db = sqlite3.connect(path)
-    for _, sql in MIGRATIONS[:4]:
-        db.executescript(sql)
-    db.execute("PRAGMA user_version=4")
-    db.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, created_at) "
-               "VALUES ('j-000000000001', 'done', 'ekf', '{}', '[\"abc\"]', 1.0)")
-    db.commit()
-    db.close()
-    st = Store(path)
+    st = _old_database(tmp_path / "old.sqlite", 4,
+                       "INSERT INTO jobs (id, status, method, options_json, trial_ids_json, created_at) "
+                       "VALUES ('j-000000000001', 'done', 'ekf', '{}', '[\"abc\"]', 1.0)")
     assert st.version == len(MIGRATIONS) == 6
     row = st.one("SELECT * FROM jobs WHERE id = 'j-000000000001'")
     assert _json.loads(row["trial_ids_json"]) == ["abc"] and _json.loads(row["held_out_ids_json"]) == []
@@ -317,21 +324,12 @@ def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
 
 def test_a_version_5_database_keeps_its_trials_through_migration_6(tmp_path):
     """Trials stored before the per-channel sample counts (schema 5) stay, with samples {}."""
-    import sqlite3
-
     from app.trials import TrialStore
 
-    path = tmp_path / "old.sqlite"
-    db = sqlite3.connect(path)
-    for _, sql in MIGRATIONS[:5]:
-        db.executescript(sql)
-    db.execute("PRAGMA user_version=5")
-    db.execute("INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "
-               "warnings_json, meta_json, created_at) VALUES ('0123456789abcdef', '0123456789abcdef00', "
-               "'a.csv', 10, 5, 0.4, '[\"x\", \"y\", \"psi\"]', '[]', '{}', 1.0)")
-    db.commit()
-    db.close()
-    st = Store(path)
+    st = _old_database(tmp_path / "old.sqlite", 5,
+                       "INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "
+                       "warnings_json, meta_json, created_at) VALUES ('0123456789abcdef', '0123456789abcdef00', "
+                       "'a.csv', 10, 5, 0.4, '[\"x\", \"y\", \"psi\"]', '[]', '{}', 1.0)")
     assert st.version == 6
-    rec = TrialStore.__new__(TrialStore)._out(st.one("SELECT * FROM trials WHERE id = '0123456789abcdef'"))
+    rec = TrialStore._out(st.one("SELECT * FROM trials WHERE id = '0123456789abcdef'"))
     assert rec["channels"] == ["x", "y", "psi"] and rec["samples"] == {} and rec["rows"] == 5
