@@ -93,6 +93,10 @@ class IdentifyOptions:
         from what their neighbouring samples say are left out, ident.outliers; listed in the
         warnings and in extra["outliers"]) or "keep".
     outlier_threshold: that factor (8.0).
+    calibrate: sensor parameters output error fits with the coefficients (method "oe" only):
+        "gnss_offset" (the antenna's place forward and starboard of the CG, for logs whose
+        metadata do not give gnss_offset_m) and/or "heading_bias" (a constant compass error);
+        ident.output_error.fit; the estimates are in extra["oe"]["calibration"] and the report.
     """
 
     free: list | None = None
@@ -121,6 +125,7 @@ class IdentifyOptions:
     identifiability: bool = True
     outliers: str = "reject"
     outlier_threshold: float = 8.0
+    calibrate: list = field(default_factory=list)
 
     @classmethod
     def from_any(cls, options) -> "IdentifyOptions":
@@ -171,6 +176,9 @@ class IdentifyOptions:
                     bad(f"{name} has unknown channel {k!r}; channels: {list(CHANNELS)}")
                 if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                     bad(f"{name}[{k!r}] must be a number >= 0, got {v!r}")
+        from .output_error import CALIBRATIONS
+        if not (isinstance(self.calibrate, (list, tuple)) and all(c in CALIBRATIONS for c in self.calibrate)):
+            bad(f"calibrate must be a list of {list(CALIBRATIONS)}, got {self.calibrate!r}")
         if not isinstance(self.prior_std, dict):
             bad("prior_std must be a dict name -> std")
         for k, v in self.prior_std.items():
@@ -270,6 +278,9 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
         raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
     opts = IdentifyOptions.from_any(options)
     opts.validate()
+    if opts.calibrate and method != "oe":
+        raise IdentificationError(f"option calibrate ({list(opts.calibrate)}) needs method 'oe' (output error fits "
+                                  f"the sensor parameters); got method {method!r}")
     if base_model is None:
         from sim.modelfile import default_model
         base_model = default_model()
@@ -368,7 +379,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
         theta, cov_f, info = output_error.fit(base_model.with_coefficients(theta), data, free, theta,
                                               base[free], prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std},
                                               opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel,
-                                              opts.control_delay_s)
+                                              opts.control_delay_s, calibrate=tuple(opts.calibrate))
         extra["oe"] = info
         if info.get("segment_s"):
             warnings.append(f"output error: the start does not fly open loop over whole trials; fitted on "

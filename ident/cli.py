@@ -88,6 +88,8 @@ def cmd_fit(a) -> int:
         options["noise"] = a.noise
     if a.outliers:
         options["outliers"] = a.outliers
+    if a.calibrate:
+        options["calibrate"] = [c.strip() for c in a.calibrate.split(",") if c.strip()]
     bar = TerminalProgress(enabled=not a.no_progress)
     try:
         result = identify(logs, method=a.method, options=options, progress=bar, base_model=base)
@@ -169,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--outliers", choices=("reject", "keep"),
                    help="samples far from what their neighbours say (a GNSS jump): 'reject' (default: left "
                         "out, listed in the warnings; ident.outliers) or 'keep'")
+    f.add_argument("--calibrate", metavar="PARAMS",
+                   help="with --method oe: sensor parameters fitted with the coefficients, comma-separated: "
+                        "gnss_offset (the antenna's place, when the logs do not say), heading_bias (a compass error)")
     f.add_argument("--options", help="JSON file of identify options (ident.api.IdentifyOptions)")
     f.add_argument("--name", help="name of the identified model")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")

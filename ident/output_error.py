@@ -145,7 +145,8 @@ def segments(trial: TrialData, seg_s: float) -> list:
 
 def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, max_nfev: int = 30,
         hold: str = "linear", max_substep: float = 0.1, progress=None, cancel=None, delay=None,
-        initial_std_factor: float = INITIAL_STATE_STD_FACTOR, segment_s: float | None = None):
+        initial_std_factor: float = INITIAL_STATE_STD_FACTOR, segment_s: float | None = None,
+        calibrate: tuple = ()):
     """Refine the free coefficients by output error.
 
     Parameters: the scaled coefficients z (theta = prior_mean + prior_std z, prior N(0, 1))
@@ -158,12 +159,18 @@ def fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std=None, 
     segment_s: fit on pieces of this length, each with its own initial state (None: whole
     trials).  When the start does not fly over whole trials (the open-loop simulation leaves
     the physical range, as an unstable or extrapolating model does), the fit falls back to
-    segments of 120, 60, then 30 s and says so in info["segment_s"]."""
+    segments of 120, 60, then 30 s and says so in info["segment_s"].
+
+    calibrate: sensor parameters fitted with the coefficients, shared by all trials (the same
+    sensors): "gnss_offset" (the antenna's place, forward and starboard of the CG [m], prior
+    N(0, 10 m)) and/or "heading_bias" (the compass reads psi + b [rad], prior N(0, 2 deg)); the
+    predicted positions are those of the antenna (sim.sensors.sensor_position) and the predicted
+    heading psi + b.  Their estimates and standard deviations are in info["calibration"]."""
     for seg in ([segment_s] if segment_s else [None, 120.0, 60.0, 30.0]):
         pieces = list(trials) if seg is None else [p for tr in trials for p in segments(tr, seg)]
         try:
             th, cov, info = _fit(model, pieces, free, theta_start, prior_mean, prior_std, meas_std, max_nfev,
-                                 hold, max_substep, progress, cancel, delay, initial_std_factor)
+                                 hold, max_substep, progress, cancel, delay, initial_std_factor, calibrate)
         except _StartDiverges:
             if seg == 30.0 or segment_s:
                 raise IdentificationError("the starting coefficients give a diverging simulation even over "
@@ -178,8 +185,12 @@ class _StartDiverges(Exception):
     pass
 
 
+CALIBRATIONS = {"gnss_offset": (("gnss_fwd_m", 10.0), ("gnss_stbd_m", 10.0)),
+                "heading_bias": (("heading_bias_rad", math.radians(2.0)),)}
+
+
 def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_nfev, hold, max_substep,
-         progress, cancel, delay, initial_std_factor):
+         progress, cancel, delay, initial_std_factor, calibrate=()):
     from .ekf import make_linearise
 
     free = np.asarray(free, dtype=int)
@@ -204,7 +215,15 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     obs = [tr.observed for tr in trials]             # (N, m): a channel may miss samples (rates)
     n_obs = sum(int(o.sum()) for o in obs)           # the data residuals that count
     n_data = sum(len(tr) * len(tr.channels) for tr in trials)   # rows (0 where no sample)
-    npar = nf + 6 * nt
+    unknown = [c for c in calibrate if c not in CALIBRATIONS]
+    if unknown:
+        raise IdentificationError(f"calibrate: unknown sensor parameter(s) {unknown}; known: {list(CALIBRATIONS)}")
+    cal = [pc for c in CALIBRATIONS if c in calibrate for pc in CALIBRATIONS[c]]
+    ncal, c0 = len(cal), nf + 6 * nt                  # the calibration parameters come last in p
+    cal_scale = np.array([sc for _, sc in cal])
+    k_gnss = next((i for i, (n, _) in enumerate(cal) if n == "gnss_fwd_m"), None)
+    k_bias = next((i for i, (n, _) in enumerate(cal) if n == "heading_bias_rad"), None)
+    npar = nf + 6 * nt + ncal
     n_res = n_data + npar
     calls = {"n": 0}
     expected = max(1, max_nfev)
@@ -222,6 +241,7 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
         z = p[:nf]
         th = theta.copy()
         th[free] = prior_mean + scale * z
+        cv = cal_scale * p[c0:]                      # calibration values (SI)
         res, jac = [], np.zeros((n_res, npar))
         row = 0
         for i, (tr, c, sg, ip) in enumerate(zip(trials, cols, sig, ipsi)):
@@ -233,6 +253,24 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
             q = p[nf + 6 * i: nf + 6 * i + 6]
             s0 = s_est[i] + s_scale * q
             sim, Sz, S0 = simulate_sensitivities(lin, fp, WsM, th, tr, s0, hold, max_substep, delay)
+            Jc = np.zeros((len(tr), 6, ncal))           # d prediction / d calibration value
+            if ncal:
+                sim, Sz, S0 = sim.copy(), Sz.copy(), S0.copy()
+                psi = sim[:, 3]
+                cp, sp = np.cos(psi), np.sin(psi)
+                if k_gnss is not None:                  # the antenna's track (sim.sensors.sensor_position)
+                    fwd, stbd = cv[k_gnss], cv[k_gnss + 1]
+                    dx, dy = -fwd * sp - stbd * cp, fwd * cp - stbd * sp     # d (x_a, y_a) / d psi
+                    for S in (Sz, S0):
+                        S[:, 4] += dx[:, None] * S[:, 3]
+                        S[:, 5] += dy[:, None] * S[:, 3]
+                    sim[:, 4] += fwd * cp - stbd * sp
+                    sim[:, 5] += fwd * sp + stbd * cp
+                    Jc[:, 4, k_gnss], Jc[:, 5, k_gnss] = cp, sp
+                    Jc[:, 4, k_gnss + 1], Jc[:, 5, k_gnss + 1] = -sp, cp
+                if k_bias is not None:                  # the compass reads psi + b
+                    sim[:, 3] += cv[k_bias]
+                    Jc[:, 3, k_bias] = 1.0
             ob = obs[i]
             dlt = sim[:, c] - np.where(ob, tr.meas, 0.0)
             if ip >= 0:
@@ -251,17 +289,22 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
             n = len(tr) * m
             jac[row:row + n, :nf] = Jz
             jac[row:row + n, nf + 6 * i: nf + 6 * i + 6] = J0
+            if ncal:
+                Jcc = ((Jc[:, c, :] * cal_scale[None, None, :]) / sg[None, :, None]) * ob[:, :, None]
+                jac[row:row + n, c0:] = np.nan_to_num(Jcc.reshape(-1, ncal))
             row += n
         res.append(z)                                    # coefficient prior
-        res.append(p[nf:] / initial_std_factor)          # initial-state prior
+        res.append(p[nf:c0] / initial_std_factor)        # initial-state prior
+        res.append(p[c0:])                               # calibration prior N(0, cal_scale^2)
         jac[row:row + nf, :nf] = np.eye(nf)
-        jac[row + nf:, nf:] = np.eye(6 * nt) / initial_std_factor
+        jac[row + nf:row + nf + 6 * nt, nf:c0] = np.eye(6 * nt) / initial_std_factor
+        jac[row + nf + 6 * nt:, c0:] = np.eye(ncal)
         out = (np.concatenate(res), jac)
         cache.clear()
         cache[key] = out
         return out
 
-    p0 = np.concatenate([z0, np.zeros(6 * nt)])
+    p0 = np.concatenate([z0, np.zeros(6 * nt + ncal)])
     r0, _ = evaluate(p0)
     if np.any(np.abs(r0[:n_data]) >= 1e6):
         raise _StartDiverges()
@@ -276,9 +319,13 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     th = theta.copy()
     th[free] = prior_mean + scale * sol.x[:nf]
     cov = cov_p[:nf, :nf] * np.outer(scale, scale)
+    calibration = {}
+    for k, (name, sc) in enumerate(cal):
+        calibration[name] = float(sc * sol.x[c0 + k])
+        calibration[name + "_std"] = float(sc * math.sqrt(max(cov_p[c0 + k, c0 + k], 0.0)))
     info = {"cost": float(sol.cost), "nfev": int(sol.nfev), "njev": int(sol.njev or 0), "status": int(sol.status),
             "message": str(sol.message), "s2": float(s2),
             "residual_rms": float(np.sqrt(float(rd @ rd) / max(1, n_obs))), "cost_start": float(0.5 * r0 @ r0),
             "initial_states": [(s_est[i] + s_scale * sol.x[nf + 6 * i: nf + 6 * i + 6]).tolist()
-                               for i in range(nt)]}
+                               for i in range(nt)], "calibration": calibration}
     return th, cov, info

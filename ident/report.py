@@ -358,6 +358,17 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     for n in notes or []:
         md.append(f"- {n}")
     md += [""] + _trials_md(result)
+    cal = ((getattr(result, "extra", None) or {}).get("oe") or {}).get("calibration") or {}
+    if cal:
+        md += ["", "## Sensor calibration (output error)", "",
+               "Fitted with the coefficients, shared by the trials (option calibrate; prior 0 +- 10 m, 0 +- 2 deg):", ""]
+        if "gnss_fwd_m" in cal:
+            md.append(f"- GNSS antenna: {cal['gnss_fwd_m']:.3g} +- {cal['gnss_fwd_m_std']:.2g} m forward, "
+                      f"{cal['gnss_stbd_m']:.3g} +- {cal['gnss_stbd_m_std']:.2g} m to starboard of the CG "
+                      "(write it in the logs as `# gnss_offset_m:` to fly it with every method)")
+        if "heading_bias_rad" in cal:
+            md.append(f"- heading bias: the compass reads {math.degrees(cal['heading_bias_rad']):.3g} +- "
+                      f"{math.degrees(cal['heading_bias_rad_std']):.2g} deg more than the heading")
     md += ["", "## Coefficients (shaped like the seed's Table 1)", "",
            "Estimate and standard deviation from the method; the 95% interval is estimate ± 1.96 std; "
            "post./prior std is the linearised posterior over prior standard deviation from the trials' "

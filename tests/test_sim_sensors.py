@@ -111,3 +111,38 @@ def test_an_uncorrected_antenna_offset_biases_the_identification(model):
         else:
             assert all(0.7 < v < 1.4 for t in lv for v in t.values()) and not warned, (lv, warned)
     assert worst["raw"] > 20.0 and worst["corrected"] < 4.5, worst
+
+
+def test_output_error_calibrates_an_unknown_antenna_offset_and_compass_bias(model):
+    """Logs whose metadata say nothing of the sensors: a GNSS antenna 8 m forward and 1 m to port,
+    a compass reading 1 deg high.  Output error with calibrate finds both (within 4 std) and the
+    coefficients as if the sensors had been at the CG; the report says so."""
+    clean = fit_set(model, None)
+    logs = []
+    for k, lg in enumerate(clean):
+        xa, ya = sensor_position(lg.x, lg.y, lg.psi, 8.0, -1.0)
+        logs.append(NoiseModel(seed=k).apply(lg.copy(x=xa, y=ya, u=None, v=None, psi=lg.psi + math.radians(1.0))))
+    r = ident.identify(logs, method="oe", base_model=model, options={"calibrate": ["gnss_offset", "heading_bias"]})
+    cal = r.extra["oe"]["calibration"]
+    assert abs(cal["gnss_fwd_m"] - 8.0) < 4 * cal["gnss_fwd_m_std"] and cal["gnss_fwd_m_std"] < 0.2
+    assert abs(cal["gnss_stbd_m"] + 1.0) < 4 * cal["gnss_stbd_m_std"] and cal["gnss_stbd_m_std"] < 0.2
+    assert abs(cal["heading_bias_rad"] - math.radians(1.0)) < 4 * cal["heading_bias_rad_std"]
+    assert 0.8 < r.extra["oe"]["s2"] < 1.25                     # the data fit to their noise
+    names, st = list(r.names), r.identifiability["status"]
+    z = [abs(r.theta[names.index(n)] - model.coefficients[n]) / r.std[names.index(n)]
+         for n in r.free if st[n] == "identified"]
+    assert len(z) >= 18 and max(z) < 4.5
+    from ident.report import write_report
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        write_report(r, f"{d}/r.md")
+        md = open(f"{d}/r.md").read()
+    assert "## Sensor calibration (output error)" in md and "m forward" in md and "heading bias" in md
+
+
+def test_calibrate_needs_output_error_and_known_names(model):
+    logs = fit_set(model, None)[:1]
+    with pytest.raises(ident.IdentificationError, match="needs method 'oe'"):
+        ident.identify(logs, method="ekf", base_model=model, options={"calibrate": ["gnss_offset"]})
+    with pytest.raises(ident.IdentificationError, match="calibrate must be a list of"):
+        ident.identify(logs, method="oe", base_model=model, options={"calibrate": ["lever"]})
