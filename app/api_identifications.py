@@ -49,13 +49,13 @@ class IdentificationCreate(BaseModel):
                                       "base_model_id (a stored model to start from; default 'default')")
 
 
-def check_options(options: dict) -> None:
-    """422 for options ``ident`` would refuse, before the job is queued."""
+def check_options(options: dict, method: str | None = None) -> None:
+    """422 for options ``ident`` would refuse (for that method), before the job is queued."""
     if IdentifyOptions is None:
         return
     opts = {k: v for k, v in options.items() if k != "base_model_id"}
     try:
-        IdentifyOptions.from_any(opts).validate()
+        IdentifyOptions.from_any(opts).validate(method)
     except (ValueError, TypeError, KeyError) as e:
         raise HTTPException(422, f"invalid options: {e}") from None
 
@@ -82,7 +82,7 @@ def create_identification(body: IdentificationCreate, request: Request,
         raise HTTPException(422, f"options.base_model_id: unknown model {base!r}")
     if len(json.dumps(body.options)) > 20000:
         raise HTTPException(422, "options: too large (at most 20000 characters of JSON)")
-    check_options(body.options)
+    check_options(body.options, body.method)
     try:
         job = st.jobs.submit(body.trial_ids, body.method, body.options, body.held_out_trial_ids)
     except QueueFull as e:

@@ -143,9 +143,14 @@ class IdentifyOptions:
         o.validate()
         return o
 
-    def validate(self):
+    def validate(self, method: str | None = None):
+        """IdentificationError naming the first bad option (with ``method``: also the options
+        that need another method)."""
         def bad(msg):
             raise IdentificationError(f"option {msg}")
+        if self.calibrate and method is not None and method != "oe":
+            bad(f"calibrate ({list(self.calibrate)}) needs method 'oe' (output error fits the sensor "
+                f"parameters); got method {method!r}")
         if not (isinstance(self.passes, int) and 1 <= self.passes <= 50):
             bad(f"passes must be an integer 1..50, got {self.passes!r}")
         for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
@@ -277,10 +282,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
     opts = IdentifyOptions.from_any(options)
-    opts.validate()
-    if opts.calibrate and method != "oe":
-        raise IdentificationError(f"option calibrate ({list(opts.calibrate)}) needs method 'oe' (output error fits "
-                                  f"the sensor parameters); got method {method!r}")
+    opts.validate(method)
     if base_model is None:
         from sim.modelfile import default_model
         base_model = default_model()

@@ -421,6 +421,9 @@ def test_failing_jobs_say_why(srv, trial_ids):
     bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),
                      json={"trial_ids": trial_ids, "method": "magic"})
     assert bad.status_code == 422
+    bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),      # an option of another method
+                     json={"trial_ids": trial_ids, "method": "ekf", "options": {"calibrate": ["gnss_offset"]}})
+    assert bad.status_code == 422 and "calibrate" in bad.json()["detail"] and "'oe'" in bad.json()["detail"]
     jid = start_job(srv, trial_ids, options={"free": ["X_nonexistent"]})
     final = events(srv, jid)[-1]
     assert final["status"] == "failed"
