@@ -127,6 +127,10 @@
     });
     source.onerror = () => { if (source && source.readyState === EventSource.CLOSED) log("progress stream closed"); };
   }
+  // sensor calibration is fitted by output error only
+  const syncCalibrate = () => { for (const b of ["cal-gnss", "cal-heading"]) $(b).disabled = $("method").value !== "oe"; };
+  $("method").addEventListener("change", syncCalibrate);
+  syncCalibrate();
   $("start").addEventListener("click", async () => {
     const ids = [...trials.values()].filter((t) => t.use === "fit").map((t) => t.rec.id);
     const held = [...trials.values()].filter((t) => t.use === "hold").map((t) => t.rec.id);
@@ -135,6 +139,9 @@
     try { options = JSON.parse($("options").value || "{}"); } catch (e) { $("job-msg").textContent = "options: " + e.message; return; }
     if ($("base").value && $("base").value !== "default") options.base_model_id = $("base").value;
     if ($("noise").value === "estimate" && !("noise" in options)) options.noise = "estimate";
+    if ($("outliers").value === "keep" && !("outliers" in options)) options.outliers = "keep";
+    const cal = [["cal-gnss", "gnss_offset"], ["cal-heading", "heading_bias"]].filter(([b]) => $(b).checked && !$(b).disabled).map(([, v]) => v);
+    if (cal.length && !("calibrate" in options)) options.calibrate = cal;
     try {
       const j = await ACV.api("/api/identifications", { method: "POST", token, body: { trial_ids: ids, held_out_trial_ids: held, method: $("method").value, options } });
       log(`job ${j.id} queued: ${j.method} on ${ids.length} trial(s)` + (held.length ? `, validated on ${held.length} held out` : ", validated on the fitted trials (none held out)"));

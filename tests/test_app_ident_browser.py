@@ -65,12 +65,20 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     assert "x y psi u v r" in page.locator("#trials tr", has_text=logs[0].name).inner_text()
 
     page.locator("#trials tr", has_text=logs[2].name).locator("select.use").select_option("hold")
+    page.select_option("#method", "oe")                     # sensor calibration: output error only
+    assert page.is_enabled("#cal-gnss") and page.is_enabled("#cal-heading")
+    page.check("#cal-gnss")
     page.select_option("#method", "ekf")
+    assert not page.is_enabled("#cal-gnss")                 # checked but not sent with the EKF
     page.select_option("#noise", "estimate")
+    page.select_option("#outliers", "keep")
     page.click("#start")
     page.wait_for_function("document.getElementById('pct').textContent.startsWith('running')", timeout=60000)
     page.wait_for_function("document.getElementById('pct').textContent === 'done 100 %'", timeout=240000)
     page.wait_for_selector("#result:not([hidden])")
+    jobs = httpx.get(srv.url("/api/identifications"), headers=srv.headers()).json()
+    sent = max(jobs, key=lambda j: j["created_at"])["options"] if jobs else None
+    assert sent and sent.get("outliers") == "keep" and sent.get("noise") == "estimate" and "calibrate" not in sent, sent
     page.wait_for_function("document.querySelectorAll('#coef tbody tr').length > 0", timeout=30000)
     coef = page.locator("#coef tbody tr")
     n_coef = coef.count()
