@@ -14,14 +14,14 @@ import math
 import numpy as np
 
 from sim.manoeuvres import identification_input, run_schedule
-from sim.triallog import TrialLog
+from sim.triallog import CHANNEL_GROUPS, TrialLog, with_channel_rates
 from sim.wind import WindScenario
 
 from .identifiability import _prior_array, analyse, sensitivity_blocks
 from .trials import turning_trial, zigzag_trial
 
 RANK = {"not identified": 0, "combination": 1, "identified": 2}
-GROUPS = (("x", "y"), ("psi",), ("u", "v"), ("r",))
+GROUPS = tuple(dict.fromkeys(CHANNEL_GROUPS.values()))     # (x, y), (psi,), (u, v), (r,): one sensor each
 GROUP_LABEL = {"x": "positions (x, y)", "psi": "heading", "u": "velocities (u, v)", "r": "yaw rate"}
 
 
@@ -48,8 +48,6 @@ def sensors_of(trials) -> dict:
 def with_sensors(log: TrialLog, sensors: dict) -> TrialLog:
     """``log`` (a candidate, every channel at its rows' rate) as the given trials' sensors would
     have logged it: the absent channels dropped, the slower ones thinned to their rate."""
-    from sim.triallog import with_channel_rates
-
     drop = {}
     for g in sensors.get("absent", []):
         for c in next(gr for gr in GROUPS if gr[0] == g):

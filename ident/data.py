@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.triallog import TrialLog
+from sim.triallog import TrialLog, fill_gaps
 from sim.units import DEG
 
 from .errors import IdentificationError
@@ -76,10 +76,7 @@ class TrialData:
     def filled_channel(self, name: str) -> np.ndarray | None:
         """The channel with its gaps linearly interpolated (held at the ends)."""
         a = self.channel(name)
-        if a is None:
-            return None
-        ok = np.isfinite(a)
-        return a if ok.all() else np.interp(self.t, self.t[ok], a[ok])
+        return None if a is None else fill_gaps(self.t, a)
 
     @property
     def max_rudder(self) -> float:

@@ -29,7 +29,9 @@ from sim.metrics import metrics_for_trajectory, metrics_for_log
 from sim.units import DEG, KNOT, wrap_pi
 from sim.wind import CALM, WindScenario
 
+from .ekf import DEFAULT_MEAS_STD
 from .identifiability import IdentifiabilityError, initial_state_of, simulate_log_scalar
+from .outliers import clean_log
 
 METRIC_KEYS = {"zigzag": ("first_overshoot_deg", "second_overshoot_deg", "first_overshoot_time_s",
                           "period_s"),
@@ -170,8 +172,6 @@ def validate(model, logs, truth=None) -> dict:
         t = np.asarray(log.t, dtype=float)
         entry = {"name": name, "reference": "truth" if truth is not None else "log"}
         # outliers of the log (a GNSS jump) are left out of the comparison, as identify does
-        from .ekf import DEFAULT_MEAS_STD
-        from .outliers import clean_log
         log, left_out = clean_log(log, DEFAULT_MEAS_STD)
         if left_out:
             entry["outliers"] = left_out

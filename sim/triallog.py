@@ -151,13 +151,7 @@ class TrialLog:
         need a value in every row: manoeuvre metrics, plots, smoothing.  ``self`` when complete."""
         if self.complete:
             return self
-        changes = {}
-        for c in self.channels:
-            a = getattr(self, c)
-            ok = np.isfinite(a)
-            if not ok.all():
-                changes[c] = np.interp(self.t, self.t[ok], a[ok])
-        return self.copy(**changes)
+        return self.copy(**{c: fill_gaps(self.t, getattr(self, c)) for c in self.channels})
 
     def controls(self) -> np.ndarray:
         """(N, 4): rudder [rad], pitch_p, pitch_s, bow."""
@@ -186,6 +180,13 @@ class TrialLog:
                    u=X[:, 3], v=X[:, 4], r=X[:, 5], rudder=U[:, 0], pitch_p=U[:, 1],
                    pitch_s=U[:, 2], bow=U[:, 3], wind_speed=W[:, 0], wind_from=W[:, 1],
                    meta={**dict(traj.meta or {}), **dict(meta or {})})
+
+
+def fill_gaps(t, a) -> np.ndarray:
+    """Channel ``a`` (NaN: no sample) with its gaps interpolated linearly in time ``t`` between
+    its samples, held before the first and after the last; ``a`` itself when it has no gap."""
+    ok = np.isfinite(a)
+    return a if ok.all() else np.interp(t, t[ok], a[ok])
 
 
 # the measured channels that are sampled together (one sensor)
@@ -513,8 +514,7 @@ def _to_cg(tab: _Table, meta: dict, warnings: list, t, x, y, psi, u, v, r):
     from .sensors import cg_position, cg_velocity
 
     def filled(a):
-        ok = np.isfinite(a)
-        return a if ok.all() else np.interp(t, t[ok], a[ok])
+        return fill_gaps(t, a)
 
     for key, what in OFFSET_KEYS.items():
         off = _offset(tab, meta, key)
