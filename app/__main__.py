@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .settings import SettingsError, load_settings
+from .core.settings import SettingsError, load_settings
 
 
 def parse_args(argv=None) -> dict:

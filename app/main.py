@@ -19,17 +19,17 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .auth import load_or_create_tokens
-from .physics_process import RemoteSessions
-from .recorder import TrackRecorder
-from .realtime import RealtimeLoop
-from .sessions import SessionError, SessionManager, UnknownModel
-from .settings import Settings, load_settings
-from .store import Store
-from .trials import TrialStore
-from .models_store import ModelStore
-from .jobs import JobManager
-from .streaming import StateHub
+from .core.auth import load_or_create_tokens
+from .training.physics_process import RemoteSessions
+from .training.recorder import TrackRecorder
+from .training.realtime import RealtimeLoop
+from .training.sessions import SessionError, SessionManager, UnknownModel
+from .core.settings import Settings, load_settings
+from .core.store import Store
+from .identification.trials import TrialStore
+from .identification.models_store import ModelStore
+from .identification.jobs import JobManager
+from .training.streaming import StateHub
 
 log = logging.getLogger("acv")
 
@@ -74,7 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         store = Store(settings.db_path)
         tokens = load_or_create_tokens(settings)
-        # C2: trial and model stores, identification jobs (app/trials.py, models_store.py, jobs.py)
+        # C2: trial and model stores, identification jobs (app/identification/trials.py, models_store.py, jobs.py)
         trials, models = TrialStore(store, settings.data_dir), ModelStore(store, settings.data_dir)
         trials.cleanup()
         models.cleanup()
@@ -108,7 +108,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         scene = None
         try:
             if settings.viser:
-                from .scene import Scene
+                from .training.scene import Scene
                 scene = Scene(manager, settings)
                 scene.start()
                 app.state.scene = scene
@@ -142,7 +142,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
-    from . import api_health, api_identifications, api_models, api_sessions, api_trials, pages, ws
+    from .core import api_health, pages
+    from .identification import api_identifications, api_models, api_trials
+    from .training import api_sessions, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
     app.include_router(api_trials.router)

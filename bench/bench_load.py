@@ -219,7 +219,7 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
 
 def step_cost(n: int, batch: bool, ticks: int = 200) -> float:
     """Mean time of one SessionManager.step_all() for n default-model sessions [ms]."""
-    from app.sessions import SessionManager
+    from app.training.sessions import SessionManager
     m = SessionManager(batch=batch, max_sessions=n)
     for i in range(n):
         m.create(f"s{i}", heading_deg=(7.0 * i) % 360.0).submit({"rudder": 0.1 * ((-1) ** i)})

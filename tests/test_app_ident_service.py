@@ -439,8 +439,8 @@ def test_a_failed_insert_leaves_no_file(tmp_path, logs):
     """In-process: the database refuses the row (a trigger stands in for a full disk): no file stays."""
     import sqlite3
 
-    from app.store import Store
-    from app.trials import TrialStore, summary
+    from app.core.store import Store
+    from app.identification.trials import TrialStore, summary
     from sim.triallog import read_trial_log
 
     store = Store(tmp_path / "db.sqlite")

@@ -1,4 +1,4 @@
-"""app.recorder.TrackRecorder: each session's track at 10 Hz, bounded, as a trial log."""
+"""app.training.recorder.TrackRecorder: each session's track at 10 Hz, bounded, as a trial log."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from app.recorder import CHUNK_ROWS, TrackRecorder
+from app.training.recorder import CHUNK_ROWS, TrackRecorder
 from sim.triallog import read_trial_log, trial_log_to_csv
 from sim.units import DEG
 
@@ -17,7 +17,7 @@ def snap(t, psi=0.0, rudder=0.0):
 
 
 def stream_times(seconds, hz=50.0, stream_hz=20.0):
-    """The times of the stream ticks of the physics process (as app.streaming.StateHub)."""
+    """The times of the stream ticks of the physics process (as app.training.streaming.StateHub)."""
     ratio = stream_hz / hz
     return [k / hz for k in range(int(seconds * hz)) if math.floor((k + 1) * ratio) != math.floor(k * ratio)]
 

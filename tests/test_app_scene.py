@@ -5,9 +5,9 @@ import socket
 
 import pytest
 
-from app import scene as S
-from app.sessions import SessionManager
-from app.settings import load_settings
+from app.training import scene as S
+from app.training.sessions import SessionManager
+from app.core.settings import load_settings
 from sim.wind import WindScenario
 
 

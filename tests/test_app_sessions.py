@@ -9,15 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from app.auth import Role, Tokens, load_or_create_tokens
-from app.craft_mesh import BEAM, LENGTH, hovercraft_parts
-from app.protocol import CommandMessage, StateMessage, client_message, state_dict
-from app.realtime import LoopStats, schedule
-from app.scene import heading_wxyz, world
-from app.sessions import SessionManager, run_commands
-from app.settings import SettingsError, load_settings
-from app.store import MIGRATIONS, Store, StoreError
-from app.ws import TokenBucket
+from app.core.auth import Role, Tokens, load_or_create_tokens
+from app.training.craft_mesh import BEAM, LENGTH, hovercraft_parts
+from app.training.protocol import CommandMessage, StateMessage, client_message, state_dict
+from app.training.realtime import LoopStats, schedule
+from app.training.scene import heading_wxyz, world
+from app.training.sessions import SessionManager, run_commands
+from app.core.settings import SettingsError, load_settings
+from app.core.store import MIGRATIONS, Store, StoreError
+from app.training.ws import TokenBucket
 from sim.integrate import simulate
 from sim.manoeuvres import Schedule
 from sim.units import DEG
@@ -218,7 +218,7 @@ def test_craft_pose_and_mesh():
 
 
 def test_fast_state_encoding_matches_the_model():
-    from app.protocol import encode_state
+    from app.training.protocol import encode_state
     m = SessionManager()
     sessions = [m.create(f"c{i}", heading_deg=45.0 * i, wind=WindScenario(2.0, 350.0, 1.0, 5.0)) for i in range(8)]
     sessions[0].submit({"rudder": 0.2}, seq=3)
@@ -240,7 +240,7 @@ def test_fast_state_encoding_matches_the_model():
 
 def test_physics_process_frame_round_trip():
     """The packed frame the physics process sends gives back the session's snapshot."""
-    from app.physics_process import _pack, _unpack
+    from app.training.physics_process import _pack, _unpack
     m, s = fresh(n_extra=2)
     s.submit({"rudder": 0.1}, seq=11)
     for _ in range(30):
@@ -272,7 +272,7 @@ def test_divergence_is_reported_by_the_physics_process():
     process (REST shows it), and a sound session next to it keeps running."""
     import time as _time
 
-    from app.physics_process import RemoteSessions
+    from app.training.physics_process import RemoteSessions
     bad, good = _unstable_model(), None
     from sim.modelfile import default_model
     good = default_model()
@@ -324,7 +324,7 @@ def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
 
 def test_a_version_5_database_keeps_its_trials_through_migration_6(tmp_path):
     """Trials stored before the per-channel sample counts (schema 5) stay, with samples {}."""
-    from app.trials import TrialStore
+    from app.identification.trials import TrialStore
 
     st = _old_database(tmp_path / "old.sqlite", 5,
                        "INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "

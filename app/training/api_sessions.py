@@ -18,8 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
 
-from .api_trials import optional_role
-from .auth import Role, require_any, require_instructor
+from ..core.auth import Role, optional_role, require_any, require_instructor
 from .protocol import state_dict
 from .sessions import Session
 

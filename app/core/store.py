@@ -29,8 +29,8 @@ MIGRATIONS: list[tuple[str, str]] = [
             created_at    REAL NOT NULL
         );
     """),
-    # C2 (identification service): trials, identification jobs, stored models (app/trials.py,
-    # app/jobs.py, app/models_store.py hold the statements that use them).
+    # C2 (identification service): trials, identification jobs, stored models (app/identification/trials.py,
+    # app/identification/jobs.py, app/identification/models_store.py hold the statements that use them).
     ("trials", """
         CREATE TABLE trials (
             id            TEXT PRIMARY KEY,      -- first 16 hex digits of sha256
@@ -73,7 +73,7 @@ MIGRATIONS: list[tuple[str, str]] = [
             created_at   REAL NOT NULL
         );
     """),
-    # the trials an identification job validates on without fitting them (app/jobs.py)
+    # the trials an identification job validates on without fitting them (app/identification/jobs.py)
     ("jobs held-out trials", """
         ALTER TABLE jobs ADD COLUMN held_out_ids_json TEXT NOT NULL DEFAULT '[]';
     """),

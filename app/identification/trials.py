@@ -30,7 +30,7 @@ from pathlib import Path
 
 from sim.triallog import TrialLog, TrialLogError, read_trial_log
 
-from .store import Store
+from ..core.store import Store
 
 ID_RE = re.compile(r"^[0-9a-f]{16}$")
 TMP_PREFIX = ".upload-"

@@ -8,7 +8,7 @@ that ended after the next one was due).  After each tick it calls ``on_tick(k, s
 (the state streamer), which must be quick.
 
 Nothing CPU-heavy runs here: identification runs in worker processes.  By default the loop runs
-in a process of its own (app/physics_process.py) so it does not share a GIL with the server;
+in a process of its own (app/training/physics_process.py) so it does not share a GIL with the server;
 with ``--physics-thread`` it runs in a thread of the server, and ``sys.setswitchinterval``
 (settings.switch_interval_s, 1 ms by default) bounds its waits for the GIL.
 """

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Query, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from .settings import Settings
@@ -103,4 +103,21 @@ def require_instructor(role: Role = Depends(require_any)) -> Role:
     """Instructor only; 401 without a valid token, 403 with the trainee token."""
     if role is not Role.instructor:
         raise HTTPException(status.HTTP_403_FORBIDDEN, "this action needs the instructor token")
+    return role
+
+
+def optional_role(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer),
+                  token: str | None = Query(None, max_length=200,
+                                            description="the token, for clients that cannot set headers "
+                                                        "(EventSource, <img>, links)")) -> Role | None:
+    """The role of the bearer token or of ``?token=``, or None (the handler decides)."""
+    return request.app.state.tokens.role_of(cred.credentials if cred else token)
+
+
+def require_reader(role: Role | None = Depends(optional_role)) -> Role:
+    """Any role, by bearer token or ``?token=``; 401 otherwise."""
+    if role is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            "missing or invalid token (Authorization: Bearer <token> or ?token=)",
+                            headers={"WWW-Authenticate": "Bearer"})
     return role

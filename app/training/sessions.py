@@ -5,7 +5,7 @@ the actual actuator positions and the commanded ones, a wind scenario, a name.  
 ``SessionManager`` holds them and advances all of them by one fixed step with ``step_all()``:
 sessions that share a model object with ``deriv_batch`` (every MMG session of the same
 coefficient set) are integrated together in one vectorised RK4 step; other models (the physics
-model) step one by one.  The real-time loop (app/realtime.py) only decides *when* to call it.
+model) step one by one.  The real-time loop (app/training/realtime.py) only decides *when* to call it.
 
 Each tick k, for each session, in the order of ``sim.integrate.simulate``: the pending command
 (if any) becomes the command, the wind is evaluated at t = k dt, the actuators move toward the

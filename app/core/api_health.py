@@ -5,7 +5,7 @@ import time
 
 from fastapi import APIRouter, Query, Request
 
-from .protocol import PROTOCOL_VERSION
+from ..training.protocol import PROTOCOL_VERSION
 
 router = APIRouter(tags=["health"])
 

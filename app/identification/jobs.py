@@ -40,7 +40,7 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .store import Store
+from ..core.store import Store
 
 log = logging.getLogger("acv.jobs")
 

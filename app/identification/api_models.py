@@ -3,7 +3,7 @@ that ``sim.modelfile`` loads), GET /api/models/{id}/report (``?format=json`` (de
 coefficient table with estimate, std and identified or not, the figures' URLs, the markdown and its
 HTML rendering; ``format=md`` or ``html``: that text alone), GET /api/models/{id}/figures/{name}
 (PNG; ``?token=`` for <img>).  The id "default" is always there (it has no report).
-POST /api/sessions with ``model_id`` flies a stored model (app/api_sessions.py).
+POST /api/sessions with ``model_id`` flies a stored model (app/training/api_sessions.py).
 """
 from __future__ import annotations
 
@@ -14,8 +14,7 @@ from urllib.parse import quote
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse
 
-from .api_trials import require_reader
-from .auth import Role, require_any
+from ..core.auth import Role, require_any, require_reader
 
 router = APIRouter(prefix="/api", tags=["models"])
 

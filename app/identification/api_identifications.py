@@ -18,10 +18,9 @@ from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from .api_trials import require_reader
-from .auth import Role, require_any, require_instructor
+from ..core.auth import Role, require_any, require_instructor, require_reader
 from .jobs import TERMINAL, JobStateError, QueueFull
-from .pages import HEADERS, STATIC, TYPES
+from ..core.pages import HEADERS, STATIC, TYPES
 
 try:                                 # imported at start, not on the first request
     from ident.api import IdentifyOptions

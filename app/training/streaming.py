@@ -56,7 +56,7 @@ class StateHub:
         if out:
             self.loop.call_soon_threadsafe(self._publish, out)
 
-    # reader thread of the physics process (app/physics_process.py)
+    # reader thread of the physics process (app/training/physics_process.py)
     def on_frame(self, frame: list) -> None:
         """(session id, snapshot) pairs from the physics process: encode the watched ones."""
         subs = self.subscribers

@@ -16,7 +16,7 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from .auth import Role
+from ..core.auth import Role
 from .protocol import (CLIENT_TYPES, CLOSE_ENDED, CLOSE_NOT_FOUND, CLOSE_POLICY, CLOSE_TOO_BIG,
                        CLOSE_UNAUTHORIZED, PROTOCOL_VERSION, AuthMessage, ClientHello, CommandMessage,
                        EndedMessage, ErrorMessage, PingMessage, PongMessage, ServerHello, client_message,

@@ -7,7 +7,7 @@ into ``.tmp-<id>`` and renames the directory, and the job monitor inserts the ro
 transaction that marks the job done; directories without a row are removed at start.
 
 The id "default" is always present: ``sim/data/default_mmg.json``, with no report.
-``resolver()`` gives app/sessions.py the models by id (one shared object per id, so the sessions
+``resolver()`` gives app/training/sessions.py the models by id (one shared object per id, so the sessions
 of one model step together).
 """
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 
 from sim.modelfile import DEFAULT_MODEL_PATH, ModelFileError, load_model
 
-from .sessions import DEFAULT_MODEL_ID, UnknownModel
-from .store import Store
+from ..training.sessions import DEFAULT_MODEL_ID, UnknownModel
+from ..core.store import Store
 
 ID_RE = re.compile(r"^m-[0-9a-f]{12}$")
 FIGURE_RE = re.compile(r"^[A-Za-z0-9_.-]+\.png$")

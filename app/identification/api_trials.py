@@ -14,41 +14,20 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, JSONResponse
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from sim.triallog import TrialLogError
 
-from .auth import Role, require_any, require_instructor
+from ..core.auth import Role, require_any, require_instructor
 from .trials import TrialStore, TrialTooLarge, display_name, error_detail
 
 router = APIRouter(prefix="/api", tags=["trials"])
 
 MULTIPART_OVERHEAD = 64 * 1024      # headers and boundaries allowed above the file size cap
 ID_PATTERN = r"^[0-9a-f]{16}$"
-
-_bearer = HTTPBearer(auto_error=False, description="the trainee or the instructor token")
-
-
-def optional_role(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer),
-                  token: str | None = Query(None, max_length=200,
-                                            description="the token, for clients that cannot set headers "
-                                                        "(EventSource, <img>, links)")) -> Role | None:
-    """The role of the bearer token or of ``?token=``, or None (the handler decides)."""
-    return request.app.state.tokens.role_of(cred.credentials if cred else token)
-
-
-def require_reader(role: Role | None = Depends(optional_role)) -> Role:
-    """Any role, by bearer token or ``?token=``; 401 otherwise."""
-    if role is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
-                            "missing or invalid token (Authorization: Bearer <token> or ?token=)",
-                            headers={"WWW-Authenticate": "Bearer"})
-    return role
-
 
 def trial_store(request: Request) -> TrialStore:
     return request.app.state.trials
