@@ -20,6 +20,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from .core.auth import load_or_create_tokens
+from .core.openapi import allowed_methods, install_openapi
 from .training.physics_process import RemoteSessions
 from .training.recorder import TrackRecorder
 from .training.realtime import RealtimeLoop
@@ -137,6 +138,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_error_handlers(app)
     include_routers(app)
+    install_openapi(app)
     return app
 
 
@@ -179,5 +181,10 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
-        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        headers = dict(getattr(exc, "headers", None) or {})
+        detail = exc.detail
+        if exc.status_code == 405:       # Allow: every method of the path, not just one route's
+            allow = allowed_methods(app, request.url.path)
+            headers["Allow"] = ", ".join(allow)
+            detail = f"{request.method} is not allowed on {request.url.path} (allowed: {', '.join(allow)})"
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers or None)
