@@ -1,0 +1,293 @@
+"""Soak of the whole service (not a test): steering clients, uploads and identification jobs for
+a long time, with every process's memory sampled.
+
+Starts a real server process (``python -m app``, 50 Hz physics, 20 Hz streams, the viser scene
+on) on free ports, creates N sessions and connects one WebSocket client per session, each sending
+a rudder or pitch command COMMANDS_PER_S times a second; meanwhile an identification job runs all
+the time (EKF on three zig-zags, a new one when the last ended), a trial log is uploaded every
+UPLOAD_PERIOD_S and the oldest extra one deleted, and wind scenarios are set now and then.
+Every SAMPLE_S the resident memory (VmRSS) of every process of the server's tree is read from
+/proc.  Long-lived processes (alive from the first to the last sample: the server, the physics
+process, the trial parser, ...) must stay flat: the figure is the growth of their largest sample
+after the warm-up over their sample at the end of the warm-up.  Short-lived ones (the job
+workers) are summarised by their count and largest memory before and after the warm-up.
+Bounded: it stops by itself after --minutes.
+
+    python -m bench.soak [--minutes 30] [--warmup-min 5] [--clients 100] [--no-record]
+
+The clients run on the same 2-core machine as the server, so the figures include their CPU use.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import io
+import json
+import os
+import random
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import websockets
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+
+from servers import start_server  # noqa: E402
+
+from bench.bench_load import IdentJobs  # noqa: E402
+
+COMMANDS_PER_S = 5.0
+UPLOAD_PERIOD_S = 20.0
+SAMPLE_S = 10.0
+
+
+# --- the server's processes, from /proc --------------------------------------------------------
+
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def process_tree(root: int) -> list[int]:
+    seen, stack = [], [root]
+    while stack:
+        p = stack.pop()
+        if p not in seen:
+            seen.append(p)
+            stack += _children(p)
+    return seen
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def label(pid: int, root: int) -> str:
+    if pid == root:
+        return "server (uvicorn, FastAPI, viser)"
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        cmd = "?"
+    if "resource_tracker" in cmd:
+        return "multiprocessing resource tracker"
+    if "forkserver" in cmd:
+        return "multiprocessing fork server"
+    return f"child {pid}: " + (cmd[:60] or "?")
+
+
+# --- load ----------------------------------------------------------------------------------------
+
+async def steer(url: str, token: str, stop: asyncio.Event, counts: list, idx: int):
+    rng = random.Random(idx)
+    async with websockets.connect(url, max_size=2**20, open_timeout=60) as ws:
+        await ws.send(json.dumps({"type": "auth", "token": token}))
+
+        async def sender():
+            seq = 0
+            await asyncio.sleep(rng.random() / COMMANDS_PER_S)
+            while not stop.is_set():
+                seq += 1
+                cmd = {"type": "command", "seq": seq}
+                if rng.random() < 0.7:
+                    cmd["rudder_deg"] = rng.uniform(-30, 30)
+                else:
+                    cmd["pitch_port"] = cmd["pitch_stbd"] = rng.uniform(-0.5, 1.0)
+                await ws.send(json.dumps(cmd))
+                counts[1] += 1
+                await asyncio.sleep(1.0 / COMMANDS_PER_S)
+
+        task = asyncio.create_task(sender())
+        try:
+            while not stop.is_set():
+                try:
+                    await asyncio.wait_for(ws.recv(), 0.5)
+                    counts[0] += 1
+                except asyncio.TimeoutError:
+                    continue
+        finally:
+            task.cancel()
+
+
+async def steering(srv, sessions, stop: asyncio.Event, counts: list, errors: list):
+    async def one(i, s):
+        while not stop.is_set():
+            try:
+                await steer(srv.ws_url(f"/ws/sessions/{s['id']}"), s["control_token"], stop, counts, i)
+            except Exception as e:        # a dropped connection is counted and re-made
+                errors.append(f"{type(e).__name__}: {e}")
+                await asyncio.sleep(1.0)
+    await asyncio.gather(*(one(i, s) for i, s in enumerate(sessions)))
+
+
+class Uploads:
+    """A trial log uploaded every UPLOAD_PERIOD_S (a fresh one each time, so that it is stored),
+    the one before it deleted; and a wind scenario set on all sessions every other time."""
+
+    def __init__(self, srv, logs_dir: Path):
+        from sim.cli import main as acv_sim
+        self.srv, self.stop_event, self.n, self.errors = srv, threading.Event(), 0, []
+        self.logs = []
+        for i in range(4):
+            p = logs_dir / f"up{i}.csv"
+            with contextlib.redirect_stdout(io.StringIO()):
+                acv_sim(["zigzag", "10", "--duration-s", "30", "--seed", str(100 + i), "--out", str(p)])
+            self.logs.append(p.read_text())
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        hdr, last = self.srv.headers(), None
+        while not self.stop_event.wait(UPLOAD_PERIOD_S):
+            try:
+                text = self.logs[self.n % 4] + f"# soak upload {self.n}\n"
+                r = httpx.post(self.srv.url("/api/trials"), headers=hdr, timeout=60,
+                               files={"file": (f"soak{self.n}.csv", text.encode(), "text/csv")})
+                if r.status_code != 201:
+                    self.errors.append(f"upload {r.status_code}: {r.text[:200]}")
+                else:
+                    if last:
+                        httpx.delete(self.srv.url(f"/api/trials/{last}"), headers=hdr, timeout=60)
+                    last = r.json()["id"]
+                if self.n % 2:
+                    w = {"wind": {"speed_mps": random.uniform(0, 12), "from_deg": random.uniform(0, 359)}}
+                    httpx.post(self.srv.url("/api/scenario"), headers=hdr, json=w, timeout=60)
+                self.n += 1
+            except httpx.HTTPError as e:
+                self.errors.append(f"{type(e).__name__}: {e}")
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop_event.set()
+        self.thread.join(60)
+
+
+# --- the run ----------------------------------------------------------------------------------
+
+def run(minutes: float, warmup_min: float, n_clients: int) -> dict:
+    samples: list[tuple[float, dict[int, float]]] = []
+    labels: dict[int, str] = {}
+    with tempfile.TemporaryDirectory(prefix="acv-soak-") as d:
+        srv = start_server(Path(d) / "data", viser=True,
+                           extra_args=("--max-sessions", str(max(n_clients + 10, 20))))
+        try:
+            hdr = srv.headers("instructor")
+            sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"soak{i}"}, headers=hdr,
+                                   timeout=60).json() for i in range(n_clients)]
+            counts, ws_errors = [0, 0], []
+            stop = asyncio.Event()
+            root = srv.proc.pid
+            t_end = time.monotonic() + minutes * 60
+
+            async def sampler():
+                t0 = time.monotonic()
+                while time.monotonic() < t_end:
+                    snap = {}
+                    for p in process_tree(root):
+                        m = rss_mb(p)
+                        if m is not None:
+                            snap[p] = m
+                            labels.setdefault(p, label(p, root))
+                    samples.append((time.monotonic() - t0, snap))
+                    await asyncio.sleep(SAMPLE_S)
+                stop.set()
+
+            with IdentJobs(srv, Path(d)) as jobs, Uploads(srv, Path(d)) as ups:
+                async def main():
+                    await asyncio.gather(sampler(), steering(srv, sessions, stop, counts, ws_errors))
+                asyncio.run(main())
+            health = httpx.get(srv.url("/api/health"), timeout=30).json()
+            alive = srv.proc.poll() is None
+        finally:
+            srv.stop()
+    return {"samples": samples, "labels": labels, "states": counts[0], "commands": counts[1],
+            "ws_errors": ws_errors, "jobs_started": len(jobs.jobs), "jobs_done": jobs.done,
+            "job_errors": jobs.errors, "uploads": ups.n, "upload_errors": ups.errors,
+            "health": health, "alive": alive, "minutes": minutes, "warmup_min": warmup_min,
+            "clients": n_clients}
+
+
+def summarise(r: dict) -> tuple[str, bool]:
+    samples, labels = r["samples"], r["labels"]
+    warm = r["warmup_min"] * 60
+    first, last = set(samples[0][1]), set(samples[-1][1])
+    long_lived = [p for p in first & last if all(p in s for _, s in samples)]
+    rows = ["| process | RSS at start [MB] | at end of warm-up [MB] | max after warm-up [MB] | at end [MB] | growth |",
+            "|---|---:|---:|---:|---:|---:|"]
+    ok = True
+    for p in sorted(long_lived, key=lambda p: (p != list(first)[0], p)):
+        series = [(t, s[p]) for t, s in samples]
+        at_w = [m for t, m in series if t <= warm][-1]
+        after = [m for t, m in series if t > warm]
+        growth = (max(after) - at_w) / at_w if after else float("nan")
+        ok &= growth <= 0.10
+        rows.append(f"| {labels[p]} | {series[0][1]:.1f} | {at_w:.1f} | {max(after):.1f} | {series[-1][1]:.1f} "
+                    f"| {100 * growth:+.1f} % |")
+    short = sorted({p for _, s in samples for p in s} - set(long_lived))
+    before = [s[p] for t, s in samples for p in short if p in s and t <= warm]
+    after = [s[p] for t, s in samples for p in short if p in s and t > warm]
+    loop = r["health"]["loop"]
+    text = "\n".join([
+        f"{r['clients']} steering clients ({COMMANDS_PER_S:g} commands/s each), an EKF identification job "
+        f"running all the time, a trial upload every {UPLOAD_PERIOD_S:g} s (and the one before deleted), "
+        f"wind set on all sessions every {2 * UPLOAD_PERIOD_S:g} s; {r['minutes']:g} min, memory (VmRSS) of every "
+        f"process of the server's tree every {SAMPLE_S:g} s; the warm-up is the first {r['warmup_min']:g} min.",
+        "",
+        f"Result: **{'every long-lived process within +10 %' if ok else 'a long-lived process grew more than 10 %'}** "
+        f"after the warm-up; server {'up' if r['alive'] else 'DEAD'} at the end; "
+        f"{r['commands']} commands sent, {r['states']} state messages received, "
+        f"{len(r['ws_errors'])} WebSocket reconnects; jobs {r['jobs_started']} started, {r['jobs_done']} done, "
+        f"{len(r['job_errors'])} failed; {r['uploads']} upload rounds, {len(r['upload_errors'])} errors; "
+        f"tick lateness p99 {loop['lateness_ms']['p99']:.2f} ms (last window), overruns {loop['overruns']}.",
+        "", *rows, "",
+        f"Short-lived processes (identification workers, one a job): {len(short)} seen; largest RSS "
+        f"{max(before, default=float('nan')):.1f} MB in the warm-up, {max(after, default=float('nan')):.1f} MB after."])
+    if r["ws_errors"][:3] or r["job_errors"][:3] or r["upload_errors"][:3]:
+        text += "\n\nFirst errors: " + "; ".join(map(str, (r["ws_errors"][:3] + r["job_errors"][:3]
+                                                           + r["upload_errors"][:3])))
+    return text, ok and r["alive"]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--minutes", type=float, default=30.0)
+    p.add_argument("--warmup-min", type=float, default=5.0)
+    p.add_argument("--clients", type=int, default=100)
+    p.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
+    a = p.parse_args(argv)
+    load0 = os.getloadavg()[0]
+    r = run(a.minutes, a.warmup_min, a.clients)
+    body, ok = summarise(r)
+    body = f"Load average before: {load0:.2f}.\n\n" + body
+    print(body)
+    if not a.no_record:
+        from bench._record import record
+        record("soak", body, f"python -m bench.soak --minutes {a.minutes:g} --warmup-min {a.warmup_min:g} "
+                             f"--clients {a.clients}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
