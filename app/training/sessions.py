@@ -10,8 +10,10 @@ model) step one by one.  The real-time loop (app/training/realtime.py) only deci
 Each tick k, for each session, in the order of ``sim.integrate.simulate``: the pending command
 (if any) becomes the command, the wind is evaluated at t = k dt, the actuators move toward the
 command through their limits and rates, and one RK4 step integrates the state with the actuators
-held.  So the same commands at the same ticks give the same trajectory; every applied command is
-logged with its tick (``Session.command_log``) so a run can be replayed.
+held.  So the same commands at the same ticks give the same trajectory.  The last
+``COMMAND_LOG_LEN`` applied commands are kept with their tick (``Session.command_log``, a bounded
+deque: a session's memory does not grow with the commands it is sent; the track recorder keeps
+what a recording needs).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ import math
 import secrets
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -31,6 +34,7 @@ from sim.wind import CALM, WindScenario
 DEFAULT_MODEL_ID = "default"
 
 CONTROL_FIELDS = ("rudder", "pitch_port", "pitch_stbd", "bow")   # index order of sim.state controls
+COMMAND_LOG_LEN = 256        # applied commands kept per session (Session.command_log)
 
 
 class SessionError(ValueError):
@@ -83,7 +87,7 @@ class Session:
     dt: float = 0.02
     pending: tuple | None = None   # (command tuple, seq) taken at the next tick
     ack_seq: int | None = None     # client sequence number of the last applied command
-    command_log: list = field(default_factory=list)   # (tick, cmd tuple, seq)
+    command_log: deque = field(default_factory=lambda: deque(maxlen=COMMAND_LOG_LEN))  # (tick, cmd, seq)
     applied_at_last_tick: bool = False
     w: tuple = (0.0, 0.0)          # wind used in the last step
     diverged: str | None = None
