@@ -23,7 +23,7 @@ from .core.auth import load_or_create_tokens
 from .training.physics_process import RemoteSessions
 from .training.recorder import TrackRecorder
 from .training.realtime import RealtimeLoop
-from .training.sessions import SessionError, SessionManager, UnknownModel
+from .training.sessions import SessionError, SessionLimit, SessionManager, UnknownModel
 from .core.settings import Settings, load_settings
 from .core.store import Store
 from .identification.trials import TrialStore
@@ -52,14 +52,16 @@ def _display_host(host: str) -> str:
 
 
 def restore_sessions(store: Store, manager: SessionManager) -> int:
-    """Recreate the sessions the store holds (fresh initial state; the live state is not kept)."""
+    """Recreate the sessions the store holds (fresh initial state; the live state is not kept).
+    Only max_sessions applies: the trainee token's limits refuse new sessions, not kept ones."""
     from sim.wind import WindScenario
     n = 0
     for rec in store.list_sessions():
         try:
-            manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
-                           WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
-                           control_token=rec["control_token"], created_at=rec["created_at"])
+            s = manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
+                               WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
+                               control_token=rec["control_token"], created_at=rec["created_at"])
+            s.created_by = rec.get("created_by") or "instructor"
             n += 1
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)
@@ -96,7 +98,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                             on_frame=on_frame)
         else:                               # the loop in a thread of this process
             manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
-                                     model_resolver=models.resolver())
+                                     model_resolver=models.resolver(),
+                                     trainee_limit=settings.max_sessions_per_trainee_token,
+                                     trainee_cap=settings.trainee_session_cap)
             loop = RealtimeLoop(manager, settings.physics_hz, on_tick=on_tick,
                                 max_catchup=settings.max_catchup_ticks,
                                 switch_interval_s=settings.switch_interval_s)
@@ -168,6 +172,10 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(UnknownModel)
     async def _unknown_model(request: Request, exc: UnknownModel):
         return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(SessionLimit)
+    async def _session_limit(request: Request, exc: SessionLimit):
+        return JSONResponse({"detail": str(exc)}, status_code=429)
 
     @app.exception_handler(SessionError)
     async def _session_error(request: Request, exc: SessionError):

@@ -53,13 +53,27 @@ class Settings(BaseModel):
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
                                 description="identification entry point (module:function) the workers call")
     max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
+    max_sessions_per_trainee_token: int = Field(
+        100, ge=0, le=10000,
+        description="most sessions created with the trainee token at once (all trainees share it); "
+                    "more get 429 until the instructor deletes some")
+    instructor_reserved_sessions: int = Field(
+        10, ge=0, le=10000,
+        description="sessions only the instructor may create: the trainee token gets 429 when fewer "
+                    "than this many slots of max_sessions are left (at most half of max_sessions)")
     track_s: float = Field(1800.0, ge=0.0, le=86400.0,
                            description="seconds of each session's track kept in memory at 10 Hz for "
                                        "GET /api/sessions/{id}/track.csv (0: no recording)")
     ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
                                       description="larger WebSocket messages close the connection (1009)")
-    ws_max_rate_hz: float = Field(100.0, ge=1.0, description="sustained message rate that closes (1008)")
-    ws_burst: int = Field(200, ge=1, description="messages allowed in a burst above the rate")
+    ws_max_rate_hz: float = Field(100.0, ge=1.0, le=10000.0,
+                                  description="WebSocket frames a client may send per second, sustained "
+                                              "(messages and protocol pings, before and after auth): "
+                                              "more are dropped, and a client that keeps on is closed (1008)")
+    ws_burst: int = Field(200, ge=1, le=100000, description="frames allowed in a burst above the rate")
+    ws_auth_timeout_s: float = Field(10.0, gt=0.0, le=300.0,
+                                     description="a WebSocket client not authenticated this long after "
+                                                 "connecting is closed (4401)")
     switch_interval_s: float = Field(0.001, gt=0.0, le=0.1,
                                      description="Python thread switch interval (sys.setswitchinterval): "
                                                  "bounds how long the physics thread waits for the GIL")
@@ -67,6 +81,8 @@ class Settings(BaseModel):
         "websockets-sansio", description="uvicorn's WebSocket implementation")
     static_dir: Path | None = Field(None, description="the pages' directory (default: static/ beside app/)")
     public_url: str | None = Field(None, description="base URL printed in the page links (default from host/port)")
+    print_tokens: bool = Field(False, description="print the page links with the role tokens at every start "
+                                                  "(default: only when the tokens were just made)")
 
     @model_validator(mode="after")
     def _check(self):
@@ -75,6 +91,12 @@ class Settings(BaseModel):
         if self.stream_hz > self.physics_hz:
             raise ValueError("stream_hz cannot exceed physics_hz")
         return self
+
+    @property
+    def trainee_session_cap(self) -> int:
+        """Most sessions there may be for the trainee token to create one: max_sessions less the
+        instructor's reserve (the reserve is at most half of max_sessions)."""
+        return self.max_sessions - min(self.instructor_reserved_sessions, self.max_sessions // 2)
 
     @property
     def viser_bind(self) -> str:
@@ -91,8 +113,9 @@ def _env_values(env: Mapping[str, str]) -> dict:
         key = ENV_PREFIX + name.upper()
         if key in env and env[key] != "":
             out[name] = env[key]
-    if "viser" in out:
-        out["viser"] = str(out["viser"]).lower() not in ("0", "false", "no", "off")
+    for flag in ("viser", "print_tokens"):
+        if flag in out:
+            out[flag] = str(out[flag]).lower() not in ("0", "false", "no", "off")
     return out
 
 

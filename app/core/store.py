@@ -81,9 +81,13 @@ MIGRATIONS: list[tuple[str, str]] = [
     ("trial channel samples", """
         ALTER TABLE trials ADD COLUMN samples_json TEXT NOT NULL DEFAULT '{}';
     """),
+    # the role whose token created a session: the trainee token's session limit counts them
+    ("session creator", """
+        ALTER TABLE sessions ADD COLUMN created_by TEXT NOT NULL DEFAULT 'instructor';
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
-trials' per-channel sample counts."""
+trials' per-channel sample counts, then the sessions' creator."""
 
 
 class StoreError(RuntimeError):
@@ -161,9 +165,10 @@ class Store:
         r = dict(rec)
         r["wind_json"] = json.dumps(r.pop("wind"))
         r.setdefault("created_at", time.time())
+        r.setdefault("created_by", "instructor")
         self.execute("INSERT INTO sessions (id, name, model_id, control_token, speed_kn, heading_deg, "
-                     "wind_json, created_at) VALUES (:id, :name, :model_id, :control_token, :speed_kn, "
-                     ":heading_deg, :wind_json, :created_at)", r)
+                     "wind_json, created_at, created_by) VALUES (:id, :name, :model_id, :control_token, "
+                     ":speed_kn, :heading_deg, :wind_json, :created_at, :created_by)", r)
 
     def update_session_wind(self, session_id: str, wind: dict) -> None:
         self.execute("UPDATE sessions SET wind_json = ? WHERE id = ?", (json.dumps(wind), session_id))

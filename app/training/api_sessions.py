@@ -80,7 +80,7 @@ class Scenario(_Body):
 def session_out(s: Session, request: Request, role: Role | None, with_token: bool = False) -> dict:
     hub = request.app.state.hub
     out = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
-           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
+           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg}, "created_by": s.created_by,
            "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(), "watchers": hub.watchers(s.id),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
            "ws_path": f"/ws/sessions/{s.id}"}
@@ -96,16 +96,25 @@ def _session(request: Request, session_id: str) -> Session:
     return s
 
 
-@router.post("/sessions", status_code=status.HTTP_201_CREATED)
+@router.post("/sessions", status_code=status.HTTP_201_CREATED,
+             responses={404: {"description": "no such model"},
+                        409: {"description": "max_sessions sessions exist (ACV_MAX_SESSIONS)"},
+                        429: {"description": "trainee token: it has max_sessions_per_trainee_token sessions "
+                                             "(ACV_MAX_SESSIONS_PER_TRAINEE_TOKEN), or only the instructor's "
+                                             "reserve is left (ACV_INSTRUCTOR_RESERVED_SESSIONS)"}})
 async def create_session(body: SessionCreate, request: Request, role: Role = Depends(require_any)) -> dict:
+    """A new session.  The instructor may create up to ``max_sessions``; the trainee token (shared by
+    all trainees) at most ``max_sessions_per_trainee_token`` at once, and none in the last
+    ``instructor_reserved_sessions`` slots (429)."""
     mgr = request.app.state.sessions
     # Resolving a stored model and finding its trim may read files: keep it off the event loop.
-    s = await asyncio.to_thread(mgr.create, body.name, body.model_id, body.speed_kn, body.heading_deg)
+    s = await asyncio.to_thread(mgr.create, body.name, body.model_id, body.speed_kn, body.heading_deg,
+                                created_by=role.value)
     try:
         request.app.state.store.insert_session(
             {"id": s.id, "name": s.name, "model_id": s.model_id, "control_token": s.control_token,
              "speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "wind": s.wind.to_dict(),
-             "created_at": s.created_at})
+             "created_at": s.created_at, "created_by": s.created_by})
     except Exception:
         mgr.remove(s.id)
         raise

@@ -34,7 +34,7 @@ from sim.integrate import DEFAULT_ACTUATORS
 from sim.wind import CALM, WindScenario
 
 from .realtime import LoopStats, RealtimeLoop
-from .sessions import ModelResolver, SessionError, SessionManager, default_model_resolver, make_session
+from .sessions import ModelResolver, SessionManager, check_room, default_model_resolver, make_session
 
 log = logging.getLogger("acv.physics")
 
@@ -189,7 +189,7 @@ class RemoteSession:
     def __init__(self, owner: "RemoteSessions", local):
         self._owner = owner
         for k in ("id", "name", "model_id", "control_token", "speed_kn", "heading_deg", "created_at",
-                  "wind", "wind_t0", "dt"):
+                  "created_by", "wind", "wind_t0", "dt"):
             setattr(self, k, getattr(local, k))
         self.latest = {**local.snapshot()}
         self.diverged = None
@@ -220,6 +220,8 @@ class RemoteSessions:
         self.dt = 1.0 / settings.physics_hz
         self.model_resolver = model_resolver or default_model_resolver()
         self.max_sessions = settings.max_sessions
+        self.trainee_limit = settings.max_sessions_per_trainee_token
+        self.trainee_cap = settings.trainee_session_cap
         self.actuators = DEFAULT_ACTUATORS
         self.lock = threading.RLock()
         self.sessions: dict[str, RemoteSession] = {}
@@ -282,23 +284,27 @@ class RemoteSessions:
     # -- membership (the SessionManager interface) -------------------------------------------
     def create(self, name: str | None = None, model_id: str | None = None, speed_kn: float = 30.0,
                heading_deg: float = 0.0, wind: WindScenario = CALM, session_id: str | None = None,
-               control_token: str | None = None, created_at: float | None = None) -> RemoteSession:
+               control_token: str | None = None, created_at: float | None = None,
+               created_by: str = "instructor") -> RemoteSession:
         mid, model = self.model_resolver(model_id)
         with self.lock:
-            if len(self.sessions) >= self.max_sessions:
-                raise SessionError(f"too many sessions (at most {self.max_sessions})")
+            self.check_room(created_by)
         local = make_session(mid, model, name or "craft", speed_kn, heading_deg, wind, self.dt,
-                             session_id, control_token, created_at)
+                             session_id, control_token, created_at, created_by)
         if not name:
             local.name = f"craft {local.id[:4]}"
         rs = RemoteSession(self, local)
         with self.lock:
+            self.check_room(created_by)          # again: others may have been created meanwhile
             self.sessions[rs.id] = rs
         if self._conn is None:                       # not started yet: sent by start()
             self._pending_create[rs.id] = (mid, model)
         else:
             self._send_create(rs, mid, model)
         return rs
+
+    def check_room(self, created_by: str) -> None:
+        check_room(self.sessions, created_by, self.max_sessions, self.trainee_limit, self.trainee_cap)
 
     def _send_create(self, rs: RemoteSession, mid: str, model) -> None:
         from sim.modelfile import model_to_dict

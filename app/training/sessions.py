@@ -45,6 +45,32 @@ class UnknownModel(SessionError):
     pass
 
 
+class SessionLimit(SessionError):
+    """The trainee token may not create another session now (its own limit, or only the
+    instructor's reserve is left): 429."""
+
+
+def check_room(sessions: dict, created_by: str, max_sessions: int, trainee_limit: int | None = None,
+               trainee_cap: int | None = None) -> None:
+    """Raise SessionError when there is no room for one more session made by ``created_by``
+    ("trainee" or "instructor"): ``max_sessions`` in all; the trainee token at most
+    ``trainee_limit`` sessions of its own, and none once ``trainee_cap`` sessions exist (the
+    rest is the instructor's reserve).  Call with the manager's lock held."""
+    n = len(sessions)
+    if n >= max_sessions:
+        raise SessionError(f"too many sessions (at most {max_sessions}); the instructor can delete some")
+    if created_by != "trainee":
+        return
+    if trainee_limit is not None:
+        mine = sum(1 for s in sessions.values() if s.created_by == "trainee")
+        if mine >= trainee_limit:
+            raise SessionLimit(f"the trainee token already has {mine} sessions, the most it may have at once "
+                               f"({trainee_limit}); the instructor can delete sessions")
+    if trainee_cap is not None and n >= trainee_cap:
+        raise SessionLimit(f"{n} of {max_sessions} sessions exist; the remaining {max_sessions - n} are "
+                           f"reserved for the instructor")
+
+
 ModelResolver = Callable[[str | None], tuple[str, object]]
 """model_id or None -> (model_id, model).  Raises UnknownModel for an id it does not know.
 The model object must be shared between calls for the same id (sessions batch by identity)."""
@@ -83,6 +109,7 @@ class Session:
     speed_kn: float = 30.0         # initial conditions, for the record
     heading_deg: float = 0.0
     created_at: float = field(default_factory=time.time)
+    created_by: str = "instructor"  # the role whose token created it: "trainee" | "instructor"
     tick: int = 0
     dt: float = 0.02
     pending: tuple | None = None   # (command tuple, seq) taken at the next tick
@@ -126,7 +153,8 @@ class Session:
 
 def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, heading_deg: float = 0.0,
                  wind: WindScenario = CALM, dt: float = 0.02, session_id: str | None = None,
-                 control_token: str | None = None, created_at: float | None = None) -> Session:
+                 control_token: str | None = None, created_at: float | None = None,
+                 created_by: str = "instructor") -> Session:
     """A session at the origin with the given speed and heading, the trim pitch held, rudder 0."""
     x0 = initial_state(speed_kn, heading_deg)
     p = trim_pitch(model, x0[3], wind, x0[2])
@@ -134,7 +162,7 @@ def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, headin
     s = Session(id=session_id or secrets.token_hex(6), name=name, model_id=model_id, model=model,
                 control_token=control_token or secrets.token_urlsafe(18), x=tuple(map(float, x0)),
                 act=c0, cmd=c0, wind=wind, speed_kn=speed_kn, heading_deg=heading_deg, dt=dt,
-                created_at=created_at or time.time())
+                created_at=created_at or time.time(), created_by=created_by)
     s.w = s.wind_now()
     return s
 
@@ -148,14 +176,17 @@ def _actuate_batch(A: np.ndarray, Cmd: np.ndarray, dt: float, act: Actuators) ->
 
 
 class SessionManager:
-    """All live sessions; ``step_all()`` advances each by one tick (thread-safe with ``lock``)."""
+    """All live sessions; ``step_all()`` advances each by one tick (thread-safe with ``lock``).
+    ``max_sessions`` in all; the trainee token's ``trainee_limit`` and ``trainee_cap`` (check_room)."""
 
     def __init__(self, dt: float = 0.02, model_resolver: ModelResolver | None = None,
-                 actuators: Actuators = DEFAULT_ACTUATORS, max_sessions: int = 500, batch: bool = True):
+                 actuators: Actuators = DEFAULT_ACTUATORS, max_sessions: int = 500, batch: bool = True,
+                 trainee_limit: int | None = None, trainee_cap: int | None = None):
         self.dt = float(dt)
         self.model_resolver = model_resolver or default_model_resolver()
         self.actuators = actuators
         self.max_sessions = max_sessions
+        self.trainee_limit, self.trainee_cap = trainee_limit, trainee_cap
         self.batch = batch
         self.lock = threading.RLock()
         self.sessions: dict[str, Session] = {}
@@ -163,18 +194,22 @@ class SessionManager:
     # -- membership -----------------------------------------------------------------------
     def create(self, name: str | None = None, model_id: str | None = None, speed_kn: float = 30.0,
                heading_deg: float = 0.0, wind: WindScenario = CALM, session_id: str | None = None,
-               control_token: str | None = None, created_at: float | None = None) -> Session:
+               control_token: str | None = None, created_at: float | None = None,
+               created_by: str = "instructor") -> Session:
         mid, model = self.model_resolver(model_id)
         with self.lock:
-            if len(self.sessions) >= self.max_sessions:
-                raise SessionError(f"too many sessions (at most {self.max_sessions})")
+            self.check_room(created_by)
         s = make_session(mid, model, name or "craft", speed_kn, heading_deg, wind, self.dt,
-                         session_id, control_token, created_at)
+                         session_id, control_token, created_at, created_by)
         if not name:
             s.name = f"craft {s.id[:4]}"
         with self.lock:
+            self.check_room(created_by)          # again: others may have been created meanwhile
             self.sessions[s.id] = s
         return s
+
+    def check_room(self, created_by: str) -> None:
+        check_room(self.sessions, created_by, self.max_sessions, self.trainee_limit, self.trainee_cap)
 
     def remove(self, session_id: str) -> Session | None:
         with self.lock:
