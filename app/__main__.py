@@ -34,6 +34,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--track-s", type=float, help="seconds of each session's track kept for "
                                                  "GET /api/sessions/{id}/track.csv (default 1800; 0: none)")
     p.add_argument("--public-url", help="base URL for the printed links")
+    p.add_argument("--print-tokens", dest="print_tokens", action="store_const", const=True,
+                   help="print the page links with the role tokens (default: only when they were just made)")
     p.add_argument("--log-level", default="warning", help="uvicorn log level (default warning)")
     a = vars(p.parse_args(argv))
     return a
@@ -65,13 +67,17 @@ def main(argv=None) -> int:
                   f"--{what.replace(' ', '-')}", file=sys.stderr)
             return 1
     import uvicorn
+    from .core import redact
     from .main import create_app
+    from .training.ratelimit import limited_ws_protocol
     app = create_app(settings)
     # ws_max_size: frames above 64 KiB are refused by the protocol layer (1009) before they are
     # read; the app itself closes anything above settings.ws_max_message_bytes (4 KiB) with 1009.
+    # The protocol counts the client's ping frames against the connection's rate limit.
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
-                            ws=settings.ws_impl, ws_max_size=64 * 1024, ws_ping_interval=20, ws_ping_timeout=20,
-                            timeout_graceful_shutdown=3, lifespan="on")
+                            ws=limited_ws_protocol(settings), ws_max_size=64 * 1024, ws_ping_interval=20,
+                            ws_ping_timeout=20, timeout_graceful_shutdown=3, lifespan="on")
+    redact.install()           # after uvicorn configured its loggers: no tokens in the access log
     server = uvicorn.Server(config)
     try:
         server.run()

@@ -19,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .core.auth import load_or_create_tokens
+from .core.auth import TOKENS_FILE, load_or_create_tokens
 from .training.physics_process import RemoteSessions
 from .training.recorder import TrackRecorder
 from .training.realtime import RealtimeLoop
@@ -36,11 +36,13 @@ log = logging.getLogger("acv")
 VERSION = "0.1.0"
 
 
-def page_links(settings: Settings, tokens, viser_port: int | None) -> dict:
+def page_links(settings: Settings, tokens, viser_port: int | None, with_tokens: bool = True) -> dict:
+    """The pages' links, with their role token in ``?token=`` (or without: ``with_tokens=False``)."""
     base = settings.public_url or f"http://{_display_host(settings.host)}:{settings.port}"
-    links = {"trainee": f"{base}/trainee?token={tokens.trainee}",
-             "instructor": f"{base}/instructor?token={tokens.instructor}",
-             "identify": f"{base}/identify?token={tokens.instructor}",
+    q = (lambda t: f"?token={t}") if with_tokens else (lambda t: "")
+    links = {"trainee": f"{base}/trainee{q(tokens.trainee)}",
+             "instructor": f"{base}/instructor{q(tokens.instructor)}",
+             "identify": f"{base}/identify{q(tokens.instructor)}",
              "api_docs": f"{base}/docs"}
     if viser_port:
         links["viewer"] = f"http://{_display_host(settings.viser_bind)}:{viser_port}/"
@@ -49,6 +51,29 @@ def page_links(settings: Settings, tokens, viser_port: int | None) -> dict:
 
 def _display_host(host: str) -> str:
     return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+
+
+def print_banner(settings: Settings, tokens, viser_port: int | None, restored: int = 0) -> None:
+    """The start-up lines: the page links.  They carry the role tokens only when the tokens were
+    just made (first start) or with --print-tokens (ACV_PRINT_TOKENS=1); otherwise the links come
+    without them and a line says where the tokens are, so that logs of later starts hold none."""
+    with_tokens = tokens.source == "generated" or settings.print_tokens
+    links = page_links(settings, tokens, viser_port, with_tokens)
+    print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
+    for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
+                     ("identify", "Identification "),
+                     ("viewer", "3D view        "), ("api_docs", "API docs       ")):
+        if k in links:
+            print(f"  {label} {links[k]}", flush=True)
+    path = settings.data_dir / TOKENS_FILE
+    if tokens.source == "generated":
+        print(f"  (new tokens made and kept in {path})", flush=True)
+    elif not with_tokens:
+        where = ("ACV_TRAINEE_TOKEN / ACV_INSTRUCTOR_TOKEN" if tokens.source == "environment"
+                 else f"{path}" + (" and the environment" if settings.trainee_token or settings.instructor_token
+                                   else ""))
+        print(f"  (open a page with ?token=<token>: the tokens are in {where}; "
+              f"--print-tokens prints the links with them)", flush=True)
 
 
 def restore_sessions(store: Store, manager: SessionManager) -> int:
@@ -118,15 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene = scene
             loop.start()
             jobs.start()
-            links = page_links(settings, tokens, scene.port if scene else None)
-            print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
-            for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
-                             ("identify", "Identification "),
-                             ("viewer", "3D view        "), ("api_docs", "API docs       ")):
-                if k in links:
-                    print(f"  {label} {links[k]}", flush=True)
-            if tokens.source == "generated":
-                print(f"  (new tokens made and kept in {settings.data_dir / 'tokens.json'})", flush=True)
+            print_banner(settings, tokens, scene.port if scene else None, restored)
             yield
         finally:
             jobs.stop()

@@ -1,48 +1,32 @@
 """WebSocket /ws/sessions/{id}: steer a session and receive its state (protocol in docs/protocol.md).
 
 Auth: ``?token=`` in the URL, or a first message ``{"type": "auth", "token": ...}`` within
-AUTH_TIMEOUT_S.  The session's control token or the instructor token may steer; the trainee token
-may watch (read-only: commands get an error with code 403).  Any other token closes with 4401.
-Bad messages get ``{"type": "error", ...}`` and the connection stays open; a message over the
-size limit closes with 1009, a client over the sustained rate closes with 1008.  The session
-lives on without clients: a reconnecting client continues it.
+``settings.ws_auth_timeout_s``.  The session's control token or the instructor token may steer;
+the trainee token may watch (read-only: commands get an error with code 403).  Any other token
+closes with 4401, whether the session exists or not: only an authenticated client learns that
+there is no such session (4404).  Bad messages get ``{"type": "error", ...}`` and the connection
+stays open; a message over the size limit closes with 1009.  Every frame counts against the
+connection's rate limit (app/training/ratelimit.py): over it, messages are dropped (one error,
+code 429) and a client that keeps on is closed with 1008.  The session lives on without clients:
+a reconnecting client continues it.
 """
 from __future__ import annotations
 
 import asyncio
 import json
-import time
+import secrets
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from ..core.auth import Role
+from .ratelimit import CLOSE as _OVER, DROP as _DROP, SCOPE_KEY, TokenBucket  # noqa: F401 (TokenBucket: API)
 from .protocol import (CLIENT_TYPES, CLOSE_ENDED, CLOSE_NOT_FOUND, CLOSE_POLICY, CLOSE_TOO_BIG,
                        CLOSE_UNAUTHORIZED, PROTOCOL_VERSION, AuthMessage, ClientHello, CommandMessage,
                        EndedMessage, ErrorMessage, PingMessage, PongMessage, ServerHello, client_message,
                        encode_state)
 
 router = APIRouter()
-
-AUTH_TIMEOUT_S = 10.0
-
-
-class TokenBucket:
-    """``rate`` messages per second sustained, ``burst`` at once."""
-
-    def __init__(self, rate: float, burst: int, clock=time.monotonic):
-        self.rate, self.burst, self.clock = rate, float(burst), clock
-        self.level, self.t = float(burst), clock()
-
-    def take(self) -> bool:
-        now = self.clock()
-        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
-        self.t = now
-        if self.level < 1.0:
-            return False
-        self.level -= 1.0
-        return True
-
 
 class _Close(Exception):
     def __init__(self, code: int, reason: str):
@@ -66,7 +50,10 @@ class Connection:
         self.ws, self.st, self.session_id = ws, app_state, session_id
         s = app_state.settings
         self.max_bytes = s.ws_max_message_bytes
-        self.bucket = TokenBucket(s.ws_max_rate_hz, s.ws_burst)
+        # The bucket of the connection's protocol (which counts the protocol pings), else one of its own.
+        ext = (getattr(ws, "scope", None) or {}).get("extensions") or {}
+        self.bucket = ext.get(SCOPE_KEY) or TokenBucket(s.ws_max_rate_hz, s.ws_burst)
+        self.throttled = False
         self.send_lock = asyncio.Lock()
         self.role: str | None = None
 
@@ -74,24 +61,34 @@ class Connection:
         async with self.send_lock:
             await self.ws.send_text(text)
 
-    async def receive_text(self, timeout: float | None = None) -> str:
-        """The next text message, with the size and rate limits; raises _Close or WebSocketDisconnect."""
-        msg = await (asyncio.wait_for(self.ws.receive(), timeout) if timeout else self.ws.receive())
-        if msg["type"] == "websocket.disconnect":
-            raise WebSocketDisconnect(msg.get("code", 1000))
-        data = msg.get("text")
-        if data is None:
-            data = msg.get("bytes") or b""
-            size = len(data)
-        else:
-            size = len(data.encode("utf-8")) if len(data) * 4 > self.max_bytes else len(data)
-        if size > self.max_bytes:
-            raise _Close(CLOSE_TOO_BIG, f"message of {size} bytes over the limit of {self.max_bytes}")
-        if not self.bucket.take():
-            raise _Close(CLOSE_POLICY, f"more than {self.st.settings.ws_max_rate_hz:g} messages/s")
-        if isinstance(data, bytes):
-            return ""       # parsed as an error below: binary messages are not part of the protocol
-        return data
+    async def receive_text(self) -> str:
+        """The next text message within the size and rate limits (messages over the rate are
+        dropped; the first of a run gets an error); raises _Close or WebSocketDisconnect."""
+        while True:
+            msg = await self.ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                raise WebSocketDisconnect(msg.get("code", 1000))
+            data = msg.get("text")
+            if data is None:
+                data = msg.get("bytes") or b""
+                size = len(data)
+            else:
+                size = len(data.encode("utf-8")) if len(data) * 4 > self.max_bytes else len(data)
+            if size > self.max_bytes:
+                raise _Close(CLOSE_TOO_BIG, f"message of {size} bytes over the limit of {self.max_bytes}")
+            verdict = self.bucket.check()
+            if verdict == _OVER:
+                raise _Close(CLOSE_POLICY, self.bucket.describe())
+            if verdict == _DROP:
+                if not self.throttled:
+                    self.throttled = True
+                    await self.send(_error(f"{self.bucket.describe()}: messages are dropped; a client "
+                                           f"that keeps on is closed (1008)", 429))
+                continue
+            self.throttled = False
+            if isinstance(data, bytes):
+                return ""       # parsed as an error below: binary messages are not part of the protocol
+            return data
 
     def parse(self, text: str):
         """A client message model, or a str (the error detail)."""
@@ -112,7 +109,9 @@ class Connection:
             return _validation_detail(e)
 
     def authorise(self, token: str | None, session) -> str | None:
-        if token and session is not None and token == session.control_token:
+        """'control', 'watch' or None (constant-time comparisons, as on the REST paths)."""
+        if token and session is not None and secrets.compare_digest(
+                token.encode("utf-8", "surrogatepass"), session.control_token.encode()):
             return "control"
         role = self.st.tokens.role_of(token)
         if role is Role.instructor:
@@ -125,21 +124,24 @@ class Connection:
         ws, st = self.ws, self.st
         await ws.accept()
         try:
-            session = st.sessions.get(self.session_id)
-            if session is None:
-                raise _Close(CLOSE_NOT_FOUND, f"no session with id {self.session_id!r}")
+            # Authenticate first: a client without a valid token gets 4401 whether the session
+            # exists or not (so a stranger cannot probe which sessions exist).
             token = query_token
             if token is None:
+                timeout = st.settings.ws_auth_timeout_s
                 try:
-                    m = self.parse(await self.receive_text(AUTH_TIMEOUT_S))
+                    m = self.parse(await asyncio.wait_for(self.receive_text(), timeout))
                 except asyncio.TimeoutError:
-                    raise _Close(CLOSE_UNAUTHORIZED, "no auth message in time") from None
+                    raise _Close(CLOSE_UNAUTHORIZED, f"no auth message within {timeout:g} s") from None
                 if not isinstance(m, AuthMessage):
                     raise _Close(CLOSE_UNAUTHORIZED, "the first message must be {\"type\": \"auth\", \"token\": ...}")
                 token = m.token
+            session = st.sessions.get(self.session_id)
             self.role = self.authorise(token, session)
             if self.role is None:
                 raise _Close(CLOSE_UNAUTHORIZED, "invalid token for this session")
+            if session is None:
+                raise _Close(CLOSE_NOT_FOUND, f"no session with id {self.session_id!r}")
             await self.send(ServerHello(session_id=session.id, name=session.name, role=self.role,
                                         physics_hz=st.settings.physics_hz,
                                         stream_hz=st.settings.stream_hz).model_dump_json())
