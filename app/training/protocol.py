@@ -110,7 +110,8 @@ class StateMessage(_Msg):
 class ErrorMessage(_Msg):
     type: Literal["error"] = "error"
     detail: str
-    code: int = Field(400, description="HTTP-like: 400 bad message, 401, 403 read-only, 409 version")
+    code: int = Field(400, description="HTTP-like: 400 bad message, 401, 403 read-only, 409 version, "
+                                       "429 over the rate limit (messages dropped)")
 
 
 class PongMessage(_Msg):
