@@ -317,7 +317,7 @@ def test_a_version_4_database_keeps_its_jobs_through_migration_5(tmp_path):
     st = _old_database(tmp_path / "old.sqlite", 4,
                        "INSERT INTO jobs (id, status, method, options_json, trial_ids_json, created_at) "
                        "VALUES ('j-000000000001', 'done', 'ekf', '{}', '[\"abc\"]', 1.0)")
-    assert st.version == len(MIGRATIONS) == 6
+    assert st.version == len(MIGRATIONS) >= 6
     row = st.one("SELECT * FROM jobs WHERE id = 'j-000000000001'")
     assert _json.loads(row["trial_ids_json"]) == ["abc"] and _json.loads(row["held_out_ids_json"]) == []
 
@@ -330,6 +330,18 @@ def test_a_version_5_database_keeps_its_trials_through_migration_6(tmp_path):
                        "INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "
                        "warnings_json, meta_json, created_at) VALUES ('0123456789abcdef', '0123456789abcdef00', "
                        "'a.csv', 10, 5, 0.4, '[\"x\", \"y\", \"psi\"]', '[]', '{}', 1.0)")
-    assert st.version == 6
+    assert st.version == len(MIGRATIONS) >= 6
     rec = TrialStore._out(st.one("SELECT * FROM trials WHERE id = '0123456789abcdef'"))
     assert rec["channels"] == ["x", "y", "psi"] and rec["samples"] == {} and rec["rows"] == 5
+
+
+def test_a_version_6_database_keeps_its_sessions_through_migration_7(tmp_path):
+    """Sessions stored before their creator was (schema 6) stay, as the instructor's."""
+    st = _old_database(tmp_path / "old.sqlite", 6,
+                       "INSERT INTO sessions (id, name, model_id, control_token, speed_kn, heading_deg, "
+                       "wind_json, created_at) VALUES ('s1', 'n', 'default', 'c', 30.0, 0.0, '{}', 1.0)")
+    assert st.version == len(MIGRATIONS) >= 7
+    assert [(r["id"], r["created_by"]) for r in st.list_sessions()] == [("s1", "instructor")]
+    st.insert_session({"id": "s2", "name": "m", "model_id": "default", "control_token": "d",
+                       "speed_kn": 30.0, "heading_deg": 0.0, "wind": {}, "created_by": "trainee"})
+    assert [r["created_by"] for r in st.list_sessions()] == ["instructor", "trainee"]
