@@ -168,9 +168,18 @@ class RawClient:
 
 
 def test_protocol_pings_are_rate_limited_before_auth(srv):
+    ping_flood(srv, rate=50.0, burst=100)
+
+
+def test_protocol_pings_are_rate_limited_with_the_legacy_websockets_implementation(tmp_path):
+    env = {"ACV_WS_IMPL": "websockets", "ACV_WS_MAX_RATE_HZ": "50", "ACV_WS_BURST": "100"}
+    with running_server(tmp_path, viser=False, env=env) as srv:
+        ping_flood(srv, rate=50.0, burst=100)
+
+
+def ping_flood(srv, rate: float, burst: int):
     victim = create(srv).json()
     target = create(srv).json()["id"]
-    rate, burst = 50.0, 100
     with connect(srv.ws_url(f"/ws/sessions/{victim['id']}") + f"?token={victim['control_token']}") as good:
         assert json.loads(good.recv(timeout=10))["type"] == "hello"
         c = RawClient(srv.ws_url(f"/ws/sessions/{target}"))     # never authenticates
