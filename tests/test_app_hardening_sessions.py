@@ -105,6 +105,25 @@ def test_ws_unauthenticated_cannot_tell_which_sessions_exist(srv):
 
 
 # -- item 7: every client frame rate-limited, before and after authentication ----------------
+def test_token_bucket_drops_then_closes():
+    from app.training.ratelimit import CLOSE, DROP, OK, TokenBucket
+    t = [0.0]
+    b = TokenBucket(10.0, 5, clock=lambda: t[0])
+    assert [b.check() for _ in range(5)] == [OK] * 5
+    assert [b.check() for _ in range(4)] == [DROP] * 4     # over the limit: dropped ...
+    assert b.check() == CLOSE                               # ... and closed a burst later
+    t[0] += 2.0                                             # a client that stops recovers
+    assert b.check() == OK
+
+
+def test_redact_replaces_token_values():
+    from app.core.redact import redact
+    line = '127.0.0.1:5 - "GET /api/sessions/a/track.csv?token=abc-D_1&last_s=5&control=x.y HTTP/1.1" 200'
+    assert redact(line) == '127.0.0.1:5 - "GET /api/sessions/a/track.csv?token=***&last_s=5&control=*** HTTP/1.1" 200'
+    assert redact('"WebSocket /ws/sessions/ab?token=Zz9" [accepted]') == '"WebSocket /ws/sessions/ab?token=***" [accepted]'
+    assert redact("/trainee?session=ab&name=x") == "/trainee?session=ab&name=x"
+
+
 class RawClient:
     """A WebSocket client on a plain socket (websockets' sans-I/O protocol), so that it can send
     protocol-level ping frames as fast as it likes and count the pongs."""
