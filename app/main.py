@@ -19,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .core.auth import TOKENS_FILE, load_or_create_tokens
+from .core.auth import load_or_create_tokens
 from .training.physics_process import RemoteSessions
 from .training.recorder import TrackRecorder
 from .training.realtime import RealtimeLoop
@@ -57,6 +57,7 @@ def print_banner(settings: Settings, tokens, viser_port: int | None, restored: i
     """The start-up lines: the page links.  They carry the role tokens only when the tokens were
     just made (first start) or with --print-tokens (ACV_PRINT_TOKENS=1); otherwise the links come
     without them and a line says where the tokens are, so that logs of later starts hold none."""
+    from .core.auth import TOKENS_FILE
     with_tokens = tokens.source == "generated" or settings.print_tokens
     links = page_links(settings, tokens, viser_port, with_tokens)
     print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
