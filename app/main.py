@@ -24,7 +24,7 @@ from .core.openapi import allowed_methods, install_openapi
 from .training.physics_process import RemoteSessions
 from .training.recorder import TrackRecorder
 from .training.realtime import RealtimeLoop
-from .training.sessions import SessionError, SessionManager, UnknownModel
+from .training.sessions import SessionError, SessionLimit, SessionManager, UnknownModel
 from .core.settings import Settings, load_settings
 from .core.store import Store
 from .identification.trials import TrialStore
@@ -37,11 +37,13 @@ log = logging.getLogger("acv")
 VERSION = "0.1.0"
 
 
-def page_links(settings: Settings, tokens, viser_port: int | None) -> dict:
+def page_links(settings: Settings, tokens, viser_port: int | None, with_tokens: bool = True) -> dict:
+    """The pages' links, with their role token in ``?token=`` (or without: ``with_tokens=False``)."""
     base = settings.public_url or f"http://{_display_host(settings.host)}:{settings.port}"
-    links = {"trainee": f"{base}/trainee?token={tokens.trainee}",
-             "instructor": f"{base}/instructor?token={tokens.instructor}",
-             "identify": f"{base}/identify?token={tokens.instructor}",
+    q = (lambda t: f"?token={t}") if with_tokens else (lambda t: "")
+    links = {"trainee": f"{base}/trainee{q(tokens.trainee)}",
+             "instructor": f"{base}/instructor{q(tokens.instructor)}",
+             "identify": f"{base}/identify{q(tokens.instructor)}",
              "api_docs": f"{base}/docs"}
     if viser_port:
         links["viewer"] = f"http://{_display_host(settings.viser_bind)}:{viser_port}/"
@@ -52,15 +54,41 @@ def _display_host(host: str) -> str:
     return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
 
 
+def print_banner(settings: Settings, tokens, viser_port: int | None, restored: int = 0) -> None:
+    """The start-up lines: the page links.  They carry the role tokens only when the tokens were
+    just made (first start) or with --print-tokens (ACV_PRINT_TOKENS=1); otherwise the links come
+    without them and a line says where the tokens are, so that logs of later starts hold none."""
+    from .core.auth import TOKENS_FILE
+    with_tokens = tokens.source == "generated" or settings.print_tokens
+    links = page_links(settings, tokens, viser_port, with_tokens)
+    print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
+    for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
+                     ("identify", "Identification "),
+                     ("viewer", "3D view        "), ("api_docs", "API docs       ")):
+        if k in links:
+            print(f"  {label} {links[k]}", flush=True)
+    path = settings.data_dir / TOKENS_FILE
+    if tokens.source == "generated":
+        print(f"  (new tokens made and kept in {path})", flush=True)
+    elif not with_tokens:
+        where = ("ACV_TRAINEE_TOKEN / ACV_INSTRUCTOR_TOKEN" if tokens.source == "environment"
+                 else f"{path}" + (" and the environment" if settings.trainee_token or settings.instructor_token
+                                   else ""))
+        print(f"  (open a page with ?token=<token>: the tokens are in {where}; "
+              f"--print-tokens prints the links with them)", flush=True)
+
+
 def restore_sessions(store: Store, manager: SessionManager) -> int:
-    """Recreate the sessions the store holds (fresh initial state; the live state is not kept)."""
+    """Recreate the sessions the store holds (fresh initial state; the live state is not kept).
+    Only max_sessions applies: the trainee token's limits refuse new sessions, not kept ones."""
     from sim.wind import WindScenario
     n = 0
     for rec in store.list_sessions():
         try:
-            manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
-                           WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
-                           control_token=rec["control_token"], created_at=rec["created_at"])
+            s = manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
+                               WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
+                               control_token=rec["control_token"], created_at=rec["created_at"])
+            s.created_by = rec.get("created_by") or "instructor"
             n += 1
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)
@@ -97,7 +125,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                             on_frame=on_frame)
         else:                               # the loop in a thread of this process
             manager = SessionManager(dt=1.0 / settings.physics_hz, max_sessions=settings.max_sessions,
-                                     model_resolver=models.resolver())
+                                     model_resolver=models.resolver(),
+                                     trainee_limit=settings.max_sessions_per_trainee_token,
+                                     trainee_cap=settings.trainee_session_cap)
             loop = RealtimeLoop(manager, settings.physics_hz, on_tick=on_tick,
                                 max_catchup=settings.max_catchup_ticks,
                                 switch_interval_s=settings.switch_interval_s)
@@ -115,15 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene = scene
             loop.start()
             jobs.start()
-            links = page_links(settings, tokens, scene.port if scene else None)
-            print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
-            for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
-                             ("identify", "Identification "),
-                             ("viewer", "3D view        "), ("api_docs", "API docs       ")):
-                if k in links:
-                    print(f"  {label} {links[k]}", flush=True)
-            if tokens.source == "generated":
-                print(f"  (new tokens made and kept in {settings.data_dir / 'tokens.json'})", flush=True)
+            print_banner(settings, tokens, scene.port if scene else None, restored)
             yield
         finally:
             jobs.stop()
@@ -170,6 +192,10 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(UnknownModel)
     async def _unknown_model(request: Request, exc: UnknownModel):
         return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(SessionLimit)
+    async def _session_limit(request: Request, exc: SessionLimit):
+        return JSONResponse({"detail": str(exc)}, status_code=429)
 
     @app.exception_handler(SessionError)
     async def _session_error(request: Request, exc: SessionError):
