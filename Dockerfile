@@ -30,10 +30,10 @@ RUN useradd --create-home --uid 10001 --user-group acv \
     && python3 -m venv /opt/venv
 WORKDIR /opt/acv
 
-# The dependencies first, from pyproject.toml alone, so that a change to the code reuses this layer
-# (buildah bud --layers, docker build): the list is read with tomllib (Python 3.11 or later).
-# constraints.tx[t] matches constraints.txt when the checkout has one and nothing otherwise.
-COPY pyproject.toml README.md constraints.tx[t] ./
+# The dependencies first, from pyproject.toml alone, so that a change to the code (or the README)
+# reuses this layer (buildah bud --layers, docker build): the list is read with tomllib (Python
+# 3.11 or later). constraints.tx[t] matches constraints.txt when the checkout has one, else nothing.
+COPY pyproject.toml constraints.tx[t] ./
 RUN --mount=type=secret,id=pipconf --mount=type=secret,id=pipca \
     if [ -f /run/secrets/pipconf ]; then export PIP_CONFIG_FILE=/run/secrets/pipconf; fi; \
     if [ -f constraints.txt ]; then set -- -c constraints.txt; fi; \
@@ -41,6 +41,7 @@ RUN --mount=type=secret,id=pipconf --mount=type=secret,id=pipca \
         > /tmp/requirements.txt \
     && pip install "$@" -r /tmp/requirements.txt && rm /tmp/requirements.txt
 # Then the README's install step, pip install -e . (from the checkout, so static/ is found).
+COPY README.md ./
 COPY sim ./sim
 COPY ident ./ident
 COPY app ./app

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -39,15 +40,23 @@ def _skip_reason() -> str | None:
 pytestmark = pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
 
 
-def _run(cmd: list[str], timeout: float, env: dict) -> tuple[subprocess.CompletedProcess, float]:
+def _run(cmd: list[str], timeout: float, env: dict) -> tuple[int, str, float]:
+    """Run a script in a process group of its own; past the timeout, SIGTERM to that group (the
+    scripts clean up: image-smoke stops the service and removes its container), then SIGKILL."""
     t0 = time.monotonic()
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout,
-                           stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired as e:
-        err = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else (e.stderr or "")
+        _, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            _, err = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            _, err = p.communicate()
         pytest.fail(f"{cmd[0]} took more than {timeout:.0f} s:\n{err[-4000:]}")
-    return r, time.monotonic() - t0
+    return p.returncode, err, time.monotonic() - t0
 
 
 def test_image_builds_and_serves():
@@ -55,12 +64,12 @@ def test_image_builds_and_serves():
     # image; the layers (and the base image) are shared through the cache.
     tag = "test-" + hashlib.sha1(str(ROOT).encode()).hexdigest()[:8]
     env = {**os.environ, "ACV_IMAGE": f"localhost/acv-trainer:{tag}"}
-    build, build_s = _run([str(ROOT / "scripts" / "build-image")], BUILD_TIMEOUT_S, env)
-    assert build.returncode == 0, f"scripts/build-image failed after {build_s:.0f} s:\n{build.stderr[-6000:]}"
-    assert "built in" in build.stderr
-    smoke, smoke_s = _run([str(ROOT / "scripts" / "image-smoke")], SMOKE_TIMEOUT_S, env)
-    assert smoke.returncode == 0, f"scripts/image-smoke failed after {smoke_s:.0f} s:\n{smoke.stderr[-6000:]}"
+    rc, build, build_s = _run([str(ROOT / "scripts" / "build-image")], BUILD_TIMEOUT_S, env)
+    assert rc == 0, f"scripts/build-image failed after {build_s:.0f} s:\n{build[-6000:]}"
+    assert "built in" in build
+    rc, smoke, smoke_s = _run([str(ROOT / "scripts" / "image-smoke")], SMOKE_TIMEOUT_S, env)
+    assert rc == 0, f"scripts/image-smoke failed after {smoke_s:.0f} s:\n{smoke[-6000:]}"
     for what in ("numba kernel loaded from the image's cache", "/api/health answered",
                  "POST /api/sessions (instructor token): 201", "DELETE /api/sessions/",
                  "owned by uid 10001", "shut down on SIGTERM", "passed in"):
-        assert what in smoke.stderr, f"{what!r} missing from the smoke test's output:\n{smoke.stderr}"
+        assert what in smoke, f"{what!r} missing from the smoke test's output:\n{smoke}"
