@@ -4,9 +4,9 @@
 Needs root and mmdebstrap, podman and buildah (apt-get install mmdebstrap podman buildah), and
 Debian's archive and the package index for the first build; skipped otherwise, or when
 ACV_SKIP_IMAGE_TEST is set.  Measured on the 2-core development machine (quiet / busy): the base
-image 82 / 253 s (once; it stays in podman's storage), the image 135 / 270 s from scratch, 40 s
-after a change to the code (the dependency layer comes from the cache), 6 s unchanged; the smoke
-test 19-41 s.  So about 50 s with a warm cache, up to about 10 min the first time.
+image 82 / 253 s (once; it stays in podman's storage), the image 135 / 270 s from scratch, 40 / 56 s
+after a change to the code (the dependency layer comes from the cache), 6-8 s unchanged; the
+smoke test 19-41 s.  So about 50 s with a warm cache, up to about 10 min the first time.
 """
 from __future__ import annotations
 
