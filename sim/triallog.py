@@ -51,6 +51,22 @@ FORMAT_NAME = "acv-trial-log 1"
 GEO_EXTENT_WARN_M = 20e3       # warn when a lat/lon track goes further than this from the origin
 HEADING_JUMP_WARN_DEG = 90.0   # warn when the heading jumps more than this between rows
 
+# size limits: the reader's memory stays in proportion to the file
+MAX_CELL_CHARS = 100           # characters in a cell (spaces included) and in a column name
+MAX_COLUMNS = 64               # columns in the header (13 of the format, the rest ignored)
+MAX_META_LINE_CHARS = 1024     # characters in a '#' line above the header (stripped)
+MAX_META_CHARS = 16384         # characters in all '#' lines above the header together
+
+# physical limits: values no LCAC trial can reach (the craft does about 40-50 kn, 20-26 m/s)
+SPEED_LIMIT_MPS = 60.0         # |u_mps|, |v_mps| (117 kn)
+YAW_RATE_LIMIT_DEGPS = 120.0   # |r_degps| (about 2.1 rad/s)
+POSITION_LIMIT_M = 2e7         # |x_m|, |y_m|: half the Earth's circumference (any projected grid)
+WIND_SPEED_LIMIT_MPS = 100.0   # wind_speed_mps (stronger than any recorded gust)
+WIND_FROM_RANGE_DEG = (-360.0, 720.0)
+TIME_LIMIT_S = 1e10            # |time_s| (Unix time fits until the year 2286)
+MIN_TIME_STEP_S = 1e-4         # between rows: no trial log is faster than 10 kHz
+MAX_DURATION_S = 86400.0       # last time minus first: 24 h
+
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -318,11 +334,14 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
     meta: dict = {}
     meta_rows: dict = {}
     h = 0                                 # index of the header line
+    meta_chars = 0
     while h < len(lines):
         s = lines[h].strip()
         if s and not s.startswith("#"):
             break
         if s.startswith("#"):
+            meta_chars += len(s)
+            _check_meta_size(len(s), meta_chars, h + 1, name)
             body = s.lstrip("#").strip()
             if ":" in body:
                 key, _, val = body.partition(":")
@@ -336,7 +355,14 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
                             name=name)
     header_row = h + 1
     raw = lines[h].strip()
+    if raw.count(",") >= MAX_COLUMNS:
+        raise TrialLogError(f"{raw.count(',') + 1} columns in the header; a trial log has at most "
+                            f"{MAX_COLUMNS}", row=header_row, name=name)
     names = [c.strip().strip('"').strip() for c in raw.split(",")]
+    long_name = next((c for c in names if len(c) > MAX_CELL_CHARS), None)
+    if long_name is not None:
+        raise TrialLogError(f"a column name of {len(long_name)} characters; a name has at most "
+                            f"{MAX_CELL_CHARS}", row=header_row, name=name)
     for pos, c in enumerate(names, start=1):
         if not c:
             raise TrialLogError(f"empty column name at position {pos} of the header (a stray "
@@ -380,19 +406,13 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
     empty = None
     if cells:
         flat = ",".join(cells).split(",")
+        _check_cell_lengths(flat, rows, names, name)
         try:
             data = np.array(flat, dtype=float).reshape(len(cells), ncol)
         except ValueError:
             data = None
         if data is None and allowed.any():         # empty cells where they are allowed?
-            txt = np.char.strip(np.array(flat)).reshape(len(cells), ncol)
-            blank = txt == ""
-            if not np.any(blank & ~allowed[None, :]):
-                try:
-                    data = np.where(blank, "nan", txt).astype(float)
-                    empty = blank if blank.any() else None
-                except ValueError:
-                    data = None
+            data, empty = _parse_with_blanks(flat, len(cells), allowed)
         if data is None:
             data = _parse_cells(cells, rows, names, name, allowed)
     else:
@@ -405,6 +425,44 @@ def _parse_table(text: str, name: str, max_rows: int, what: str = "trial log",
         raise TrialLogError(f"{data[i, j]!s} is not a finite number", row=int(rows[i]),
                             column=names[j], name=name)
     return _Table(name, meta, header_row, names, rows, data, [], empty, meta_rows)
+
+
+def _check_meta_size(line_chars: int, total_chars: int, row: int, name: str) -> None:
+    """A '#' line above the header of ``line_chars`` characters, ``total_chars`` so far: within
+    MAX_META_LINE_CHARS and MAX_META_CHARS, else an error naming the line."""
+    if line_chars > MAX_META_LINE_CHARS:
+        raise TrialLogError(f"a metadata line of {line_chars} characters; a '#' line above the header "
+                            f"holds at most {MAX_META_LINE_CHARS}", row=row, name=name)
+    if total_chars > MAX_META_CHARS:
+        raise TrialLogError(f"the metadata lines up to here have {total_chars} characters; all '#' "
+                            f"lines above the header together hold at most {MAX_META_CHARS}",
+                            row=row, name=name)
+
+
+def _check_cell_lengths(flat: list, rows: np.ndarray, names: list, name: str) -> None:
+    """Every cell (``flat``: the cells row by row) within MAX_CELL_CHARS characters, else an
+    error naming the first long cell's line and column (without echoing it)."""
+    lengths = np.fromiter(map(len, flat), dtype=np.int64, count=len(flat))
+    long_ = np.flatnonzero(lengths > MAX_CELL_CHARS)
+    if long_.size:
+        i, j = divmod(int(long_[0]), len(names))
+        raise TrialLogError(f"a cell of {int(lengths[long_[0]])} characters; a cell holds at most "
+                            f"{MAX_CELL_CHARS} (one number)", row=int(rows[i]), column=names[j], name=name)
+
+
+def _parse_with_blanks(flat: list, n: int, allowed: np.ndarray):
+    """(data, empty) of cells some of which are blank, or (None, None) when a blank cell is in a
+    column that may not be empty or a cell is not a number.  Strips in Python (no fixed-width
+    string array: its size would be the longest cell times the number of cells)."""
+    txt = [c.strip() for c in flat]
+    blank = np.fromiter((not c for c in txt), dtype=bool, count=len(txt)).reshape(n, len(allowed))
+    if np.any(blank & ~allowed[None, :]):
+        return None, None
+    try:
+        data = np.array([c or "nan" for c in txt], dtype=float).reshape(blank.shape)
+    except ValueError:
+        return None, None
+    return data, (blank if blank.any() else None)
 
 
 def _is_number(s: str) -> bool:
@@ -460,6 +518,44 @@ def _check_time(tab: _Table):
         raise TrialLogError(f"time {t[i]:g} s is not after the previous row's {t[i - 1]:g} s "
                             "(time_s must be strictly increasing)", row=int(tab.rows[i]),
                             column="time_s", name=tab.name)
+
+
+def _check_time_limits(tab: _Table):
+    """time_s within +-TIME_LIMIT_S, strictly increasing, steps of at least MIN_TIME_STEP_S and
+    a span of at most MAX_DURATION_S."""
+    _check_range(tab, "time_s", -TIME_LIMIT_S, TIME_LIMIT_S, f"+-{TIME_LIMIT_S:g} s")
+    _check_time(tab)
+    t = tab.data[:, tab.names.index("time_s")]
+    dt = np.diff(t)
+    short = np.nonzero(dt < MIN_TIME_STEP_S)[0]
+    if short.size:
+        i = int(short[0]) + 1
+        raise TrialLogError(f"time step {dt[i - 1]:g} s from the previous row is below the minimum of "
+                            f"{MIN_TIME_STEP_S:g} s (no trial log is faster than "
+                            f"{1 / MIN_TIME_STEP_S:g} Hz)", row=int(tab.rows[i]), column="time_s",
+                            name=tab.name)
+    late = np.nonzero(t - t[0] > MAX_DURATION_S)[0]
+    if late.size:
+        i = int(late[0])
+        raise TrialLogError(f"the log spans {t[i] - t[0]:g} s from line {int(tab.rows[0])} to here; a trial "
+                            f"log covers at most {MAX_DURATION_S:g} s ({MAX_DURATION_S / 3600:g} h)",
+                            row=int(tab.rows[i]), column="time_s", name=tab.name)
+
+
+def _check_physical(tab: _Table):
+    """Speeds, yaw rate, positions, wind within what no LCAC trial can exceed."""
+    limits = (("u_mps", SPEED_LIMIT_MPS, "m/s"), ("v_mps", SPEED_LIMIT_MPS, "m/s"),
+              ("r_degps", YAW_RATE_LIMIT_DEGPS, "deg/s"), ("x_m", POSITION_LIMIT_M, "m"),
+              ("y_m", POSITION_LIMIT_M, "m"))
+    for col, lim, unit in limits:
+        if col in tab.names:
+            _check_range(tab, col, -lim, lim, f"the physical limit of +-{lim:g} {unit}")
+    if "wind_speed_mps" in tab.names:
+        _check_range(tab, "wind_speed_mps", 0.0, WIND_SPEED_LIMIT_MPS,
+                     f"[0, {WIND_SPEED_LIMIT_MPS:g}] m/s")
+    if "wind_from_deg" in tab.names:
+        lo, hi = WIND_FROM_RANGE_DEG
+        _check_range(tab, "wind_from_deg", lo, hi, f"the direction range [{lo:g}, {hi:g}] deg")
 
 
 def _check_controls(tab: _Table):
@@ -612,12 +708,11 @@ def read_trial_log(source, name: str = "<upload>", max_rows: int = DEFAULT_MAX_R
     _require_rows(tab, 2, "trial log")
     if tab.empty is not None:
         warnings += _check_gaps(tab, use_geo)
-    _check_time(tab)
+    _check_time_limits(tab)
     _check_range(tab, "heading_deg", *HEADING_RANGE_DEG,
                  f"the heading range [{HEADING_RANGE_DEG[0]:g}, {HEADING_RANGE_DEG[1]:g}] deg")
     _check_controls(tab)
-    if "wind_speed_mps" in have:
-        _check_range(tab, "wind_speed_mps", 0.0, math.inf, "[0, inf) m/s")
+    _check_physical(tab)
     meta = dict(tab.meta)
     if use_geo:
         _check_range(tab, "lat_deg", -90.0, 90.0, "[-90, 90] deg")

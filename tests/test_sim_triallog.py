@@ -46,11 +46,13 @@ def without_columns(*columns, text=None):
 without_column = without_columns
 
 
-def raises(source, row, column, *words, **kw):
+def raises(source, row, column, *words, check_row=True, **kw):
     with pytest.raises(TrialLogError) as ei:
         read_trial_log(source, **kw)
     e = ei.value
     msg = str(e)
+    if not check_row:
+        row = e.row
     assert e.row == row, msg
     assert e.column == column, msg
     if row is not None:
@@ -78,7 +80,7 @@ CELL_CASES = [
     (4, "bow_thruster", "2", ["[-1, 1]"]),
     (5, "heading_deg", "800", ["heading range", "720"]),
     (5, "heading_deg", "-400", ["-360"]),
-    (6, "wind_speed_mps", "-1", ["[0, inf)"]),
+    (6, "wind_speed_mps", "-1", ["[0, 100] m/s"]),
     (6, "time_s", "0.1", ["strictly increasing"]),        # equal to the previous row
     (7, "time_s", "0.05", ["strictly increasing"]),       # earlier than the previous row
 ]
@@ -397,3 +399,119 @@ def test_bad_schedule(text, row, column, word):
     e = ei.value
     assert (e.row, e.column) == (row, column), str(e)
     assert word in str(e) and f"line {row}" in str(e)
+
+
+# -- size and physical limits (issue 11, items 2, 12 and 13) ---------------------------------
+def test_a_10_mib_cell_is_a_trial_log_error_naming_line_and_column():
+    """2,000 rows (26,000 cells): a fixed-width array sized by the longest cell would need a TiB."""
+    n = 2000
+    text = with_cell(3 + n, "u_mps", "x" * (10 * 1024 * 1024), n=n)
+    e = raises(text.encode(), 3 + n, "u_mps", "characters")
+    assert len(str(e)) < 500                       # the message does not echo the cell
+
+
+def test_a_long_cell_costs_memory_in_proportion_to_the_file():
+    import tracemalloc
+
+    data = with_cell(20, "u_mps", "x" * (100 * 1024), n=40).encode()
+    tracemalloc.start()
+    try:
+        with pytest.raises(TrialLogError) as ei:
+            read_trial_log(data, name="long.csv")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert (ei.value.row, ei.value.column) == (20, "u_mps"), str(ei.value)
+    assert peak < 20 * len(data), f"peak {peak} bytes for a {len(data)}-byte file"
+
+
+def test_a_long_number_cell_is_refused_too():
+    """A cell float() would take (digits padded with spaces) is still over the cell limit."""
+    raises(with_cell(6, "x_m", "1" + " " * 5000), 6, "x_m", "characters")
+
+
+def test_the_empty_cell_path_keeps_memory_in_proportion_to_the_file():
+    """Empty measured cells take the second path; with one cell padded to the cell limit, no
+    array is sized by the longest cell times the number of cells."""
+    import tracemalloc
+
+    from sim.triallog import MAX_CELL_CHARS
+
+    rows = [f"{0.1 * k:.1f},{1.5 * k},{0.1 * k},{(10 + k) % 360},"
+            + ("15,0.1" if k % 2 == 0 else ",") + f",0.5,{k % 30},0.8,0.8,0,2,45" for k in range(2000)]
+    rows[0] = rows[0].replace(",15,", "," + " " * (MAX_CELL_CHARS - 2) + "15,")   # padded: allowed
+    data = ("\n".join(["# craft: test", HEADER, *rows]) + "\n").encode()   # u, v in every other row
+    tracemalloc.start()
+    try:
+        log = read_trial_log(data)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert log.sample_counts()["u"] == 1000 and log.u[0] == 15
+    assert peak < 40 * len(data), f"peak {peak} bytes for a {len(data)}-byte file"
+
+
+def test_a_long_column_name_and_too_many_columns_are_refused():
+    from sim.triallog import MAX_COLUMNS
+
+    raises(good_text().replace("wind_from_deg\n", "wind_from_deg," + "a" * 5000 + "\n"), 3, None,
+           "characters")
+    extra = ",".join(f"extra{k}" for k in range(MAX_COLUMNS))
+    lines = good_text().split("\n")
+    lines = [ln + "," + extra if k == 2 else (ln + ",0" * MAX_COLUMNS if k > 2 and ln else ln)
+             for k, ln in enumerate(lines)]
+    raises("\n".join(lines), 3, None, "columns", str(MAX_COLUMNS))
+
+
+def test_metadata_is_capped_per_line_and_in_total():
+    from sim.triallog import MAX_META_CHARS, MAX_META_LINE_CHARS
+
+    big = "# note: " + "y" * (5 * 1024 * 1024)
+    raises(good_text(meta=("# craft: test", big)), 2, None, "metadata", str(MAX_META_LINE_CHARS))
+    ok_line = "# note: " + "y" * (MAX_META_LINE_CHARS - 8)
+    assert len(read_trial_log(good_text(meta=(ok_line,))).meta["note"]) == MAX_META_LINE_CHARS - 8
+    many = tuple(f"# k{k}: " + "z" * 900 for k in range(MAX_META_CHARS // 900 + 2))
+    e = raises(good_text(meta=many), None, None, "metadata", str(MAX_META_CHARS), check_row=False)
+    assert e.row is not None and 1 <= e.row <= len(many)
+    # '#' lines among the rows are comments, not metadata: skipped, but still bounded per line
+    text = good_text().replace("\n0.2,", "\n# " + "c" * 100 + "\n0.2,", 1)
+    assert len(read_trial_log(text)) == 5
+
+
+PHYSICAL_CASES = [
+    # (file line, column, value, words in the message)
+    (5, "u_mps", "1e308", ["60 m/s"]),
+    (6, "u_mps", "-61", ["60 m/s"]),
+    (7, "v_mps", "75", ["60 m/s"]),
+    (5, "r_degps", "200", ["120 deg/s"]),
+    (6, "r_degps", "-1e300", ["120 deg/s"]),
+    (4, "x_m", "1e308", ["2e+07 m"]),
+    (7, "y_m", "-3e7", ["2e+07 m"]),
+    (6, "wind_speed_mps", "1e308", ["[0, 100] m/s"]),
+    (5, "wind_from_deg", "1e308", ["[-360, 720]"]),
+    (8, "time_s", "1e308", ["1e+10 s"]),
+]
+
+
+@pytest.mark.parametrize("line,column,value,words", PHYSICAL_CASES)
+def test_physically_impossible_values_are_refused(line, column, value, words):
+    raises(with_cell(line, column, value), line, column, *words)
+
+
+def test_u_1e308_in_every_row_is_refused_at_the_first_row():
+    lines = good_text().split("\n")
+    lines[3:8] = [ln.replace(",15,", ",1e308,") for ln in lines[3:8]]
+    raises("\n".join(lines), 4, "u_mps", "60 m/s")
+
+
+def test_time_steps_and_duration_are_bounded():
+    from sim.triallog import MAX_DURATION_S, MIN_TIME_STEP_S
+
+    tiny = good_text().replace("\n0.1,", "\n1e-300,", 1).replace("\n0.2,", "\n2e-300,", 1)
+    raises(tiny, 5, "time_s", "time step", f"{MIN_TIME_STEP_S:g} s")
+    span = with_cell(8, "time_s", "1e9")        # 0 .. 1e9 s: within |t| <= 1e10, too long a trial
+    raises(span, 8, "time_s", "spans", f"{MAX_DURATION_S:g} s")
+    # a log on Unix time (1.7e9 s) at 10 Hz is fine
+    lines = good_text().split("\n")
+    lines[3:8] = [f"{1.7e9 + 0.1 * k:.1f}," + ln.split(",", 1)[1] for k, ln in enumerate(lines[3:8])]
+    assert len(read_trial_log("\n".join(lines))) == 5
