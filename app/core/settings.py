@@ -47,6 +47,12 @@ class Settings(BaseModel):
     instructor_token: str | None = Field(None, min_length=8,
                                          description="instructor bearer token (ACV_INSTRUCTOR_TOKEN)")
     max_upload_bytes: int = Field(20 * 1024 * 1024, ge=1024, description="largest accepted upload [bytes]")
+    upload_timeout_s: float = Field(30.0, gt=0.0, le=3600.0,
+                                    description="longest silence while an upload's body arrives [s]: "
+                                                "then 408 and the upload is dropped")
+    upload_max_s: float = Field(600.0, gt=0.0, le=86400.0,
+                                description="longest an upload's whole body may take to arrive [s]: "
+                                            "then 408 and the upload is dropped")
     ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (worker processes)")
     ident_queue_size: int = Field(8, ge=1, le=1000,
                                   description="identification jobs waiting to run; more get 429")

@@ -6,7 +6,9 @@ Roles: uploading and deleting need the instructor token; reading needs any token
 The upload is streamed: the body is read chunk by chunk, parsed with python-multipart's streaming
 parser and written to a temporary file while it is counted, so a body over
 ``settings.max_upload_bytes`` gets 413 without being held in memory (a Content-Length over the cap
-gets 413 before anything is read).  The file is validated with ``sim.triallog.read_trial_log`` in
+gets 413 before anything is read); a body of which nothing arrives for ``settings.upload_timeout_s``,
+or that takes longer than ``settings.upload_max_s`` in all, gets 408 and its temporary file is
+removed.  The file is flushed, fsynced and closed, then validated with ``sim.triallog.read_trial_log`` in
 the trial store's parser process (never on the event loop, nor in a thread of the server: numpy's
 parsing holds the GIL); a bad file gets 422 with the reader's row and column.
 """
@@ -16,6 +18,7 @@ import asyncio
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, JSONResponse
+from starlette.requests import ClientDisconnect
 from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
@@ -36,6 +39,30 @@ def trial_store(request: Request) -> TrialStore:
 class _BadUpload(Exception):
     def __init__(self, status_code: int, detail: str):
         self.status_code, self.detail = status_code, detail
+
+
+async def body_chunks(receive, idle_s: float, total_s: float):
+    """The request body's chunks as they arrive (``receive``: the ASGI receive callable).
+    _BadUpload(408) when nothing arrives for ``idle_s`` or the whole body takes longer than
+    ``total_s``; ClientDisconnect when the client goes away."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + total_s
+    while True:
+        left = deadline - loop.time()
+        try:
+            msg = await asyncio.wait_for(receive(), timeout=max(0.0, min(idle_s, left)))
+        except asyncio.TimeoutError:
+            if left <= idle_s:
+                raise _BadUpload(408, f"the upload's body took longer than {total_s:g} s "
+                                      "(ACV_UPLOAD_MAX_S); the upload was dropped") from None
+            raise _BadUpload(408, f"no part of the upload's body arrived for {idle_s:g} s "
+                                  "(ACV_UPLOAD_TIMEOUT_S); the upload was dropped") from None
+        if msg["type"] == "http.disconnect":
+            raise ClientDisconnect()
+        if msg.get("body"):
+            yield msg["body"]
+        if not msg.get("more_body", False):
+            return
 
 
 async def receive_file(request: Request, ts: TrialStore, limit: int):
@@ -90,8 +117,9 @@ async def receive_file(request: Request, ts: TrialStore, limit: int):
                                         "on_headers_finished": on_headers_finished,
                                         "on_part_data": on_part_data})
     total = 0
+    cfg = request.app.state.settings
     try:
-        async for chunk in request.stream():
+        async for chunk in body_chunks(request.receive, cfg.upload_timeout_s, cfg.upload_max_s):
             total += len(chunk)
             if total > limit + MULTIPART_OVERHEAD:
                 raise TrialTooLarge(limit)
@@ -118,7 +146,9 @@ UPLOAD_DOC = {"requestBody": {"required": True, "content": {"multipart/form-data
 
 
 @router.post("/trials", status_code=status.HTTP_201_CREATED, openapi_extra=UPLOAD_DOC,
-             responses={413: {"description": "over the upload size cap"},
+             responses={408: {"description": "the body stopped arriving (ACV_UPLOAD_TIMEOUT_S) or took too "
+                                             "long (ACV_UPLOAD_MAX_S); nothing is kept"},
+                        413: {"description": "over the upload size cap"},
                         422: {"description": "the file is not a valid trial log: detail, row, column"}})
 async def upload_trial(request: Request, role: Role = Depends(require_instructor)):
     """Upload a trial log; 201 with {id, rows, duration_s, channels, warnings, ...}."""
@@ -126,7 +156,8 @@ async def upload_trial(request: Request, role: Role = Depends(require_instructor
     try:
         upload, filename = await receive_file(request, ts, request.app.state.settings.max_upload_bytes)
     except _BadUpload as e:
-        return JSONResponse({"detail": e.detail}, status_code=e.status_code)
+        close = {"Connection": "close"} if e.status_code == 408 else {}   # the rest of the body is not read
+        return JSONResponse({"detail": e.detail}, status_code=e.status_code, headers=close)
     try:
         summary = await ts.validate(upload, filename)
     except TrialLogError as e:

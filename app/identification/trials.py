@@ -5,8 +5,9 @@ in a thread of the server: numpy's parsing holds the GIL and would delay the rea
 
 A trial's file is ``<data_dir>/trials/<sha256>.csv`` (the original bytes); the uploaded file
 name is kept in the database for display only and never used as a path.  An upload is written
-to a temporary file in the same directory while it is counted and hashed, validated, fsynced,
-renamed into place, and its row inserted; an upload that fails at any step leaves nothing
+to a temporary file in the same directory while it is counted and hashed, fsynced and closed,
+validated (the parser hashes the bytes it read: they must be the upload's), renamed into place,
+and its row inserted; an upload that fails at any step leaves nothing
 behind.  A crash between the rename and the commit of the insert leaves a file without a row, which
 ``cleanup()`` (run at start) removes together with stale temporary files.
 
@@ -28,12 +29,15 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from sim.triallog import TrialLog, TrialLogError, read_trial_log
+from sim.triallog import MAX_META_CHARS, MAX_META_LINE_CHARS, TrialLog, TrialLogError, read_trial_log
 
 from ..core.store import Store
 
 ID_RE = re.compile(r"^[0-9a-f]{16}$")
 TMP_PREFIX = ".upload-"
+RECORD_META_CHARS = MAX_META_CHARS + 1024   # the reader's cap and the keys it adds (origin_*, *_reference)
+MAX_RECORD_WARNINGS = 80       # warnings in a trial's record (the reader gives at most about 75)
+MAX_WARNING_CHARS = 400        # characters of one warning in a record
 
 
 class TrialTooLarge(ValueError):
@@ -52,14 +56,40 @@ def summary(log: TrialLog) -> dict:
                      for k, v in (log.meta or {}).items()}}
 
 
+def bounded_record(meta: dict, warnings: list) -> tuple[dict, list]:
+    """A record's meta and warnings within the reader's caps (rows stored before the caps may hold
+    megabytes): a value cut to its metadata line's cap, keys beyond the total cap left out, at
+    most MAX_RECORD_WARNINGS warnings of MAX_WARNING_CHARS; a warning says so (the file keeps
+    every byte).  What the reader accepted is returned unchanged."""
+    out, total, cut = {}, 0, False
+    for k, v in meta.items():
+        room = MAX_META_LINE_CHARS - 2 - len(k)          # at least '#' and ':' around key and value
+        if isinstance(v, str) and len(v) > room:
+            v, cut = v[:max(room, 0)] + "...", True
+        total += len(k) + len(str(v)) + 2
+        if room < 0 or total > RECORD_META_CHARS:
+            cut = True
+            break
+        out[k] = v
+    shown = [w if len(w) <= MAX_WARNING_CHARS else w[:MAX_WARNING_CHARS] + "..."
+             for w in warnings[:MAX_RECORD_WARNINGS]]
+    if cut or shown != list(warnings):
+        shown.append(f"metadata or warnings shortened: this trial was stored before the size caps "
+                     f"({len(meta)} metadata keys, {len(warnings)} warnings); its file keeps them all")
+    return out, shown
+
+
 def parse_file(path: str, name: str) -> dict:
     """Read and validate a trial log (runs in the parser process): {"summary": ...} or
-    {"error": {reason, row, column}}."""
+    {"error": {reason, row, column}}, with "sha256" and "size" of the bytes it read (the caller
+    checks they are the bytes it stores)."""
+    data = Path(path).read_bytes()
+    out = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
     try:
-        log = read_trial_log(Path(path).read_bytes(), name=name)
+        log = read_trial_log(data, name=name)
     except TrialLogError as e:
-        return {"error": {"reason": e.reason, "row": e.row, "column": e.column}}
-    return {"summary": summary(log)}
+        return {**out, "error": {"reason": e.reason, "row": e.row, "column": e.column}}
+    return {**out, "summary": summary(log)}
 
 
 def error_detail(e: TrialLogError) -> dict:
@@ -85,6 +115,8 @@ class TrialUpload:
         self._h = hashlib.sha256()
 
     def write(self, chunk: bytes) -> None:
+        if self._f.closed:
+            raise RuntimeError("the upload is finished: nothing can be added after it was validated")
         self.size += len(chunk)
         if self.size > self.limit:
             raise TrialTooLarge(self.limit)
@@ -96,7 +128,10 @@ class TrialUpload:
         return self._h.hexdigest()
 
     def finish(self) -> None:
-        """Flush and fsync (the bytes are on disk before the rename)."""
+        """Flush, fsync and close (the bytes are on disk before they are validated and renamed;
+        nothing can be written after).  A second call does nothing."""
+        if self._f.closed:
+            return
         self._f.flush()
         os.fsync(self._f.fileno())
         self._f.close()
@@ -138,10 +173,11 @@ class TrialStore:
     # -- records --------------------------------------------------------------------------
     @staticmethod
     def _out(r: dict) -> dict:
+        meta, warnings = bounded_record(json.loads(r["meta_json"]), json.loads(r["warnings_json"]))
         return {"id": r["id"], "filename": r["filename"], "size_bytes": r["size_bytes"], "rows": r["rows"],
                 "duration_s": r["duration_s"], "channels": json.loads(r["channels_json"]),
                 "samples": json.loads(r.get("samples_json") or "{}"),
-                "warnings": json.loads(r["warnings_json"]), "meta": json.loads(r["meta_json"]),
+                "warnings": warnings, "meta": meta,
                 "sha256": r["sha256"], "created_at": r["created_at"]}
 
     def get(self, trial_id: str) -> dict | None:
@@ -162,9 +198,11 @@ class TrialStore:
             return self._pool
 
     async def validate(self, upload: TrialUpload, filename: str) -> dict:
-        """Parse the uploaded file in the parser process (numpy parsing holds the GIL, so it stays
-        out of the server process and the real-time thread).  Returns the summary; raises
-        TrialLogError (rebuilt from the parser's answer)."""
+        """Finish the upload (flushed, fsynced, closed), then parse the file in the parser process
+        (numpy parsing holds the GIL, so it stays out of the server process and the real-time
+        thread).  Returns the summary; raises TrialLogError (rebuilt from the parser's answer), or
+        RuntimeError when the parser died or read other bytes than the upload's."""
+        await asyncio.to_thread(upload.finish)
         loop = asyncio.get_running_loop()
         try:
             out = await loop.run_in_executor(self._parser(), parse_file, str(upload.path), filename)
@@ -172,6 +210,9 @@ class TrialStore:
             with self._pool_lock:
                 self._pool = None
             raise RuntimeError("the trial-log parser process died; try the upload again") from None
+        if (out["sha256"], out["size"]) != (upload.sha256, upload.size):
+            raise RuntimeError(f"the parser read {out['size']} bytes, the upload has {upload.size} "
+                               "(or other bytes); try the upload again")
         if "error" in out:
             e = out["error"]
             raise TrialLogError(e["reason"], e["row"], e["column"], name=filename)
