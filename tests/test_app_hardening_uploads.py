@@ -143,6 +143,37 @@ def test_a_chunk_that_ends_inside_a_row_is_stored_as_validated(srv):
     assert stored_rows(srv, r.json()["id"]) == (data, 300)
 
 
+def test_the_validated_bytes_must_be_the_uploads(tmp_path):
+    """In-process: bytes in the temporary file that did not come through the upload (another writer)
+    are refused before anything is stored; nothing can be written after validation."""
+    import asyncio
+
+    from app.core.store import Store
+    from app.identification.trials import TrialStore
+
+    store = Store(tmp_path / "db.sqlite")
+    ts = TrialStore(store, tmp_path)
+    try:
+        data = make_log(20, t0=10.0)
+        up = ts.new_upload(10**7)
+        up.write(data)
+        with open(up.path, "ab") as other:
+            other.write(data + data)
+        with pytest.raises(RuntimeError, match="bytes"):
+            asyncio.run(ts.validate(up, "x.csv"))
+        up.discard()
+        up = ts.new_upload(10**7)
+        up.write(data)
+        s = asyncio.run(ts.validate(up, "x.csv"))
+        with pytest.raises(RuntimeError, match="finished"):
+            up.write(b"0,0,0\n")
+        rec = ts.commit(up, "x.csv", s)
+        assert ts.file_path(rec).read_bytes() == data and rec["rows"] == 20
+    finally:
+        ts.close()
+        store.close()
+
+
 # -- item 2: a long cell ----------------------------------------------------------------------------
 def test_a_10_mib_cell_gets_422_naming_line_and_column(srv):
     before = stored(srv)
