@@ -24,8 +24,8 @@ from . import manoeuvres, physics
 from .integrate import DEFAULT_ACTUATORS
 from .modelfile import ModelFileError, load_named
 from .noise import NoiseModel
-from .triallog import (CHANNEL_GROUPS, TrialLog, TrialLogError, read_schedule, with_channel_rates,
-                       write_trial_log)
+from .triallog import (CHANNEL_GROUPS, MAX_DURATION_S, MIN_TIME_STEP_S, TrialLog, TrialLogError,
+                       read_schedule, with_channel_rates, write_trial_log)
 from .units import DEG
 from .wind import WindScenario, parse_wind
 
@@ -213,6 +213,12 @@ def _log_dt(p, a) -> float:
     k = log_dt / a.dt
     if a.dt > 1.0:
         p.error(f"--dt {a.dt:g} s is too long for RK4 on this craft (at most 1 s)")
+    if log_dt < MIN_TIME_STEP_S:
+        p.error(f"--log-hz {a.log_hz:g}: a trial log has at most {1 / MIN_TIME_STEP_S:g} Hz "
+                "(docs/trial-log-format.md, Limits)")
+    if a.duration_s is not None and a.duration_s > MAX_DURATION_S:
+        p.error(f"--duration-s {a.duration_s:g}: a trial log covers at most {MAX_DURATION_S:g} s "
+                "(docs/trial-log-format.md, Limits)")
     if k < 1 - 1e-9 or abs(k - round(k)) > 1e-6:
         p.error(f"--log-hz {a.log_hz:g}: the log interval 1/{a.log_hz:g} s must be a whole "
                 f"multiple of --dt {a.dt:g} s")

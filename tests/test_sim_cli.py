@@ -118,6 +118,8 @@ def test_mmg_model_and_ident_input(tmp_path, capsys):
 
 
 BAD_ARGS = [
+    (["zigzag", "20", "--duration-s", "90000"], "86400 s"),                   # the reader's limits
+    (["zigzag", "20", "--log-hz", "20000", "--dt", "0.00005"], "10000 Hz"),
     ([], "required"),
     (["hover"], "invalid choice"),
     (["zigzag"], "required"),
