@@ -60,7 +60,7 @@ DESCRIPTIONS = {
 # Codes a route answers that cannot be read from its signature, by "METHOD /path".
 EXTRA_CODES: dict[str, tuple[int, ...]] = {
     "POST /api/sessions": (404, 409, 429),     # unknown model_id; no free slot; per-token limit
-    "POST /api/trials": (408, 413, 415),       # body too slow, too large, not multipart
+    "POST /api/trials": (408, 413, 415, 503),  # body too slow, too large, not multipart; changed under the parser
 }
 
 
