@@ -15,6 +15,7 @@ import time
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
+from fastapi_offline import FastAPIOffline
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -131,9 +132,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 scene.stop()
             store.close()
 
-    app = FastAPI(title="ACV trainer", version=VERSION, lifespan=lifespan,
-                  description="Real-time ACV training simulator: sessions, wind scenarios, live 3D "
-                              "view. Bearer tokens: trainee or instructor.")
+    # /docs (Swagger UI) loads its script, style and icon from this server (fastapi-offline's
+    # copies under /static-offline-docs/), not from a CDN: offline installations have API docs
+    # too; validatorUrl None: no badge from the validator's host.  No /redoc: ReDoc's bundle
+    # fetches its logo from its vendor's host, whatever is set.
+    app = FastAPIOffline(title="ACV trainer", version=VERSION, lifespan=lifespan, redoc_url=None,
+                         swagger_ui_parameters={"validatorUrl": None},
+                         description="Real-time ACV training simulator: sessions, wind scenarios, live 3D "
+                                     "view. Bearer tokens: trainee or instructor.")
     app.state.settings = settings
     install_error_handlers(app)
     include_routers(app)
