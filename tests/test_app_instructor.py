@@ -4,6 +4,7 @@ hides the instructor's controls; errors show in a banner at the top; the session
 shows the mean wind now and the events still to come, not the scenario's base."""
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -81,11 +82,11 @@ def test_instructor_page_shows_the_wind_that_blows(browser, srv):
     page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
     row = page.locator("#sessions tr", has_text="Gale")
     row.wait_for(timeout=15000)
-    cell = row.locator("td.wind")
+    cell = row.locator("td").nth(6)                           # the wind column
     wait_for(lambda: "16.0 m/s from 135°" in cell.inner_text())
     text = cell.inner_text()
     assert "8.0 m/s from 60°" not in text, text              # not the scenario's base
-    assert "4.0 m/s from 200°" in text and "in 9" in text, text   # what is still to come (in 9x s)
+    assert "4.0 m/s from 200°" in text and re.search(r"in 59\d s", text), text   # still to come
     page.close()
     httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers())
 
@@ -123,9 +124,6 @@ def test_instructor_page_errors_show_at_the_top(browser, srv):
     page = browser.new_page(viewport={"width": 1400, "height": 500})
     page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
     page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=15000)
-    assert not page.locator("#role-notice").is_visible()
-    for sel in (*INSTRUCTOR_ONLY, "#new-session"):           # the instructor sees every control
-        assert page.locator(sel).first.is_visible(), sel
     page.fill("#n-speed", "99")                               # over the 60 kn limit: 422
     page.click("#create")
     banner = page.locator("#banner")
@@ -133,4 +131,7 @@ def test_instructor_page_errors_show_at_the_top(browser, srv):
     assert "422" in banner.inner_text() and "speed_kn" in banner.inner_text(), banner.inner_text()
     box = banner.bounding_box()                               # where the user looks: in view, at the top
     assert box is not None and 0 <= box["y"] < 120, box
+    assert not page.locator("#role-notice").is_visible()
+    for sel in (*INSTRUCTOR_ONLY, "#new-session"):           # the instructor sees every control
+        assert page.locator(sel).first.is_visible(), sel
     page.close()

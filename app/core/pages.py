@@ -1,4 +1,5 @@
-"""The pages (static/: plain HTML, JS, CSS): /trainee, /instructor, /static/*, and /api/config.
+"""The pages (static/: plain HTML, JS, CSS): /trainee, /instructor, /static/*, /api/config and
+/api/whoami (the role of the page's token, so a page opened with the wrong one can say so).
 
 The pages carry their token in the URL (?token=...), send it as a bearer token to the API and in
 the WebSocket auth message, and learn the viser port from /api/config.
@@ -7,8 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import FileResponse, RedirectResponse, Response
+
+from .auth import Role, require_any
 
 STATIC = Path(__file__).resolve().parents[2] / "static"     # static/ beside app/ (source checkout / editable install)
 
@@ -61,3 +64,11 @@ def config(request: Request) -> dict:
     scene = st.scene
     return {"viser_port": scene.port if scene else None, "physics_hz": st.settings.physics_hz,
             "stream_hz": st.settings.stream_hz, "protocol": 1}
+
+
+@router.get("/api/whoami", tags=["health"],
+            responses={401: {"description": "no valid role token"}})
+def whoami(role: Role = Depends(require_any)) -> dict:
+    """The role of the bearer token: ``{"role": "trainee"}`` or ``{"role": "instructor"}``; 401
+    for anything else (a session's control token is no role token)."""
+    return {"role": role.value}

@@ -1,6 +1,8 @@
 """REST for simulation sessions and wind scenarios.
 
-POST /api/sessions (any role) -> 201 {id, control_token, ...}; GET /api/sessions;
+POST /api/sessions (any role) -> 201 {id, control_token, ...}; GET /api/sessions (each with
+``wind``: the scenario as applied, ``wind_now``: its mean wind now, ``wind_to_come``: the events
+not yet run);
 GET /api/sessions/{id}; GET /api/sessions/{id}/track.csv (the session's recorded track as a trial
 log; a role token, by header or ``?token=``, or the session's own control token as ``?control=``);
 DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and PUT /api/wind (all sessions) (instructor); POST /api/sessions/{id}/scenario and POST /api/scenario
@@ -9,6 +11,7 @@ DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and PUT /api
 from __future__ import annotations
 
 import asyncio
+import math
 import secrets
 from typing import Literal
 
@@ -68,7 +71,6 @@ class Scenario(_Body):
             base = self.wind
         else:
             spd, frm, gs, gd = current.mean_at(t_rel)
-            import math
             base = Wind(speed_mps=spd, from_deg=math.degrees(frm) % 360.0, gust_speed_mps=gs,
                         gust_dir_deg=min(90.0, math.degrees(gd)), gust_tau_s=current.gust_tau_s,
                         seed=current.seed)
@@ -77,11 +79,31 @@ class Scenario(_Body):
         return base.scenario(ev)
 
 
+def wind_now(w: WindScenario, t_rel: float) -> tuple[dict, list[dict]]:
+    """The mean wind of scenario ``w`` at ``t_rel`` s after it was applied (its events so far
+    included; the gusts are in the state's wind_speed_mps / wind_from_deg), and the events still
+    to come: not started, or a ramp still under way."""
+    spd, frm, gs, gd = w.mean_at(t_rel)
+    now = {"speed_mps": round(spd, 3), "from_deg": round(math.degrees(frm) % 360.0, 3),
+           "gust_speed_mps": round(gs, 3), "gust_dir_deg": round(math.degrees(gd), 3),
+           "t_s": round(t_rel, 3)}
+    to_come = []
+    for e in w.events:
+        end = e.t_s + (e.ramp_s if e.kind == "ramp" else 0.0)
+        if end > t_rel or e.t_s > t_rel:
+            to_come.append({"kind": e.kind, "speed_mps": e.speed_mps, "from_deg": e.from_deg,
+                            "ramp_s": e.ramp_s, "starts_in_s": round(max(0.0, e.t_s - t_rel), 3),
+                            "ends_in_s": round(end - t_rel, 3)})
+    return now, to_come
+
+
 def session_out(s: Session, request: Request, role: Role | None, with_token: bool = False) -> dict:
     hub = request.app.state.hub
+    now, to_come = wind_now(s.wind, s.t - s.wind_t0)
     out = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
            "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
-           "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(), "watchers": hub.watchers(s.id),
+           "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(),
+           "wind_now": now, "wind_to_come": to_come, "watchers": hub.watchers(s.id),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
            "ws_path": f"/ws/sessions/{s.id}"}
     if with_token or role is Role.instructor:
