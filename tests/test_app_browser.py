@@ -107,7 +107,7 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     track = page.locator("#sessions tr", has_text="Charlie").locator("a.track")      # the debrief download
     assert "/track.csv?token=" in track.get_attribute("href")
     with page.expect_download() as dl:
-        track.click()
+        track.click(force=True)      # no wait for two "stable" frames: the viewer's software WebGL starves them
     text = Path(dl.value.path()).read_text()
     assert "# manoeuvre: training session Charlie" in text and "rudder_deg" in text
     wait_for(lambda: canvas_in_viewer(page), timeout=60)
