@@ -11,17 +11,20 @@ import asyncio
 from typing import Literal
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse
 
 from ..core.auth import Role, require_any, require_reader
+from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 
 router = APIRouter(prefix="/api", tags=["models"])
 
 
-@router.get("/models")
-def list_models(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    return request.app.state.models.list()
+@router.get("/models", responses={200: {"headers": PAGE_HEADERS}})
+def list_models(request: Request, response: Response, role: Role = Depends(require_any),
+                p: Page = Depends(page)) -> list[dict]:
+    """The default model, then the stored models, oldest first, a page at a time."""
+    return paged_list(request.app.state.models.list(), p, request, response)
 
 
 @router.get("/models/{model_id}")

@@ -25,6 +25,7 @@ from starlette.requests import ClientDisconnect
 from sim.triallog import TrialLogError
 
 from ..core.auth import Role, require_any, require_instructor
+from ..core.paging import PAGE_HEADERS, Page, page, paged_query
 from .trials import TrialStore, TrialTooLarge, display_name, error_detail
 
 router = APIRouter(prefix="/api", tags=["trials"])
@@ -173,9 +174,12 @@ async def upload_trial(request: Request, role: Role = Depends(require_instructor
     return JSONResponse(rec, status_code=201, headers={"Location": f"/api/trials/{rec['id']}"})
 
 
-@router.get("/trials")
-def list_trials(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    return trial_store(request).list()
+@router.get("/trials", responses={200: {"headers": PAGE_HEADERS}})
+def list_trials(request: Request, response: Response, role: Role = Depends(require_any),
+                p: Page = Depends(page)) -> list[dict]:
+    """The stored trials, oldest first, a page at a time (``?limit=``, ``?offset=``)."""
+    store = trial_store(request)
+    return paged_query(lambda n, k: store.list(n, k), store.count(), p, request, response)
 
 
 def _trial(request: Request, trial_id: str) -> dict:

@@ -186,8 +186,13 @@ class TrialStore:
         r = self.store.one("SELECT * FROM trials WHERE id = ?", (trial_id,))
         return self._out(r) if r else None
 
-    def list(self) -> list[dict]:
-        return [self._out(r) for r in self.store.query("SELECT * FROM trials ORDER BY created_at, id")]
+    def list(self, limit: int = -1, offset: int = 0) -> list[dict]:
+        """The stored trials, oldest first (``limit`` -1: all)."""
+        return [self._out(r) for r in self.store.query("SELECT * FROM trials ORDER BY created_at, id "
+                                                       "LIMIT ? OFFSET ?", (limit, offset))]
+
+    def count(self) -> int:
+        return int(self.store.one("SELECT COUNT(*) AS n FROM trials")["n"])
 
     def _parser(self) -> ProcessPoolExecutor:
         with self._pool_lock:
