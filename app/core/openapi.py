@@ -64,14 +64,18 @@ EXTRA_CODES: dict[str, tuple[int, ...]] = {
 }
 
 
-def _dependency_calls(dependant) -> set:
-    calls, stack = set(), [dependant]
+def _dependants(dependant) -> list:
+    """``dependant`` and all its sub-dependencies."""
+    out, stack = [], [dependant]
     while stack:
         d = stack.pop()
-        if d.call is not None:
-            calls.add(d.call)
+        out.append(d)
         stack.extend(d.dependencies)
-    return calls
+    return out
+
+
+def _dependency_calls(dependant) -> set:
+    return {d.call for d in _dependants(dependant) if d.call is not None}
 
 
 def api_routes(app: FastAPI):
@@ -96,10 +100,11 @@ def error_codes(route: APIRoute, method: str, path: str | None = None) -> set[in
         codes.add(401)
     if require_instructor in calls:
         codes.add(403)
-    if route.dependant.path_params:
+    deps = _dependants(route.dependant)
+    if any(d.path_params for d in deps):
         codes.add(404)
-    has_params = bool(route.dependant.path_params or route.dependant.query_params
-                      or route.dependant.header_params or route.body_field)
+    has_params = route.body_field is not None or any(d.path_params or d.query_params or d.header_params
+                                                     for d in deps)
     if has_params:
         codes.add(422)
     if route.body_field is not None or method in ("POST", "PUT", "PATCH"):
@@ -126,7 +131,8 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
             if op is None:
                 continue
             responses = op.setdefault("responses", {})
-            for code in sorted(error_codes(route, method, path)):
+            codes = error_codes(route, method, path) | {int(c) for c in responses if c in ("422",)}
+            for code in sorted(codes):
                 r = responses.setdefault(str(code), {})
                 r["description"] = r.get("description") or DESCRIPTIONS.get(code, "error")
                 if r.get("description") in ("Validation Error", "Additional Response"):
