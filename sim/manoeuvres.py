@@ -1,5 +1,6 @@
 """Standard manoeuvres for any model with ``deriv(x, c, w)``: zig-zag, turning circle,
-straight run / acceleration, identification input, and a schedule from a table.
+straight run / acceleration, stopping (crash stop, coasting), identification input, and a
+schedule from a table.
 
 The seed's runs start at the origin, heading north, at 30 kn with the propeller setting
 held: ``trim_pitch`` finds the pitch that holds the initial speed in a straight calm run.
@@ -137,6 +138,32 @@ def straight_run(model, speed_kn: float = 0.0, pitch: float = 1.0, duration_s: f
     return simulate(model, x0, Hold(0.0, pitch, pitch), duration_s, dt, wind, log_dt, actuators,
                     u0=(0.0, pitch, pitch, 0.0),
                     meta={"manoeuvre": "straight run", "speed_kn": speed_kn, "pitch": pitch})
+
+
+def stopping_run(model, speed_kn: float = 40.0, pitch: float = -1.0, duration_s: float | None = None,
+                 heading_deg: float = 0.0, wind: WindScenario = CALM, dt: float = 0.02,
+                 log_dt: float = 0.1, actuators: Actuators = DEFAULT_ACTUATORS) -> Trajectory:
+    """Stopping trial: running straight at ``speed_kn`` with the trim pitch, ``pitch`` (-1: full
+    astern, a crash stop; 0: coasting) is ordered at t = 0 and held, rudder amidships.  The
+    propellers move from the trim pitch at the actuators' rate (0.5 per second: 4 s from full
+    ahead to full astern)."""
+    x0 = initial_state(speed_kn, heading_deg)
+    p0 = trim_pitch(model, x0[3], wind, x0[2])
+    T = duration_s or (120.0 if pitch < 0 else 400.0)
+    return simulate(model, x0, Hold(0.0, pitch, pitch), T, dt, wind, log_dt, actuators,
+                    u0=(0.0, p0, p0, 0.0),
+                    meta={"manoeuvre": f"stop pitch {pitch:g}", "speed_kn": speed_kn, "pitch": pitch,
+                          "trim_pitch": p0})
+
+
+def stopping_distance(model, speed_kn: float = 40.0, pitch: float = -1.0, stop_kn: float = 2.0,
+                      **kw) -> dict:
+    """``sim.metrics.stopping_metrics`` of a ``stopping_run``: the distance run [m] and the time
+    [s] from the order until the speed over ground is below ``stop_kn``, and the lowest speed."""
+    from .metrics import stopping_metrics
+    tr = stopping_run(model, speed_kn, pitch, **kw)
+    X = tr.x
+    return stopping_metrics(tr.t, X[:, 0], X[:, 1], X[:, 3], X[:, 4], stop_kn=stop_kn)
 
 
 def identification_input(duration_s: float = 300.0, seed: int = 0, rudder_max_deg: float = 20.0,

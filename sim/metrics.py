@@ -10,6 +10,10 @@ the turn) from the rudder execute point to where the heading has changed by 90 d
 diameter is the transfer at 180 deg; steady turning radius, speed, drift angle and yaw rate
 over the steady part of the turn (the last full turn, at least the part beyond 180 deg).
 
+Stopping (crash stop, coasting): from the order (the first sample) until the speed over ground
+first falls below a threshold (2 kn by default): the distance run along the track (track
+reach), the head reach along the initial heading, the time, and the lowest speed of the run.
+
 Noisy logs: crossings and extremes come from local least-squares fits of several samples
 (a line through a crossing, a parabola through an extreme), never from the nearest sample.
 
@@ -352,6 +356,39 @@ def turning_metrics(t, x, y, psi, u, v, r, rudder) -> dict:
         out["steady_radius_m"], out["radius_method"] = R, "circle fit"
     else:
         out["steady_radius_m"], out["radius_method"] = out["radius_vr_m"], "V/r"
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# stopping
+# ----------------------------------------------------------------------------------------
+
+def stopping_metrics(t, x, y, u, v, stop_kn: float = 2.0) -> dict:
+    """Stopping distance and time from the order at t[0] until the speed over ground hypot(u, v)
+    first falls below ``stop_kn``: ``distance_m`` along the track (the sum of the steps between
+    positions), ``head_reach_m`` along the initial direction of motion, ``time_s``; and
+    ``start_speed_kn``, ``min_speed_kn`` (the lowest speed of the whole run).  The crossing is
+    refined by a local straight-line fit of the speed; NaN (with a reason) if it never stops."""
+    t = _check_time(t)
+    x, y, u, v = (_as_1d(n, a, len(t)) for n, a in (("x", x), ("y", y), ("u", u), ("v", v)))
+    V = np.hypot(u, v)
+    out = {"manoeuvre": "stop", "stop_kn": float(stop_kn), "start_speed_kn": float(V[0] / KNOT),
+           "min_speed_kn": float(V.min() / KNOT), "distance_m": NAN, "head_reach_m": NAN,
+           "time_s": NAN, "reasons": []}
+    level = stop_kn * KNOT
+    if V[0] < level:
+        out["reasons"].append(f"the run starts below {stop_kn:g} kn")
+        return out
+    tc = _crossing(t, V, level, -1, 0, half=0.5)
+    if not math.isfinite(tc):
+        out["reasons"].append(f"the speed never falls below {stop_kn:g} kn (lowest {V.min() / KNOT:.2f} kn)")
+        return out
+    track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    course0 = math.atan2(y[1] - y[0], x[1] - x[0]) if track[1] > 0 else 0.0
+    head = (x - x[0]) * math.cos(course0) + (y - y[0]) * math.sin(course0)
+    out["time_s"] = tc - float(t[0])
+    out["distance_m"] = float(np.interp(tc, t, track))
+    out["head_reach_m"] = float(np.interp(tc, t, head))
     return out
 
 

@@ -195,10 +195,10 @@ def _preamble(c: MMGConstants) -> str:
     sw = sin(psiw - psi)
     ua = u + Vw*cw
     va = v + Vw*sw
-    kp = 1.0 - {1.0 - p.reverse_ratio!r}*(tau_p < 0.0)
-    ks = 1.0 - {1.0 - p.reverse_ratio!r}*(tau_s < 0.0)
-    Tp = kp*{p.T_max!r}*(tau_p - abs(tau_p)*ua/{p.V0!r})
-    Ts = ks*{p.T_max!r}*(tau_s - abs(tau_s)*ua/{p.V0!r})
+    kp = {p.reverse_ratio!r}*(tau_p < 0.0) + (tau_p >= 0.0)
+    ks = {p.reverse_ratio!r}*(tau_s < 0.0) + (tau_s >= 0.0)
+    Tp = kp*{p.T_max!r}*(tau_p - abs(tau_p)*(ua - (tau_p < 0.0)*(ua + abs(ua)))/{p.V0!r})
+    Ts = ks*{p.T_max!r}*(tau_s - abs(tau_s)*(ua - (tau_s < 0.0)*(ua + abs(ua)))/{p.V0!r})
     Pd = {p.S_r * 0.5 * p.rho_a!r}*(2.0*ua*ua + (abs(Tp) + abs(Ts))/{p.rho_a * p.A_d!r})
     beta = atan2(-v, abs(u))
 """
@@ -212,8 +212,8 @@ def _preamble_grad(c: MMGConstants) -> str:
     q = u*u + v*v + 1e-12
     dbeta_du = v*sgn(u)/q
     dbeta_dv = -abs(u)/q
-    dTp = -kp*abs(tau_p)*{p.T_max / p.V0!r}
-    dTs = -ks*abs(tau_s)*{p.T_max / p.V0!r}
+    dTp = -kp*abs(tau_p)*{p.T_max / p.V0!r}*(1.0 - (tau_p < 0.0)*(1.0 + sgn(ua)))
+    dTs = -ks*abs(tau_s)*{p.T_max / p.V0!r}*(1.0 - (tau_s < 0.0)*(1.0 + sgn(ua)))
     dPd_dua = {p.S_r * 0.5 * p.rho_a!r}*(4.0*ua + (sgn(Tp)*dTp + sgn(Ts)*dTs)/{p.rho_a * p.A_d!r})
 """
 

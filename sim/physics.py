@@ -125,7 +125,7 @@ class PhysicsModel:
         Ys = -(p.skirt_Yv * v + p.skirt_Yvv * v * abs(v))
         Ns = p.skirt_x_cp * Ys - p.N_r * r
         # propellers, rudders in the slipstream, bow thrusters
-        Tp = thrust(tau_p, ua, pr)      # falls with the airspeed along the thrust
+        Tp = thrust(tau_p, ua, pr)      # falls with the airspeed (reverse pitch: either way)
         Ts = thrust(tau_s, ua, pr)
         Pd = pr.S_r * 0.5 * pr.rho_a * (2.0 * ua * ua + (abs(Tp) + abs(Ts)) / (pr.rho_a * pr.A_d))
         d = max(-p.rudder_stall, min(p.rudder_stall, delta))

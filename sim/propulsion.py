@@ -23,7 +23,8 @@ class Propulsion:
     x_R: float = -10.5       # m, rudder position aft of the CG (E; the transcribed -20.5 m is unphysical)
     F_B: float = 8.0e3       # N, bow-thruster side force at full command, both ports together (E)
     x_B: float = 10.0        # m, bow-thruster position forward of the CG (E)
-    reverse_ratio: float = 0.5  # reverse-pitch thrust relative to ahead (E: crash stop from 40 kn in 344 m; 8 m/s astern at most)
+    reverse_ratio: float = 0.3  # static reverse-pitch thrust relative to ahead (E, calibrated: crash stop from 40 kn
+                                # in about 500 yd, lcac.md; Cummings' thrust at about -13 deg blade pitch; 4.8 m/s astern at most)
     rho_a: float = RHO_AIR   # kg/m^3
 
     def to_dict(self) -> dict:
@@ -36,14 +37,24 @@ class Propulsion:
 
 
 def thrust(tau, ua, p: Propulsion):
-    """Thrust of one propeller [N]: T = k T_max (tau - |tau| u_a / V0), tau the pitch in -1..1,
-    k = 1 ahead (tau >= 0) and ``reverse_ratio`` in reverse pitch.
+    """Thrust of one propeller [N], tau the pitch in -1..1, u_a the airspeed along the craft's axis:
 
-    Ahead this is tau T_max (1 - u_a / V0), the fit to Cummings 1975; in reverse pitch the
-    thrust falls with the airspeed along its own direction (going astern), so a craft backing
-    does not gain thrust as it speeds up.  Works on floats and numpy arrays."""
-    k = 1.0 - (1.0 - p.reverse_ratio) * (tau < 0.0)
-    return k * p.T_max * (tau - abs(tau) * ua / p.V0)
+        ahead   (tau >= 0)  T = tau T_max (1 - u_a / V0)
+        reverse (tau < 0)   T = reverse_ratio tau T_max (1 - |u_a| / V0)
+
+    Ahead this is the fit to Cummings 1975.  In reverse pitch the thrust falls with the airspeed
+    either way: going astern (along the thrust) as ahead, and going ahead (a crash stop) because
+    the propeller then blows against the oncoming air, its induced velocity (about 25 m/s at full
+    reverse) comparable to the airspeed, so it works in its own recirculating wake (the
+    vortex-ring state) and does not gain thrust from the inflow as a blade-element extrapolation
+    would say; Cummings' thrust polynomial continued to reverse pitch falls the same way (at
+    40 kn to 0.69 of its static value at -27 deg, where 1 - u_a / V0 = 0.71; 0.87 at -13 deg).
+    ``reverse_ratio`` is calibrated on the crash stop (docs/model.md section 6.1).  Works on
+    floats and numpy arrays."""
+    neg = tau < 0.0
+    k = p.reverse_ratio * neg + (tau >= 0.0)     # exactly reverse_ratio or 1
+    ua_eff = ua - neg * (ua + abs(ua))          # u_a ahead, -|u_a| in reverse pitch
+    return k * p.T_max * (tau - abs(tau) * ua_eff / p.V0)
 
 
 def duct_pressure_sum(ua, Tp, Ts, p: Propulsion):

@@ -37,8 +37,9 @@ def _seed_forces(model, x, c, w):
     d, tp, ts, bow = c
     Vw, fw = w
     ua, va = u + Vw * math.cos(fw - psi), v + Vw * math.sin(fw - psi)
-    kp, ks = (1.0 if tp >= 0 else p.reverse_ratio), (1.0 if ts >= 0 else p.reverse_ratio)
-    Tp, Ts = kp * p.T_max * (tp - abs(tp) * ua / p.V0), ks * p.T_max * (ts - abs(ts) * ua / p.V0)
+    def T(tau):     # ahead tau T_max (1 - u_a/V0); reverse reverse_ratio tau T_max (1 - |u_a|/V0)
+        return tau * p.T_max * (1 - ua / p.V0) if tau >= 0 else p.reverse_ratio * tau * p.T_max * (1 - abs(ua) / p.V0)
+    Tp, Ts = T(tp), T(ts)
     Pd = p.S_r * 0.5 * p.rho_a * (2 * ua * ua + (abs(Tp) + abs(Ts)) / (p.rho_a * p.A_d))
     beta = math.atan2(-v, u)
     X = (k["X_Au"] * ua + k["X_Auu"] * ua ** 2 + k["X_Avv"] * va ** 2 + k["X_Auv"] * ua * abs(va)
@@ -122,14 +123,12 @@ def test_thrust_falls_with_the_airspeed_along_it():
     assert 0 < thrust(1.0, 20.0, p) < p.T_max                  # ahead, moving ahead
     assert -p.reverse_ratio * p.T_max < thrust(-1.0, -10.0, p) < 0   # reverse pitch, moving astern
     assert thrust(0.5, 10.0, p) * p.reverse_ratio == pytest.approx(-thrust(-0.5, -10.0, p))
+    assert thrust(-1.0, 10.0, p) == pytest.approx(thrust(-1.0, -10.0, p))   # reverse pitch going ahead: no gain
     assert np.allclose(thrust(np.array([0.5, -0.5]), np.array([10.0, -10.0]), p),
                        [thrust(0.5, 10.0, p), thrust(-0.5, -10.0, p)])
     tr = simulate(PHYS, (0, 0, 0, 0, 0, 0), Hold(0.0, -1.0, -1.0), 400.0, 0.05, log_dt=5.0)
     assert -10.0 < tr.x[-1, 3] < -3.0                          # backs at a bounded speed
-    stop = simulate(PHYS, (0, 0, 0, 40 * KNOT, 0, 0), Hold(0.0, -1.0, -1.0), 80.0, 0.05, log_dt=0.5,
-                    u0=(0.0, 1.0, 1.0, 0.0))
-    k = int(np.argmax(stop.x[:, 3] <= 0))
-    assert k > 0 and 250.0 < stop.x[k, 0] < 600.0             # crash stop from 40 kn
+    # the crash stop from 40 kn against lcac.md's 500 yd: tests/test_sim_stopping.py
 
 
 def test_mmg_rejects_bad_coefficients():
