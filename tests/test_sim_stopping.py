@@ -1,5 +1,5 @@
 """Stopping: the crash stop against the LCAC's "500 yd or more to stop" (../shared/reference/lcac.md),
-and the stopping metric on a run with a known answer."""
+the stopping metric on a run with a known answer, and the default MMG model against the physics."""
 from __future__ import annotations
 
 import math
@@ -9,6 +9,7 @@ import pytest
 
 from sim.manoeuvres import stopping_distance, stopping_run
 from sim.metrics import stopping_metrics
+from sim.modelfile import default_model
 from sim.physics import PhysicsModel
 from sim.units import KNOT
 
@@ -49,6 +50,12 @@ def test_physics_crash_stop_with_instant_pitch_is_still_500_yd():
     tr = simulate(PhysicsModel(), (0, 0, 0, 40 * KNOT, 0, 0), Hold(0.0, -1.0, -1.0), 90.0, 0.02, log_dt=0.1)
     m = stopping_metrics(tr.t, tr.x[:, 0], tr.x[:, 1], tr.x[:, 3], tr.x[:, 4])
     assert STOP_MIN_M <= m["distance_m"] <= STOP_MAX_M, m
+
+
+def test_default_mmg_crash_stop_matches_the_physics():
+    ph = stopping_distance(PhysicsModel(), 40.0, -1.0)["distance_m"]
+    mm = stopping_distance(default_model(), 40.0, -1.0)["distance_m"]
+    assert mm == pytest.approx(ph, rel=0.1)
 
 
 def test_stopping_run_starts_from_the_trim_pitch_and_ramps_the_pitch():
