@@ -154,6 +154,11 @@ def include_routers(app: FastAPI) -> None:
     app.include_router(pages.router)
 
 
+def _printable(text: str) -> str:
+    """Lone surrogates (a JSON "\\ud800" in a key) escaped, so the answer can be encoded."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Bad input gets a 4xx that says what and where; never a 500."""
 
@@ -161,7 +166,8 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _validation(request: Request, exc: RequestValidationError):
         errors = []
         for e in exc.errors():
-            errors.append({"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")})
+            loc = [x if isinstance(x, int) else _printable(str(x))[:100] for x in e.get("loc", ())]
+            errors.append({"loc": loc, "msg": _printable(str(e.get("msg")))[:500], "type": e.get("type")})
         where = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors)
         return JSONResponse({"detail": f"invalid request: {where}", "errors": errors}, status_code=422)
 

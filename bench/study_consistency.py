@@ -311,7 +311,7 @@ def main(argv=None):
     variants = [("default", None),
                 (f"told noise-free, hold linear, {a.tight_passes} passes", tight),
                 (f"told noise-free, hold staircase, {a.tight_passes} passes", {**tight, "hold": "staircase"})]
-    if "noise" in {f.name for f in dataclasses.fields(ident.api.IdentifyOptions)}:
+    if "noise" in set(ident.api.IdentifyOptions.model_fields):
         variants.append(("noise estimated from the logs (noise=\"estimate\"), otherwise default", {"noise": "estimate"}))
     out += ["### Noise-free", "",
             "Default options tell the filter the logs carry the default measurement noise (meas_std) and "

@@ -4,7 +4,8 @@
              base_model=None) -> IdentificationResult
 
 trials: TrialLogs (sim.triallog) or Trajectories, of any lengths and sample rates.
-options: a dict (or IdentifyOptions) -- see IdentifyOptions for every key and its default.
+options: a dict (or IdentifyOptions) -- see IdentifyOptions (a pydantic model: the one schema
+of the options) for every key, its type, bounds and default.
 progress(fraction 0..1, message) is called at least every 0.5 % of the work and finally with
 1.0; cancel (anything with ``is_set()``, e.g. threading.Event) is checked at the same points
 and stops the run with ident.errors.Cancelled.  base_model: the MMGModel that gives the
@@ -27,11 +28,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
 
-from sim.mmg import MMGModel
+from sim.mmg import STRUCTURES, MMGModel
 
 from . import lsq, output_error
 from .data import CHANNELS, prepare_trials
@@ -43,9 +47,33 @@ from .result import IdentificationResult
 METHODS = ("ekf", "ls", "oe")
 
 
-@dataclass
-class IdentifyOptions:
-    """Options of ``identify`` (SI units; every field has a documented default).
+def _num(lo=None, hi=None, *, gt=None, lt=None, description=None):
+    """A strict, finite float (an int is accepted; a bool or a string is not) within bounds."""
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=lo, le=hi, gt=gt, lt=lt,
+                                  description=description)]
+
+
+def _int(lo, hi):
+    return Annotated[int, Field(strict=True, ge=lo, le=hi)]
+
+
+CoefficientName = Literal[tuple(sorted({t.name for terms in STRUCTURES.values() for t in terms}))]
+"""Any coefficient name of a structure of sim.mmg."""
+Channel = Literal[CHANNELS]
+Calibration = Literal[tuple(output_error.CALIBRATIONS)]
+MAX_COEFFICIENTS = 200
+PositiveStd = _num(gt=0.0, hi=1e12)
+NoiseStd = _num(0.0, 1e6)
+
+
+class IdentifyOptions(BaseModel):
+    """Options of ``identify`` (SI units; every field has a documented default): the one typed
+    schema of the identification options -- ``identify`` and ``acv-ident fit --options`` validate
+    against it, the service takes it as the ``options`` of POST /api/identifications (its OpenAPI
+    document describes it) and the result and report carry its dump (``to_dict``).  Unknown
+    fields are refused; numbers are strict (no booleans or strings as numbers) and finite,
+    within the bounds below; coefficient names (``free``, ``prior_std``) must be those of a
+    structure of sim.mmg (``identify`` then checks them against the base model's).
 
     free: names of the coefficients to estimate (None: all of the structure); the others keep
         the base model's values.
@@ -99,109 +127,90 @@ class IdentifyOptions:
         ident.output_error.fit; the estimates are in extra["oe"]["calibration"] and the report.
     """
 
-    free: list | None = None
-    prior_fraction: float = 0.5
-    prior_std: dict = field(default_factory=dict)
-    initial: str = "base"
-    passes: int = 3
-    between_passes: str = "reinflate"
-    staged: bool = False
-    smoother: bool = False
-    meas_std: dict = field(default_factory=dict)
-    noise: str = "given"
-    state_q: dict = field(default_factory=dict)
-    theta_q: float = 0.0
-    max_substep: float = 0.1
-    hold: str = "linear"
-    control_delay_s: float | None = None
-    covariance: str = "block"
-    kernel: str = "auto"
-    nis_factor: float = 1000.0
-    nis_steps: int = 50
-    ls_window_s: float = 1.0
-    ls_prior: bool = True
-    oe_start: str = "ekf"
-    oe_max_nfev: int = 30
-    identifiability: bool = True
-    outliers: str = "reject"
-    outlier_threshold: float = 8.0
-    calibrate: list = field(default_factory=list)
+    model_config = ConfigDict(extra="forbid", title="IdentifyOptions")
+
+    free: Annotated[list[CoefficientName], Field(min_length=1, max_length=MAX_COEFFICIENTS)] | None = None
+    prior_fraction: _num(gt=0.0, hi=1e3) = 0.5
+    prior_std: Annotated[dict[CoefficientName, PositiveStd], Field(max_length=MAX_COEFFICIENTS)] = \
+        Field(default_factory=dict)
+    initial: Literal["base", "ls"] = "base"
+    passes: _int(1, 50) = 3
+    between_passes: Literal["reinflate", "carry"] = "reinflate"
+    staged: StrictBool = False
+    smoother: StrictBool = False
+    meas_std: dict[Channel, NoiseStd] = Field(default_factory=dict)
+    noise: Literal["given", "estimate"] = "given"
+    state_q: dict[Channel, NoiseStd] = Field(default_factory=dict)
+    theta_q: _num(0.0, 1e3) = 0.0
+    max_substep: _num(gt=0.0, hi=10.0) = 0.1
+    hold: Literal["linear", "zoh", "staircase"] = "linear"
+    control_delay_s: _num(0.0, lt=10.0) | None = None
+    covariance: Literal["block", "dense"] = "block"
+    kernel: Literal[KERNELS] = "auto"
+    nis_factor: _num(gt=0.0, hi=1e12) = 1000.0
+    nis_steps: _int(1, 10 ** 7) = 50
+    ls_window_s: _num(gt=0.0, hi=600.0) = 1.0
+    ls_prior: StrictBool = True
+    oe_start: Literal["ekf", "ls"] = "ekf"
+    oe_max_nfev: _int(1, 100_000) = 30
+    identifiability: StrictBool = True
+    outliers: Literal["reject", "keep"] = "reject"
+    outlier_threshold: _num(gt=0.0, hi=1e6) = 8.0
+    calibrate: Annotated[list[Calibration], Field(max_length=len(output_error.CALIBRATIONS))] = \
+        Field(default_factory=list)
+
+    @field_validator("free", "calibrate")
+    @classmethod
+    def _no_repeats(cls, v):
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError(f"lists a name twice: {sorted({n for n in v if v.count(n) > 1})}")
+        return v
 
     @classmethod
     def from_any(cls, options) -> "IdentifyOptions":
+        """IdentifyOptions from None, an IdentifyOptions or a dict (IdentificationError naming
+        each bad option)."""
         if options is None:
             return cls()
-        if isinstance(options, cls):
-            return options
+        if isinstance(options, IdentifyOptions):
+            return options if type(options) is cls else cls.from_any(options.to_dict())
         if not isinstance(options, dict):
             raise IdentificationError(f"options must be a dict, got {type(options).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(options) - known)
-        if unknown:
-            raise IdentificationError(f"unknown option(s) {unknown}; known: {sorted(known)}")
-        o = cls(**options)
-        o.validate()
-        return o
+        try:
+            return cls.model_validate(options)
+        except ValidationError as e:
+            raise IdentificationError(options_error_text(e)) from None
 
-    def validate(self, method: str | None = None):
-        """IdentificationError naming the first bad option (with ``method``: also the options
-        that need another method)."""
-        def bad(msg):
-            raise IdentificationError(f"option {msg}")
+    def check_method(self, method: str | None = None) -> "IdentifyOptions":
+        """IdentificationError for the options that need another method than ``method``."""
         if self.calibrate and method is not None and method != "oe":
-            bad(f"calibrate ({list(self.calibrate)}) needs method 'oe' (output error fits the sensor "
-                f"parameters); got method {method!r}")
-        if not (isinstance(self.passes, int) and 1 <= self.passes <= 50):
-            bad(f"passes must be an integer 1..50, got {self.passes!r}")
-        for name, allowed in (("between_passes", ("reinflate", "carry")), ("initial", ("base", "ls")),
-                              ("hold", ("linear", "zoh", "staircase")), ("covariance", ("block", "dense")),
-                              ("oe_start", ("ekf", "ls")), ("kernel", KERNELS),
-                              ("noise", ("given", "estimate")), ("outliers", ("reject", "keep"))):
-            if getattr(self, name) not in allowed:
-                bad(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("prior_fraction", "max_substep", "nis_factor", "ls_window_s", "outlier_threshold"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                bad(f"{name} must be a positive number, got {v!r}")
-        if self.control_delay_s is not None and not (isinstance(self.control_delay_s, (int, float))
-                                                     and 0 <= self.control_delay_s < 10):
-            bad(f"control_delay_s must be None or a number of seconds in [0, 10), got {self.control_delay_s!r}")
-        if not (isinstance(self.theta_q, (int, float)) and math.isfinite(self.theta_q) and self.theta_q >= 0):
-            bad(f"theta_q must be >= 0, got {self.theta_q!r}")
-        if not (isinstance(self.nis_steps, int) and self.nis_steps >= 1):
-            bad(f"nis_steps must be a positive integer, got {self.nis_steps!r}")
-        if not (isinstance(self.oe_max_nfev, int) and self.oe_max_nfev >= 1):
-            bad(f"oe_max_nfev must be a positive integer, got {self.oe_max_nfev!r}")
-        for name in ("meas_std", "state_q"):
-            d = getattr(self, name)
-            if not isinstance(d, dict):
-                bad(f"{name} must be a dict channel -> std")
-            for k, v in d.items():
-                if k not in CHANNELS:
-                    bad(f"{name} has unknown channel {k!r}; channels: {list(CHANNELS)}")
-                if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                    bad(f"{name}[{k!r}] must be a number >= 0, got {v!r}")
-        from .output_error import CALIBRATIONS
-        if not (isinstance(self.calibrate, (list, tuple)) and all(c in CALIBRATIONS for c in self.calibrate)):
-            bad(f"calibrate must be a list of {list(CALIBRATIONS)}, got {self.calibrate!r}")
-        if not isinstance(self.prior_std, dict):
-            bad("prior_std must be a dict name -> std")
-        for k, v in self.prior_std.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                bad(f"prior_std[{k!r}] must be a positive number, got {v!r}")
+            raise IdentificationError(
+                f"option calibrate ({list(self.calibrate)}) needs method 'oe' (output error fits the "
+                f"sensor parameters); got method {method!r}")
+        return self
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return self.model_dump()
 
     def filter_settings(self) -> FilterSettings:
         """The EKF's FilterSettings: every FilterSettings field that is an option here is copied
         (meas_std and state_q completed with the defaults); tests check the names and defaults
         of the shared fields agree."""
-        shared = {f.name for f in dataclasses.fields(FilterSettings)} & {f.name for f in dataclasses.fields(self)}
+        shared = {f.name for f in dataclasses.fields(FilterSettings)} & set(type(self).model_fields)
         kw = {n: getattr(self, n) for n in shared}
         kw["meas_std"] = {**DEFAULT_MEAS_STD, **self.meas_std}
         kw["state_q"] = {**DEFAULT_STATE_Q, **self.state_q}
         return FilterSettings(**kw)
+
+
+def options_error_text(e: ValidationError, prefix: str = "option") -> str:
+    """'option prior_fraction: Input should be ...; option meas_std.u: ...' (no input values: they
+    may be huge or not printable)."""
+    parts = []
+    for err in e.errors(include_url=False, include_input=False):
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"{prefix} {loc}: {err.get('msg')}" if loc else f"{prefix}s: {err.get('msg')}")
+    return "; ".join(parts[:10]) + (f" (and {len(parts) - 10} more)" if len(parts) > 10 else "")
 
 
 NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its expectation m
@@ -281,8 +290,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     t_start = time.perf_counter()
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
-    opts = IdentifyOptions.from_any(options)
-    opts.validate(method)
+    opts = IdentifyOptions.from_any(options).check_method(method)
     if base_model is None:
         from sim.modelfile import default_model
         base_model = default_model()
@@ -296,7 +304,7 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
     if opts.noise == "estimate":
         est, notes = noise_estimate(data, DEFAULT_MEAS_STD)
         given = dict(opts.meas_std)
-        opts = dataclasses.replace(opts, meas_std={**est, **given})
+        opts = opts.model_copy(update={"meas_std": {**est, **given}})
         extra["noise"] = {"method": "estimated from the trials (ident.noise)", "estimated": est,
                           "given": given, "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}
         warnings += notes

@@ -424,11 +424,9 @@ def test_failing_jobs_say_why(srv, trial_ids):
     bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),      # an option of another method
                      json={"trial_ids": trial_ids, "method": "ekf", "options": {"calibrate": ["gnss_offset"]}})
     assert bad.status_code == 422 and "calibrate" in bad.json()["detail"] and "'oe'" in bad.json()["detail"]
-    jid = start_job(srv, trial_ids, options={"free": ["X_nonexistent"]})
-    final = events(srv, jid)[-1]
-    assert final["status"] == "failed"
-    assert "X_nonexistent" in final["error"], final
-    assert final["model_id"] is None
+    bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),   # not a coefficient: refused at once
+                     json={"trial_ids": trial_ids, "method": "ekf", "options": {"free": ["X_nonexistent"]}})
+    assert bad.status_code == 422 and "options.free" in bad.json()["detail"], bad.text
     diverging = {**EKF_OPTIONS, "nis_factor": 1e-6, "nis_steps": 1}     # the filter's divergence test trips
     final = events(srv, start_job(srv, trial_ids, options=diverging))[-1]
     assert final["status"] == "failed" and "NIS" in final["error"], final

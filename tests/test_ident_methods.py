@@ -301,7 +301,7 @@ def test_options_and_filter_settings_share_names_and_defaults():
     fs = FilterSettings()
     opts = IdentifyOptions()
     shared = {f.name for f in dataclasses.fields(FilterSettings)} - {"check_every"}
-    missing = shared - {f.name for f in dataclasses.fields(IdentifyOptions)}
+    missing = shared - set(IdentifyOptions.model_fields)
     assert not missing, f"FilterSettings fields not settable through identify: {missing}"
     for n in shared - {"meas_std", "state_q"}:
         assert getattr(opts, n) == getattr(fs, n), n

@@ -4,6 +4,7 @@ POST /api/identifications {trial_ids, method, options, held_out_trial_ids} -> 20
 429 when the queue is full); GET /api/identifications; GET /api/identifications/{id} ->
 {status queued|running|done|failed|cancelled, progress 0..1, message, model_id, error, ...};
 POST /api/identifications/{id}/cancel (instructor; 409 when it has already ended);
+DELETE /api/identifications/{id} (instructor; 204; 409 while it is queued or running: cancel it first);
 GET /api/identifications/{id}/events: server-sent events, one ``status`` event (the same JSON as
 GET) at once and on every change, ending after the final status; ``?token=`` for EventSource.
 GET /identify: the identification page (static/identify.html).
@@ -15,17 +16,14 @@ import json
 from typing import Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
-from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..core.auth import Role, require_any, require_instructor, require_reader
-from .jobs import TERMINAL, JobStateError, QueueFull
-from ..core.pages import HEADERS, STATIC, TYPES
+from ident.errors import IdentificationError
 
-try:                                 # imported at start, not on the first request
-    from ident.api import IdentifyOptions
-except Exception:  # noqa: BLE001 - without ident the workers report the error of each job
-    IdentifyOptions = None
+from ..core.auth import Role, require_any, require_instructor, require_reader
+from .jobs import TERMINAL, JobOptions, JobStateError, QueueFull
+from ..core.pages import HEADERS, STATIC, TYPES
 
 router = APIRouter(tags=["identifications"])
 
@@ -43,19 +41,17 @@ class IdentificationCreate(BaseModel):
                                           description="ids of stored trials not fitted, on which the "
                                                       "report validates the model (default: none, and "
                                                       "the report validates on the fitted trials, saying so)")
-    options: dict = Field(default_factory=dict,
-                          description="ident.IdentifyOptions fields (free, prior_std, passes, ...) and "
-                                      "base_model_id (a stored model to start from; default 'default')")
+    options: JobOptions = Field(default_factory=JobOptions,
+                                description="ident.api.IdentifyOptions (free, prior_std, passes, ...; the one "
+                                            "schema of the identification options) and base_model_id (a "
+                                            "stored model to start from; default 'default')")
 
 
-def check_options(options: dict, method: str | None = None) -> None:
-    """422 for options ``ident`` would refuse (for that method), before the job is queued."""
-    if IdentifyOptions is None:
-        return
-    opts = {k: v for k, v in options.items() if k != "base_model_id"}
+def check_options(options: JobOptions, method: str | None = None) -> None:
+    """422 for options valid by themselves but not for that method, before the job is queued."""
     try:
-        IdentifyOptions.from_any(opts).validate(method)
-    except (ValueError, TypeError, KeyError) as e:
+        options.check_method(method)
+    except IdentificationError as e:
         raise HTTPException(422, f"invalid options: {e}") from None
 
 
@@ -76,11 +72,9 @@ def create_identification(body: IdentificationCreate, request: Request,
     if both:
         raise HTTPException(422, f"trial(s) {both[:10]} are both fitted (trial_ids) and held out "
                                  "(held_out_trial_ids): a held-out trial must not be fitted")
-    base = body.options.get("base_model_id")
-    if base is not None and (not isinstance(base, str) or st.models.get(base) is None):
+    base = body.options.base_model_id
+    if base is not None and st.models.get(base) is None:
         raise HTTPException(422, f"options.base_model_id: unknown model {base!r}")
-    if len(json.dumps(body.options)) > 20000:
-        raise HTTPException(422, "options: too large (at most 20000 characters of JSON)")
     check_options(body.options, body.method)
     try:
         job = st.jobs.submit(body.trial_ids, body.method, body.options, body.held_out_trial_ids)
@@ -115,6 +109,21 @@ def cancel_identification(job_id: str, request: Request, role: Role = Depends(re
         raise HTTPException(409, str(e)) from None
     except KeyError:
         raise HTTPException(404, f"no identification job with id {job_id!r}") from None
+
+
+@router.delete("/api/identifications/{job_id}", status_code=status.HTTP_204_NO_CONTENT,
+               response_class=Response,
+               responses={404: {"description": "no such job"},
+                          409: {"description": "the job is queued or running: cancel it first"}})
+def delete_identification(job_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
+    """Remove an ended job (done, failed or cancelled) from the store; the model it made stays."""
+    try:
+        request.app.state.jobs.delete(job_id)
+    except KeyError:
+        raise HTTPException(404, f"no identification job with id {job_id!r}") from None
+    except JobStateError as e:
+        raise HTTPException(409, str(e)) from None
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get("/api/identifications/{job_id}/events",

@@ -40,6 +40,12 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from typing import Annotated
+
+from pydantic import ConfigDict, Field, ValidationError
+
+from ident.api import IdentifyOptions, options_error_text
+
 from ..core.store import Store
 
 log = logging.getLogger("acv.jobs")
@@ -54,6 +60,44 @@ RESTART_ERROR = "interrupted by a restart: the service stopped while the job was
 
 class QueueFull(RuntimeError):
     pass
+
+
+class JobOptions(IdentifyOptions):
+    """The ``options`` of an identification job: ident.api.IdentifyOptions (the one schema of
+    the identification options) and the service's ``base_model_id``."""
+
+    model_config = ConfigDict(extra="forbid", title="JobOptions")
+
+    base_model_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")] | None = Field(
+        None, description="a stored model (GET /api/models) that gives the structure, the constants, the "
+                          "initial guess and the coefficients not freed; default: 'default'")
+
+    def ident_options(self) -> dict:
+        """What ``identify`` gets: the options given, without base_model_id."""
+        return self.model_dump(exclude_unset=True, exclude={"base_model_id"})
+
+
+def printable(value):
+    """``value`` with every string made encodable (lone surrogates escaped), recursively."""
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    if isinstance(value, list):
+        return [printable(v) for v in value]
+    if isinstance(value, dict):
+        return {printable(k): printable(v) for k, v in value.items()}
+    return value
+
+
+def stored_options(text: str) -> tuple[JobOptions | None, str | None]:
+    """A job row's options_json validated against JobOptions: (options, None), or (None, why)
+    for a record an older version stored without validating it."""
+    try:
+        return JobOptions.model_validate(json.loads(text)), None
+    except ValidationError as e:
+        why = options_error_text(e)
+    except (ValueError, TypeError, RecursionError) as e:
+        why = f"not readable JSON ({type(e).__name__})"
+    return None, printable(f"the stored options are not valid (a record of an older version): {why}")[:2000]
 
 
 class JobStateError(RuntimeError):
@@ -201,6 +245,15 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
 
 
 # -- the service side ------------------------------------------------------------------------
+def _id_list(text: str) -> list[str]:
+    """A stored list of trial ids (an older version's bad record: what of it is a list of strings)."""
+    try:
+        v = json.loads(text)
+    except (ValueError, TypeError, RecursionError):
+        return []
+    return [printable(x)[:100] for x in v[:50] if isinstance(x, str)] if isinstance(v, list) else []
+
+
 @dataclass
 class _Running:
     proc: object
@@ -272,8 +325,13 @@ class JobManager:
         self.trials.close()
 
     # -- requests -------------------------------------------------------------------------
-    def submit(self, trial_ids: list[str], method: str, options: dict,
+    def submit(self, trial_ids: list[str], method: str, options: JobOptions | dict | None,
                held_out_ids: list[str] | tuple = ()) -> dict:
+        """Record a queued job; ``options`` is validated (JobOptions) before anything is stored
+        and stored as given (the fields set)."""
+        if not isinstance(options, JobOptions):
+            options = JobOptions.model_validate(options or {})
+        given = options.model_dump(mode="json", exclude_unset=True)
         with self.lock:
             if len(self.waiting) >= self.settings.ident_queue_size:
                 raise QueueFull(f"the identification queue is full ({self.settings.ident_queue_size} jobs "
@@ -282,7 +340,7 @@ class JobManager:
             self.store.execute("INSERT INTO jobs (id, status, method, options_json, trial_ids_json, "
                                "held_out_ids_json, progress, message, created_at) "
                                "VALUES (?, 'queued', ?, ?, ?, ?, 0, ?, ?)",
-                               (jid, method, json.dumps(options), json.dumps(trial_ids),
+                               (jid, method, json.dumps(given), json.dumps(trial_ids),
                                 json.dumps(list(held_out_ids)), "waiting for a worker", time.time()))
             self.waiting.append(jid)
         return self.get(jid)
@@ -305,6 +363,27 @@ class JobManager:
                 self._set_live(jid, message="cancelling")
         return self.get(jid)
 
+    def delete(self, jid: str) -> None:
+        """Remove an ended job's record (and what a worker may have left of its files); the model
+        it made stays (a model of its own).  KeyError if unknown, JobStateError if queued or
+        running (cancel it first)."""
+        with self.lock:
+            r = self.store.one("SELECT status FROM jobs WHERE id = ?", (jid,))
+            if r is None:
+                raise KeyError(jid)
+            if r["status"] not in TERMINAL:
+                raise JobStateError(f"job {jid} is {r['status']}: cancel it first (POST "
+                                    f"/api/identifications/{jid}/cancel), then delete it")
+            self.store.execute("DELETE FROM jobs WHERE id = ?", (jid,))
+            live = self.live.pop(jid, None)
+        shutil.rmtree(self.models.dir / f".tmp-{model_id_for(jid)}", ignore_errors=True)
+        if live is not None:              # the event streams see the job gone
+            for loop, ev in list(live.subscribers):
+                try:
+                    loop.call_soon_threadsafe(ev.set)
+                except RuntimeError:
+                    pass
+
     def get(self, jid: str) -> dict | None:
         r = self.store.one("SELECT * FROM jobs WHERE id = ?", (jid,))
         return self._out(r) if r else None
@@ -314,13 +393,21 @@ class JobManager:
         return [self._out(r) for r in rows]
 
     def _out(self, r: dict) -> dict:
+        """The job's JSON.  A record an older version stored without validating it (options
+        nested 900 deep, lone surrogates, ...) still lists: its options are null and
+        ``options_error`` says why; its strings are made encodable."""
         live = self.live.get(r["id"])
+        options, options_error = stored_options(r["options_json"])
         out = {"id": r["id"], "status": r["status"], "method": r["method"],
-               "options": json.loads(r["options_json"]), "trial_ids": json.loads(r["trial_ids_json"]),
-               "held_out_trial_ids": json.loads(r["held_out_ids_json"]),
+               "options": options.model_dump(mode="json", exclude_unset=True) if options else None,
+               "trial_ids": _id_list(r["trial_ids_json"]),
+               "held_out_trial_ids": _id_list(r["held_out_ids_json"]),
                "progress": r["progress"], "message": r["message"], "model_id": r["model_id"],
                "error": r["error"], "created_at": r["created_at"], "started_at": r["started_at"],
                "finished_at": r["finished_at"]}
+        if options_error:
+            out["options_error"] = options_error
+        out = printable(out)
         if live is not None and r["status"] == "running":
             out["progress"], out["message"] = live.progress, live.message
         run = self.running.get(r["id"])
@@ -479,6 +566,12 @@ class JobManager:
 
     def _launch(self, job: dict) -> None:
         jid = job["id"]
+        row = self.store.one("SELECT options_json FROM jobs WHERE id = ?", (jid,))
+        opts, why = stored_options(row["options_json"]) if row else (None, "the job is gone")
+        if opts is None:                  # never run on options that were not validated
+            self._finish(jid, "failed", why, "failed")
+            return
+        base_id, options = opts.base_model_id, opts.ident_options()
         trials, held_out = [], []
         for ids, files, what in ((job["trial_ids"], trials, "trial"),
                                  (job["held_out_trial_ids"], held_out, "held-out trial")):
@@ -489,8 +582,6 @@ class JobManager:
                                                  "was accepted)", "failed")
                     return
                 files.append((tid, str(self.trials.file_path(rec)), rec["filename"]))
-        base_id = job["options"].get("base_model_id") if isinstance(job["options"], dict) else None
-        options = {k: v for k, v in job["options"].items() if k != "base_model_id"}
         base_path = None
         if base_id and base_id != "default":
             base_path = self.models.model_path(base_id)
