@@ -24,7 +24,6 @@ many coefficients ended at exactly +-20%, never moved).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import subprocess
 import sys
 import time

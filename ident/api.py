@@ -45,6 +45,9 @@ from .noise import estimate as noise_estimate
 from .result import IdentificationResult
 
 METHODS = ("ekf", "ls", "oe")
+DATA_ERRORS = (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError, ValueError)
+"""What numbers out of range raise in numpy / scipy: identify reports them as IdentificationError
+(which trial, when known) -- a job that fails on its data says what in the data was wrong."""
 
 
 def _num(lo=None, hi=None, *, gt=None, lt=None, description=None):
@@ -287,6 +290,16 @@ class _Progress:
 
 def identify(trials, method: str = "ekf", options=None, progress=None, cancel=None,
              base_model=None) -> IdentificationResult:
+    try:
+        return _identify(trials, method, options, progress, cancel, base_model)
+    except (IdentificationError, Cancelled):
+        raise
+    except DATA_ERRORS as e:
+        raise IdentificationError(f"the {method} computation failed on these trials' data ({type(e).__name__}: "
+                                  f"{e}); check the logs for values far beyond a craft's motion") from e
+
+
+def _identify(trials, method, options, progress, cancel, base_model) -> IdentificationResult:
     t_start = time.perf_counter()
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
@@ -506,8 +519,17 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                 def tick(k, base_done=base_done, msg=msg):
                     prog.report(base_done + k, msg)
 
-                run = ekf.run_trial(tr, tick=tick, tick_every=every, smoother=last and opts.smoother,
-                                    hist_every=max(1, len(tr) // 100))
+                try:
+                    run = ekf.run_trial(tr, tick=tick, tick_every=every, smoother=last and opts.smoother,
+                                        hist_every=max(1, len(tr) // 100))
+                except IdentificationError:
+                    raise
+                except DATA_ERRORS as e:   # the numbers of this trial broke the filter: say so, and where
+                    raise IdentificationError(f"the filter failed on this trial's data ({type(e).__name__}: "
+                                              f"{e}); values far beyond a craft's motion?", trial=tr.name) from None
+                if not np.all(np.isfinite(ekf.theta)):
+                    raise IdentificationError("the filter diverged: the coefficient estimates are not finite after "
+                                              "this trial", trial=tr.name)
                 total_done += len(tr)
                 prog.report(total_done, msg)
                 ev = max(1, len(tr) // 100)

@@ -799,9 +799,15 @@ def trial_delay(trial: TrialData, delay: float | None) -> float:
     return 0.5 * dt if 0.0 < dt < 10.0 else 0.0
 
 
+MAX_SUBSTEPS_PER_SAMPLE = 100_000    # 10^4 s at the default 0.1 s: a gap no trial log has
+MAX_SUBSTEPS_PER_TRIAL = 20_000_000  # about 23 days of log at the default 0.1 s
+
+
 def substeps(trial: TrialData, hold: str, max_substep: float) -> list:
     """Sub-steps per interval (index k: interval k-1 -> k; 0 at k = 0): intervals no longer
-    than max_substep, or, for the "staircase" hold, the simulator's own step (meta "dt")."""
+    than max_substep, or, for the "staircase" hold, the simulator's own step (meta "dt").
+    IdentificationError (trial, time) where the samples are so far apart (for that step) that
+    the propagation would never end: time stretched by 1e300 passes the log reader.)"""
     tl = trial.t.tolist()
     step = max_substep
     if hold == "staircase":
@@ -809,7 +815,25 @@ def substeps(trial: TrialData, hold: str, max_substep: float) -> list:
             step = float((trial.meta or {}).get("dt", max_substep))
         except (TypeError, ValueError):
             step = max_substep
-    return [max(1, int(math.ceil((tl[k] - tl[k - 1]) / step - 1e-6))) if k else 0 for k in range(len(tl))]
+    if not (math.isfinite(step) and step > 0):
+        raise IdentificationError(f"the propagation step must be a positive number of seconds, got {step!r} "
+                                  "(max_substep, or meta 'dt' with hold 'staircase')", trial=trial.name)
+    out, total = [0], 0
+    for k in range(1, len(tl)):
+        gap = tl[k] - tl[k - 1]
+        n = gap / step
+        if not n <= MAX_SUBSTEPS_PER_SAMPLE:        # also inf / nan (a gap too large for a float)
+            raise IdentificationError(
+                f"the {gap:.4g} s between samples {k - 1} and {k} would need {n:.3g} propagation sub-steps "
+                f"of {step:g} s (at most {MAX_SUBSTEPS_PER_SAMPLE} per sample): the time column is not a "
+                "plausible trial's (split the log at the gap)", trial=trial.name, time_s=tl[k - 1])
+        n = max(1, int(math.ceil(n - 1e-6)))
+        total += n
+        out.append(n)
+    if total > MAX_SUBSTEPS_PER_TRIAL:
+        raise IdentificationError(f"the trial's {tl[-1] - tl[0]:.4g} s would need {total} propagation sub-steps "
+                                  f"of {step:g} s (at most {MAX_SUBSTEPS_PER_TRIAL} per trial)", trial=trial.name)
+    return out
 
 
 def hold_inputs(trial: TrialData, hold: str, delay: float = 0.0):

@@ -99,19 +99,29 @@ def forces_from_accelerations(model, S, acc):
     return np.vstack([Mx * acc[0] - My * v * r, My * acc[1] + Mx * u * r, Jz * acc[2]])
 
 
-def fit_arrays(model, blocks, free, prior_mean=None, prior_std=None, weights=None) -> LSResult:
+def fit_arrays(model, blocks, free, prior_mean=None, prior_std=None, weights=None, names=None) -> LSResult:
     """Least squares on blocks [(S (6, N), C (4, N), W (2, N), acc (3, N)), ...].
 
     free: indices of the coefficients to estimate (the others keep model.theta); prior_mean,
     prior_std (nf,): the Gaussian prior (None: no prior rows); weights (3,): fixed equation
-    weights (None: the two-pass residual weighting)."""
+    weights (None: the two-pass residual weighting); names: the blocks' trial names (in the
+    IdentificationError for a block whose equations are not finite)."""
     free = np.asarray(free, dtype=int)
     theta = model.theta.copy()
     fixed = np.setdiff1d(np.arange(len(theta)), free)
     A_eq, b_eq = [[], [], []], [[], [], []]
-    for S, C, W, acc in blocks:
-        Phi, F0 = model.regressor_batch(S, C, W)                 # (3, n, N), (3, N)
-        F = forces_from_accelerations(model, S, acc)
+    names = list(names) if names is not None else [None] * len(blocks)
+    for (S, C, W, acc), name in zip(blocks, names):
+        with np.errstate(over="ignore", invalid="ignore"):
+            Phi, F0 = model.regressor_batch(S, C, W)             # (3, n, N), (3, N)
+            F = forces_from_accelerations(model, S, acc)
+        for what, a in (("smoothed states and accelerations", np.concatenate([S.ravel(), acc.ravel()])),
+                        ("regressors of the equations", np.asarray(Phi)),
+                        ("forces", np.concatenate([F.ravel(), np.asarray(F0).ravel()]))):
+            if not np.all(np.isfinite(a)):
+                big = float(np.nanmax(np.abs(S[np.isfinite(S)]))) if np.any(np.isfinite(S)) else math.nan
+                raise IdentificationError(f"least squares: the {what} are not finite (the largest state value is "
+                                          f"{big:.3g}: values far beyond a craft's motion)", trial=name)
         for e in range(3):
             b = F[e] - F0[e] - theta[fixed] @ Phi[e, fixed, :]
             A_eq[e].append(Phi[e, free, :].T)
@@ -135,15 +145,18 @@ def fit_arrays(model, blocks, free, prior_mean=None, prior_std=None, weights=Non
         zs, *_ = np.linalg.lstsq(As, b, rcond=None)
         return zs / cs, A, b, cs, nrows
 
-    if weights is None:
-        w = np.array([1.0 / max(np.sqrt(np.mean(b_eq[e] ** 2)), 1e-300) for e in range(3)])
-        th, *_ = solve(w)
-        sig = np.array([np.sqrt(np.mean((A_eq[e] @ th - b_eq[e]) ** 2)) for e in range(3)])
-        floor = np.array([1e-9 * np.sqrt(np.mean(b_eq[e] ** 2)) + 1e-12 for e in range(3)])
-        w = 1.0 / np.maximum(sig, floor)
-    else:
-        w = np.asarray(weights, dtype=float)
-    th, A, b, cs, nrows = solve(w)
+    try:
+        if weights is None:
+            w = np.array([1.0 / max(np.sqrt(np.mean(b_eq[e] ** 2)), 1e-300) for e in range(3)])
+            th, *_ = solve(w)
+            sig = np.array([np.sqrt(np.mean((A_eq[e] @ th - b_eq[e]) ** 2)) for e in range(3)])
+            floor = np.array([1e-9 * np.sqrt(np.mean(b_eq[e] ** 2)) + 1e-12 for e in range(3)])
+            w = 1.0 / np.maximum(sig, floor)
+        else:
+            w = np.asarray(weights, dtype=float)
+        th, A, b, cs, nrows = solve(w)
+    except np.linalg.LinAlgError as e:
+        raise IdentificationError(f"least squares did not converge on these data ({e})") from None
     res = A @ th - b
     dof = max(1, len(b) - len(free))
     s2 = float(res @ res) / dof
@@ -163,4 +176,4 @@ def fit_trials(model, trials, free, prior_mean=None, prior_std=None, window_s: f
     for tr in trials:
         _, S, acc, C, W = smoothed_motion(tr, window_s)
         blocks.append((S, C, W, acc))
-    return fit_arrays(model, blocks, free, prior_mean, prior_std)
+    return fit_arrays(model, blocks, free, prior_mean, prior_std, names=[tr.name for tr in trials])

@@ -131,6 +131,24 @@ def _load_function(spec: str):
     return getattr(importlib.import_module(mod), name)
 
 
+def data_error_text(e, job: dict) -> str:
+    """An IdentificationError's text with the trial named as uploaded: identify names trial k of
+    its list "k:<name in the log's metadata>" (or "trial<k>"); the job knows trial k's file name.
+    "trial 'x.csv' (0:zigzag 20/20), t = 12.30 s: the state u=1e+308 left the physical range"."""
+    import re
+    trial = getattr(e, "trial", None)
+    m = re.match(r"^(?:(\d+):|trial(\d+)$)", trial or "")
+    files = job.get("trials") or []
+    if m is None or int(m.group(1) or m.group(2)) >= len(files):
+        return str(e)
+    k = int(m.group(1) or m.group(2))
+    _, _, filename = files[k]
+    where = f"trial {filename!r}" + (f" ({trial})" if trial not in (filename, f"{k}:{filename}") else "")
+    if getattr(e, "time_s", None) is not None:
+        where += f", t = {e.time_s:.2f} s"
+    return f"{where}: {getattr(e, 'reason', str(e))}"
+
+
 WORKER_NICE = 10   # identification workers run at a lower CPU priority than the server
 
 
@@ -176,11 +194,13 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
             out.send((jid, "cancelled", {}))
             return
         except IdentificationError as e:
-            out.send((jid, "failed", {"error": f"identification failed: {e}"}))
+            out.send((jid, "failed", {"error": f"identification failed: {data_error_text(e, job)}"}))
             return
         bad = [n for n, v in zip(result.names, result.theta) if not math.isfinite(float(v))]
         if bad:
-            out.send((jid, "failed", {"error": f"identification diverged: non-finite estimates of {bad}"}))
+            names = [name for _, _, name in job["trials"]]
+            out.send((jid, "failed", {"error": f"identification diverged on trial(s) {names}: non-finite "
+                                               f"estimates of {bad}"}))
             return
         if cancel.is_set():
             out.send((jid, "cancelled", {}))
