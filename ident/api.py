@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictBool, ValidationError,
+                      WithJsonSchema, field_validator)
 
 from sim.mmg import STRUCTURES, MMGModel
 
@@ -60,8 +61,19 @@ def _int(lo, hi):
     return Annotated[int, Field(strict=True, ge=lo, le=hi)]
 
 
-CoefficientName = Literal[tuple(sorted({t.name for terms in STRUCTURES.values() for t in terms}))]
-"""Any coefficient name of a structure of sim.mmg."""
+COEFFICIENT_NAMES = tuple(sorted({t.name for terms in STRUCTURES.values() for t in terms}))
+
+
+def _known_coefficient(name: str) -> str:
+    if name not in COEFFICIENT_NAMES:
+        raise ValueError(f"unknown coefficient {name[:40]!r}: the coefficients of sim.mmg's structures are "
+                         f"{', '.join(COEFFICIENT_NAMES)}")
+    return name
+
+
+CoefficientName = Annotated[str, Field(strict=True, max_length=40), AfterValidator(_known_coefficient),
+                            WithJsonSchema({"type": "string", "enum": list(COEFFICIENT_NAMES)})]
+"""Any coefficient name of a structure of sim.mmg (identify checks it against the base model's)."""
 Channel = Literal[CHANNELS]
 Calibration = Literal[tuple(output_error.CALIBRATIONS)]
 MAX_COEFFICIENTS = 200
@@ -213,7 +225,8 @@ def options_error_text(e: ValidationError, prefix: str = "option") -> str:
     for err in e.errors(include_url=False, include_input=False):
         loc = ".".join(str(x) for x in err.get("loc", ()))
         parts.append(f"{prefix} {loc}: {err.get('msg')}" if loc else f"{prefix}s: {err.get('msg')}")
-    return "; ".join(parts[:10]) + (f" (and {len(parts) - 10} more)" if len(parts) > 10 else "")
+    text = "; ".join(parts[:10]) + (f" (and {len(parts) - 10} more)" if len(parts) > 10 else "")
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 NIS_WARN_FACTOR = 10.0    # mean NIS on the last pass above this many times its expectation m

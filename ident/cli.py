@@ -23,33 +23,75 @@ from sim.triallog import TrialLogError, read_trial_log
 from .errors import Cancelled, IdentificationError
 
 
-class TerminalProgress:
-    """A one-line progress bar redrawn with carriage returns (no dependency)."""
+PLAIN_MIN_GAP_S = 2.0       # not a terminal: at most one progress line this often (a new stage) ...
+PLAIN_INTERVAL_S = 10.0     # ... and one at least this often while the stage goes on
 
-    def __init__(self, stream=None, width: int = 30, enabled: bool = True):
+
+class TerminalProgress:
+    """Progress on ``stream`` (default stderr).  On a terminal: a one-line bar redrawn with
+    carriage returns.  Not a terminal (``acv-ident fit ... > log 2>&1``, a pipe): plain lines,
+    one at a stage change (a new message) at most every PLAIN_MIN_GAP_S, one every
+    PLAIN_INTERVAL_S while a stage lasts, the first and the last.  ``tty`` overrides the
+    detection (``stream.isatty()``); ``clock`` is for tests."""
+
+    def __init__(self, stream=None, width: int = 30, enabled: bool = True, tty: bool | None = None,
+                 clock=time.perf_counter):
         self.stream = stream if stream is not None else sys.stderr
-        self.width, self.enabled = width, enabled
-        self.t0 = time.perf_counter()
+        self.width, self.enabled, self.clock = width, enabled, clock
+        if tty is None:
+            try:
+                tty = bool(self.stream.isatty())
+            except (AttributeError, ValueError):
+                tty = False
+        self.tty = tty
+        self.t0 = clock()
         self.last = ""
         self.key = None
+        self.plain_t = None          # plain lines: when the last was written, its message, the one pending
+        self.plain_msg = None
+        self.pending = None
 
     def __call__(self, fraction: float, message: str):
         if not self.enabled:
             return
+        if not self.tty:
+            return self._plain(fraction, message)
         key = (int(fraction * 100), message)          # redraw on a new percent or message
         if key == self.key:
             return
         self.key = key
         n = int(round(fraction * self.width))
         line = (f"\r[{'#' * n}{'.' * (self.width - n)}] {100 * fraction:5.1f}% "
-                f"{time.perf_counter() - self.t0:6.1f} s  {message[:60]:<60}")
+                f"{self.clock() - self.t0:6.1f} s  {message[:60]:<60}")
         if line != self.last:
             self.stream.write(line)
             self.stream.flush()
             self.last = line
 
+    def _plain(self, fraction: float, message: str):
+        now = self.clock()
+        since = None if self.plain_t is None else now - self.plain_t
+        due = (since is None or fraction >= 1.0 or since >= PLAIN_INTERVAL_S
+               or (message != self.plain_msg and since >= PLAIN_MIN_GAP_S))
+        if not due:
+            self.pending = (fraction, message, now)
+            return
+        self._write_plain(fraction, message, now)
+
+    def _write_plain(self, fraction, message, now):
+        self.stream.write(f"[{100 * fraction:5.1f}%] {now - self.t0:6.1f} s  {message}\n")
+        self.stream.flush()
+        self.plain_t, self.plain_msg, self.pending = now, message, None
+        self.last = message
+
     def close(self):
-        if self.enabled and self.last:
+        if not self.enabled:
+            return
+        if not self.tty:
+            if self.pending is not None:        # the last state, if it was not written
+                self._write_plain(*self.pending)
+            return
+        if self.last:
             self.stream.write("\n")
             self.stream.flush()
 

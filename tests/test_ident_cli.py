@@ -41,7 +41,7 @@ def test_fit_writes_a_model_file_sim_flies(files, capsys):
                "--out", str(out)])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert "\r[" in cap.err and "100.0%" in cap.err             # the terminal progress bar
+    assert "\r" not in cap.err and "100.0%" in cap.err           # not a terminal: plain progress lines
     m = load_model(out)
     for n in FREE.split(","):
         i = truth.coefficient_names.index(n)
@@ -120,12 +120,47 @@ def test_validate(files, capsys):
 def test_progress_bar_uses_carriage_returns():
     import io
     s = io.StringIO()
-    bar = TerminalProgress(stream=s, width=10)
+    bar = TerminalProgress(stream=s, width=10, tty=True)
     bar(0.5, "half")
     bar(1.0, "done")
     bar.close()
     text = s.getvalue()
     assert text.count("\r") == 2 and "[#####.....]" in text and "[##########]" in text and text.endswith("\n")
+
+
+def test_progress_without_a_terminal_is_plain_lines(files):
+    """Issue 11 item 17: `acv-ident fit ... > log 2>&1` wrote hundreds of carriage-return redraws
+    into one line of the log.  Not a terminal: plain lines, at most one every PLAIN_MIN_GAP_S."""
+    import time
+
+    from ident.cli import PLAIN_MIN_GAP_S
+    d, base, paths, _ = files
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "ident.cli", "fit", str(paths[0]), "--method", "ekf", "--free", FREE,
+                        "--base", str(base), "--passes", "2", "--out", str(d / "plain.json")],
+                       capture_output=True, timeout=600)          # bytes: text mode would turn \r into \n
+    elapsed = time.monotonic() - t0
+    out, err = r.stdout.decode(), r.stderr.decode()
+    assert r.returncode == 0, err
+    assert "\r" not in out and "\r" not in err, err[:500]
+    lines = [ln for ln in err.split("\n") if "%" in ln]
+    assert 2 <= len(lines) <= 2 + elapsed / PLAIN_MIN_GAP_S, lines
+    assert "100.0%" in lines[-1], lines
+
+
+def test_plain_progress_lines_are_spaced():
+    import io
+    now = [0.0]
+    s = io.StringIO()
+    bar = TerminalProgress(stream=s, clock=lambda: now[0])
+    for k in range(1, 1001):                   # 1000 calls over 100 s, the stage changing every 10 s
+        now[0] = k * 0.1
+        bar(k / 1000, f"stage {k // 100}")
+    bar.close()
+    lines = s.getvalue().splitlines()
+    assert "\r" not in s.getvalue()
+    assert 10 <= len(lines) <= 2 + 100 / 2, lines          # every stage seen, at most one line per 2 s
+    assert lines[-1].startswith("[100.0%]"), lines
 
 
 def test_entry_point_is_installed():
