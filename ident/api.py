@@ -188,7 +188,9 @@ class IdentifyOptions(BaseModel):
         if options is None:
             return cls()
         if isinstance(options, IdentifyOptions):
-            return options if type(options) is cls else cls.from_any(options.to_dict())
+            if type(options) is cls:
+                return options
+            return cls.from_any(options.model_dump(include=set(cls.model_fields), exclude_unset=True))
         if not isinstance(options, dict):
             raise IdentificationError(f"options must be a dict, got {type(options).__name__}")
         try:

@@ -109,7 +109,7 @@ def _read_logs(paths):
 
 
 def cmd_fit(a) -> int:
-    from .api import identify
+    from .api import IdentifyOptions, identify
     logs = _read_logs(a.trials)
     held_out = _read_logs(a.held_out or [])
     if held_out and not a.report:
@@ -132,6 +132,7 @@ def cmd_fit(a) -> int:
         options["outliers"] = a.outliers
     if a.calibrate:
         options["calibrate"] = [c.strip() for c in a.calibrate.split(",") if c.strip()]
+    options = IdentifyOptions.from_any(options).check_method(a.method)   # before anything runs: the one schema
     bar = TerminalProgress(enabled=not a.no_progress)
     try:
         result = identify(logs, method=a.method, options=options, progress=bar, base_model=base)
