@@ -29,7 +29,6 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-
 from typing import Annotated, Literal
 
 import numpy as np
@@ -51,10 +50,9 @@ DATA_ERRORS = (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDiv
 (which trial, when known) -- a job that fails on its data says what in the data was wrong."""
 
 
-def _num(lo=None, hi=None, *, gt=None, lt=None, description=None):
+def _num(lo=None, hi=None, *, gt=None, lt=None):
     """A strict, finite float (an int is accepted; a bool or a string is not) within bounds."""
-    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=lo, le=hi, gt=gt, lt=lt,
-                                  description=description)]
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=lo, le=hi, gt=gt, lt=lt)]
 
 
 def _int(lo, hi):
@@ -87,7 +85,8 @@ class IdentifyOptions(BaseModel):
     against it, the service takes it as the ``options`` of POST /api/identifications (its OpenAPI
     document describes it) and the result and report carry its dump (``to_dict``).  Unknown
     fields are refused; numbers are strict (no booleans or strings as numbers) and finite,
-    within the bounds below; coefficient names (``free``, ``prior_std``) must be those of a
+    within the bounds of the declarations below (generous: they refuse only the absurd, such
+    as a 401-digit integer); coefficient names (``free``, ``prior_std``) must be those of a
     structure of sim.mmg (``identify`` then checks them against the base model's).
 
     free: names of the coefficients to estimate (None: all of the structure); the others keep
@@ -221,12 +220,21 @@ class IdentifyOptions(BaseModel):
 
 
 def options_error_text(e: ValidationError, prefix: str = "option") -> str:
-    """'option prior_fraction: Input should be ...; option meas_std.u: ...' (no input values: they
-    may be huge or not printable)."""
+    """'option prior_fraction: Input should be ...; unknown option 'bogus' ...' -- input values
+    only where they are short strings (a huge number or a deep list is not repeated)."""
     parts = []
-    for err in e.errors(include_url=False, include_input=False):
-        loc = ".".join(str(x) for x in err.get("loc", ()))
-        parts.append(f"{prefix} {loc}: {err.get('msg')}" if loc else f"{prefix}s: {err.get('msg')}")
+    for err in e.errors(include_url=False):
+        loc = [str(x) for x in err.get("loc", ()) if x != "[key]"]
+        where, kind, inp = ".".join(loc), err.get("type"), err.get("input")
+        shown = repr(inp) if isinstance(inp, str) and len(inp) <= 40 else None
+        if kind == "extra_forbidden" and len(loc) == 1:
+            parts.append(f"unknown option {loc[0]!r}; known: {sorted(IdentifyOptions.model_fields)}")
+        elif kind == "literal_error" and loc[:1] in (["meas_std"], ["state_q"]) and len(loc) == 2:
+            parts.append(f"{prefix} {where}: unknown channel{' ' + shown if shown else ''}; channels: {list(CHANNELS)}")
+        elif kind == "too_short" and loc == ["free"]:
+            parts.append("no free coefficients: option 'free' is empty (leave it out to free all)")
+        else:
+            parts.append(f"{prefix} {where}: {err.get('msg')}" if where else f"{prefix}s: {err.get('msg')}")
     text = "; ".join(parts[:10]) + (f" (and {len(parts) - 10} more)" if len(parts) > 10 else "")
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 

@@ -2,7 +2,8 @@
 
 ``JobManager(store, trials, models, settings)``: ``submit(trial_ids, method, options,
 held_out_ids)`` records a queued job (``QueueFull`` when ``settings.ident_queue_size`` jobs
-already wait), ``cancel(id)``, ``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
+already wait; ``options`` a JobOptions, validated before anything is stored), ``cancel(id)``,
+``delete(id)`` (an ended job's record), ``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
 the server-sent events), ``start()`` / ``stop()`` (the lifespan).
 
 Each running job is one ``multiprocessing`` process of the 'spawn' context (at most
@@ -32,6 +33,7 @@ import math
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
+import re
 import secrets
 import shutil
 import threading
@@ -135,7 +137,6 @@ def data_error_text(e, job: dict) -> str:
     """An IdentificationError's text with the trial named as uploaded: identify names trial k of
     its list "k:<name in the log's metadata>" (or "trial<k>"); the job knows trial k's file name.
     "trial 'x.csv' (0:zigzag 20/20), t = 12.30 s: the state u=1e+308 left the physical range"."""
-    import re
     trial = getattr(e, "trial", None)
     m = re.match(r"^(?:(\d+):|trial(\d+)$)", trial or "")
     files = job.get("trials") or []
