@@ -338,7 +338,7 @@ def test_held_out_trials_are_validated_on_not_fitted(srv, trial_ids):
     r = post({"trial_ids": fit, "held_out_trial_ids": [fit[0]]})
     assert r.status_code == 422 and fit[0] in r.json()["detail"] and "both" in r.json()["detail"]
     r = post({"trial_ids": fit, "held_out_trial_ids": ["0123456789abcdef"]})
-    assert r.status_code == 422 and "held_out_trial_ids" in r.json()["detail"]
+    assert r.status_code == 404 and "held_out_trial_ids" in r.json()["detail"]
     r = post({"trial_ids": fit, "held_out_trial_ids": held + held})
     assert r.status_code == 422 and "twice" in r.json()["detail"]
     r = post({"trial_ids": fit, "held_out_trial_ids": held})

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ident.errors import IdentificationError
 
 from ..core.auth import Role, require_any, require_instructor, require_reader
+from ..core.paging import PAGE_HEADERS, Page, page, paged_query
 from .jobs import TERMINAL, JobOptions, JobStateError, QueueFull
 from ..core.pages import HEADERS, STATIC, TYPES
 
@@ -56,15 +57,16 @@ def check_options(options: JobOptions, method: str | None = None) -> None:
 
 
 @router.post("/api/identifications", status_code=status.HTTP_202_ACCEPTED,
-             responses={429: {"description": "the job queue is full"},
-                        422: {"description": "unknown trial ids or invalid options"}})
+             responses={404: {"description": "a trial id or options.base_model_id names nothing stored"},
+                        429: {"description": "the job queue is full"},
+                        422: {"description": "invalid options, a trial listed twice, or fitted and held out"}})
 def create_identification(body: IdentificationCreate, request: Request,
                           role: Role = Depends(require_instructor)):
     st = request.app.state
     for field, ids in (("trial_ids", body.trial_ids), ("held_out_trial_ids", body.held_out_trial_ids)):
         missing = [t for t in ids if st.trials.get(t) is None]
         if missing:
-            raise HTTPException(422, f"{field}: unknown trial id(s) {missing[:10]} (GET /api/trials lists "
+            raise HTTPException(404, f"{field}: unknown trial id(s) {missing[:10]} (GET /api/trials lists "
                                      "the stored ones)")
         if len(set(ids)) != len(ids):
             raise HTTPException(422, f"{field} lists a trial twice")
@@ -74,7 +76,7 @@ def create_identification(body: IdentificationCreate, request: Request,
                                  "(held_out_trial_ids): a held-out trial must not be fitted")
     base = body.options.base_model_id
     if base is not None and st.models.get(base) is None:
-        raise HTTPException(422, f"options.base_model_id: unknown model {base!r}")
+        raise HTTPException(404, f"options.base_model_id: unknown model {base!r}")
     check_options(body.options, body.method)
     try:
         job = st.jobs.submit(body.trial_ids, body.method, body.options, body.held_out_trial_ids)
@@ -83,9 +85,12 @@ def create_identification(body: IdentificationCreate, request: Request,
     return JSONResponse(job, status_code=202, headers={"Location": f"/api/identifications/{job['id']}"})
 
 
-@router.get("/api/identifications")
-def list_identifications(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    return request.app.state.jobs.list()
+@router.get("/api/identifications", responses={200: {"headers": PAGE_HEADERS}})
+def list_identifications(request: Request, response: Response, role: Role = Depends(require_any),
+                         p: Page = Depends(page)) -> list[dict]:
+    """The identification jobs, newest first, a page at a time (``?limit=``, ``?offset=``)."""
+    jobs = request.app.state.jobs
+    return paged_query(jobs.list, jobs.count(), p, request, response)
 
 
 def _job(request: Request, job_id: str) -> dict:

@@ -409,9 +409,14 @@ class JobManager:
         r = self.store.one("SELECT * FROM jobs WHERE id = ?", (jid,))
         return self._out(r) if r else None
 
-    def list(self, limit: int = 200) -> list[dict]:
-        rows = self.store.query("SELECT * FROM jobs ORDER BY created_at DESC, id LIMIT ?", (limit,))
+    def list(self, limit: int = 200, offset: int = 0) -> list[dict]:
+        """The jobs, newest first."""
+        rows = self.store.query("SELECT * FROM jobs ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
+                                (limit, offset))
         return [self._out(r) for r in rows]
+
+    def count(self) -> int:
+        return int(self.store.one("SELECT COUNT(*) AS n FROM jobs")["n"])
 
     def _out(self, r: dict) -> dict:
         """The job's JSON.  A record an older version stored without validating it (options
