@@ -33,7 +33,7 @@ JOB_ID = r"^j-[0-9a-f]{12}$"
 
 
 class IdentificationCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     trial_ids: list[str] = Field(min_length=1, max_length=50,
                                  description="ids of stored trials (POST /api/trials)")
     method: Literal["ekf", "ls", "oe"] = Field("ekf", description="ekf (augmented-state EKF), ls (equation-"

@@ -29,7 +29,8 @@ router = APIRouter(prefix="/api", tags=["sessions"])
 
 
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown fields refused, JSON types strict (no boolean or string as a number)."""
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class SessionCreate(_Body):
