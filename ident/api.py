@@ -28,11 +28,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictBool, ValidationError,
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, ValidationError,
                       WithJsonSchema, field_validator)
 
 from sim.mmg import STRUCTURES, MMGModel
@@ -55,8 +54,15 @@ def _num(lo=None, hi=None, *, gt=None, lt=None):
     return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=lo, le=hi, gt=gt, lt=lt)]
 
 
+def _integral(v):
+    """JSON Schema's integer includes 3.0: take an integral float as that int (a bool, a string or
+    3.5 still fail the strict int check)."""
+    return int(v) if isinstance(v, float) and v.is_integer() and abs(v) < 2 ** 63 else v
+
+
 def _int(lo, hi):
-    return Annotated[int, Field(strict=True, ge=lo, le=hi)]
+    """A strict int within bounds (3 and 3.0 are accepted; True, "3" and 3.5 are not)."""
+    return Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=lo, le=hi)]
 
 
 COEFFICIENT_NAMES = tuple(sorted({t.name for terms in STRUCTURES.values() for t in terms}))
@@ -143,7 +149,8 @@ class IdentifyOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid", title="IdentifyOptions")
 
-    free: Annotated[list[CoefficientName], Field(min_length=1, max_length=MAX_COEFFICIENTS)] | None = None
+    free: Annotated[list[CoefficientName], Field(min_length=1, max_length=MAX_COEFFICIENTS,
+                                                 json_schema_extra={"uniqueItems": True})] | None = None
     prior_fraction: _num(gt=0.0, hi=1e3) = 0.5
     prior_std: Annotated[dict[CoefficientName, PositiveStd], Field(max_length=MAX_COEFFICIENTS)] = \
         Field(default_factory=dict)
@@ -170,7 +177,8 @@ class IdentifyOptions(BaseModel):
     identifiability: StrictBool = True
     outliers: Literal["reject", "keep"] = "reject"
     outlier_threshold: _num(gt=0.0, hi=1e6) = 8.0
-    calibrate: Annotated[list[Calibration], Field(max_length=len(output_error.CALIBRATIONS))] = \
+    calibrate: Annotated[list[Calibration], Field(max_length=len(output_error.CALIBRATIONS),
+                                                  json_schema_extra={"uniqueItems": True})] = \
         Field(default_factory=list)
 
     @field_validator("free", "calibrate")
@@ -269,7 +277,7 @@ def nis_warnings(history) -> list:
                     "the model (structure, fixed coefficients) or the noise settings do not fit these data")
             out.append(f"EKF, trial {tr['name']}: the innovations of {', '.join(high)} are "
                        + ", ".join(f"{v:.2g}" for v in high.values())
-                       + f" times their expected variance on the last pass (1 when model and noise fit"
+                       + " times their expected variance on the last pass (1 when model and noise fit"
                        + (f"; {rest}" if rest else "") + f"): {hint}")
     return out
 

@@ -247,19 +247,23 @@ def _edit_rows(path: Path, column: str, value) -> bytes:
 
 
 def test_a_job_failing_on_its_data_names_the_trial_and_the_cause(tmp_path):
-    """u = 1e308 in every row passes the reader; least squares then met LinAlgError ('SVD did not
-    converge') and the job said 'internal error in the identification worker'."""
+    """u = 1e308 in every row passed the reader; least squares then met LinAlgError ('SVD did not
+    converge') and the job said 'internal error in the identification worker'.  Now the reader's
+    physical limits refuse it (a trial stored before them still reaches the worker): the job names
+    the trial, the line and the limit."""
     csv = _edit_rows(zigzag_log(tmp_path / "zz.csv"), "u_mps", lambda c: "1e308")
     kind, payload = _run_worker(tmp_path, csv, "ls", {**FAST, "identifiability": False})
     assert kind == "failed", (kind, payload)
     err = payload["error"]
-    assert "internal error" not in err and "bad.csv" in err and "not finite" in err, err
+    assert "internal error" not in err and "bad.csv" in err and "u_mps" in err and "limit" in err, err
 
 
 def test_a_job_on_huge_sample_gaps_fails_at_once_naming_the_trial(tmp_path):
-    """Time stretched by 1e300 passes the reader (increasing, finite); the filter then needed about
-    1e300 propagation sub-steps per sample and never ended."""
-    csv = _edit_rows(zigzag_log(tmp_path / "zz.csv"), "time_s", lambda c: repr(float(c) * 1e300))
+    """Time stretched by 1e300 passed the reader (increasing, finite); the filter then needed about
+    1e300 propagation sub-steps per sample and never ended.  The reader now bounds the span to 24 h;
+    a gap of 22 h inside it still needs 8e5 sub-steps of 0.1 s."""
+    csv = _edit_rows(zigzag_log(tmp_path / "zz.csv"), "time_s",
+                     lambda c: repr(float(c) + (80000.0 if float(c) > 5.0 else 0.0)))
     kind, payload = _run_worker(tmp_path, csv, "ekf", {**FAST, "passes": 1, "identifiability": False,
                                                        "kernel": "numpy"}, timeout=60)
     assert kind == "failed", (kind, payload)

@@ -41,3 +41,9 @@ def test_wrong_json_types_are_refused(srv, method, path, body, field):
 def test_numbers_as_json_integers_are_still_numbers(srv):
     r = httpx.put(srv.url("/api/wind"), json={"speed_mps": 2, "from_deg": 10, "seed": 3}, headers=srv.headers())
     assert r.status_code == 200, r.text
+
+
+def test_an_integral_float_is_an_integer(srv):
+    """JSON Schema's integer includes 171.0 (schemathesis sends it as schema-valid)."""
+    r = httpx.put(srv.url("/api/wind"), json={"speed_mps": 2, "from_deg": 10, "seed": 171.0}, headers=srv.headers())
+    assert r.status_code == 200 and r.json()["wind"]["seed"] == 171, r.text

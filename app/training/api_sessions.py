@@ -13,10 +13,10 @@ from __future__ import annotations
 import asyncio
 import math
 import secrets
-from typing import Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
@@ -26,6 +26,12 @@ from .protocol import state_dict
 from .sessions import Session
 
 router = APIRouter(prefix="/api", tags=["sessions"])
+
+
+def integral(v):
+    """JSON Schema's integer includes 3.0: take an integral float as that int (a bool, a string or
+    3.5 still fail the strict int check)."""
+    return int(v) if isinstance(v, float) and v.is_integer() and abs(v) < 2 ** 63 else v
 
 
 class _Body(BaseModel):
@@ -46,7 +52,8 @@ class Wind(_Body):
     gust_speed_mps: float = Field(0.0, ge=0.0, le=20.0, allow_inf_nan=False, description="gust speed bound +- [m/s]")
     gust_dir_deg: float = Field(0.0, ge=0.0, le=90.0, allow_inf_nan=False, description="gust direction bound +- [deg]")
     gust_tau_s: float = Field(5.0, gt=0.0, le=600.0, allow_inf_nan=False, description="gust filter time constant [s]")
-    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seed: Annotated[int, BeforeValidator(integral)] = Field(0, ge=0, le=2**31 - 1,
+                                                            description="seed of the gusts (an integer)")
 
     def scenario(self, events: tuple = ()) -> WindScenario:
         return WindScenario(self.speed_mps, self.from_deg, self.gust_speed_mps, self.gust_dir_deg,
