@@ -62,7 +62,7 @@ def _integral(v):
 
 def _int(lo, hi):
     """A strict int within bounds (3 and 3.0 are accepted; True, "3" and 3.5 are not)."""
-    return Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=lo, le=hi)]
+    return Annotated[int, Field(strict=True, ge=lo, le=hi), BeforeValidator(_integral)]
 
 
 COEFFICIENT_NAMES = tuple(sorted({t.name for terms in STRUCTURES.values() for t in terms}))
