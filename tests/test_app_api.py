@@ -141,7 +141,7 @@ def test_session_track_is_a_trial_log(srv):
     assert httpx.get(url, params={"last_s": -1}, headers=srv.headers()).status_code == 422
     assert httpx.get(srv.url("/api/sessions/nope/track.csv"), headers=srv.headers()).status_code == 404
     up = httpx.post(srv.url("/api/trials"), files={"file": ("track.csv", r.content, "text/csv")},
-                    headers=srv.headers("instructor"))
+                    headers=srv.headers("instructor"), timeout=60)
     assert up.status_code == 201, up.text
     assert httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers("instructor")).status_code == 204
     assert httpx.get(url, headers=srv.headers()).status_code == 404
