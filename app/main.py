@@ -59,7 +59,8 @@ def restore_sessions(store: Store, manager: SessionManager) -> int:
         try:
             manager.create(rec["name"], rec["model_id"], rec["speed_kn"], rec["heading_deg"],
                            WindScenario.from_dict(rec["wind"]), session_id=rec["id"],
-                           control_token=rec["control_token"], created_at=rec["created_at"])
+                           control_token=rec["control_token"], created_at=rec["created_at"],
+                           x_m=rec.get("x_m", 0.0), y_m=rec.get("y_m", 0.0))
             n += 1
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)

@@ -157,22 +157,41 @@ class Store:
             self._db.close()
 
     # -- session records ------------------------------------------------------------------
+    # A session's start position lives in a table of its own, made when missing (not a numbered
+    # migration, so that it cannot collide with the identification service's schema versions;
+    # a session without a row starts at the origin, as every session did before).
+    _SESSION_STARTS = ("CREATE TABLE IF NOT EXISTS session_starts (id TEXT PRIMARY KEY, "
+                       "x_m REAL NOT NULL, y_m REAL NOT NULL)")
+
     def insert_session(self, rec: dict[str, Any]) -> None:
         r = dict(rec)
         r["wind_json"] = json.dumps(r.pop("wind"))
         r.setdefault("created_at", time.time())
-        self.execute("INSERT INTO sessions (id, name, model_id, control_token, speed_kn, heading_deg, "
-                     "wind_json, created_at) VALUES (:id, :name, :model_id, :control_token, :speed_kn, "
-                     ":heading_deg, :wind_json, :created_at)", r)
+        x_m, y_m = float(r.pop("x_m", 0.0)), float(r.pop("y_m", 0.0))
+        with self.transaction() as db:
+            db.execute("INSERT INTO sessions (id, name, model_id, control_token, speed_kn, heading_deg, "
+                       "wind_json, created_at) VALUES (:id, :name, :model_id, :control_token, :speed_kn, "
+                       ":heading_deg, :wind_json, :created_at)", r)
+            if x_m or y_m:
+                db.execute(self._SESSION_STARTS)
+                db.execute("INSERT OR REPLACE INTO session_starts (id, x_m, y_m) VALUES (?, ?, ?)",
+                           (r["id"], x_m, y_m))
 
     def update_session_wind(self, session_id: str, wind: dict) -> None:
         self.execute("UPDATE sessions SET wind_json = ? WHERE id = ?", (json.dumps(wind), session_id))
 
     def delete_session(self, session_id: str) -> bool:
-        return self.execute("DELETE FROM sessions WHERE id = ?", (session_id,)) > 0
+        with self.transaction() as db:
+            db.execute(self._SESSION_STARTS)
+            db.execute("DELETE FROM session_starts WHERE id = ?", (session_id,))
+            return db.execute("DELETE FROM sessions WHERE id = ?", (session_id,)).rowcount > 0
 
     def list_sessions(self) -> list[dict]:
-        rows = self.query("SELECT * FROM sessions ORDER BY created_at, id")
+        with self._lock:
+            self.execute(self._SESSION_STARTS)
+            rows = self.query("SELECT s.*, COALESCE(p.x_m, 0.0) AS x_m, COALESCE(p.y_m, 0.0) AS y_m "
+                              "FROM sessions s LEFT JOIN session_starts p ON p.id = s.id "
+                              "ORDER BY s.created_at, s.id")
         for r in rows:
             r["wind"] = json.loads(r.pop("wind_json"))
         return rows

@@ -9,11 +9,12 @@ DELETE /api/sessions/{id} (instructor); PUT /api/sessions/{id}/wind and PUT /api
 from __future__ import annotations
 
 import asyncio
+import math
 import secrets
 from typing import Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
@@ -29,11 +30,24 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+MAX_START_M = 100_000.0     # a start position at most 100 km from the origin
+
+
 class SessionCreate(_Body):
     model_id: str | None = Field(None, min_length=1, max_length=64, description="stored model id (default model if omitted)")
     name: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[^\x00-\x1f<>]+$")
     speed_kn: float = Field(30.0, ge=0.0, le=60.0, allow_inf_nan=False, description="initial speed [kn]")
     heading_deg: float = Field(0.0, ge=0.0, le=360.0, allow_inf_nan=False, description="initial heading [deg from north]")
+    x_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,
+                       description="start position north of the origin [m]")
+    y_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,
+                       description="start position east of the origin [m]")
+
+    @model_validator(mode="after")
+    def _near_enough(self):
+        if math.hypot(self.x_m, self.y_m) > MAX_START_M:
+            raise ValueError(f"the start position (x_m, y_m) must be at most {MAX_START_M:g} m from the origin")
+        return self
 
 
 class Wind(_Body):
@@ -80,7 +94,8 @@ class Scenario(_Body):
 def session_out(s: Session, request: Request, role: Role | None, with_token: bool = False) -> dict:
     hub = request.app.state.hub
     out = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
-           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
+           "x_m": s.x0_m, "y_m": s.y0_m,
+           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "x_m": s.x0_m, "y_m": s.y0_m},
            "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(), "watchers": hub.watchers(s.id),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
            "ws_path": f"/ws/sessions/{s.id}"}
@@ -100,12 +115,13 @@ def _session(request: Request, session_id: str) -> Session:
 async def create_session(body: SessionCreate, request: Request, role: Role = Depends(require_any)) -> dict:
     mgr = request.app.state.sessions
     # Resolving a stored model and finding its trim may read files: keep it off the event loop.
-    s = await asyncio.to_thread(mgr.create, body.name, body.model_id, body.speed_kn, body.heading_deg)
+    s = await asyncio.to_thread(lambda: mgr.create(body.name, body.model_id, body.speed_kn, body.heading_deg,
+                                                   x_m=body.x_m, y_m=body.y_m))
     try:
         request.app.state.store.insert_session(
             {"id": s.id, "name": s.name, "model_id": s.model_id, "control_token": s.control_token,
              "speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "wind": s.wind.to_dict(),
-             "created_at": s.created_at})
+             "created_at": s.created_at, "x_m": s.x0_m, "y_m": s.y0_m})
     except Exception:
         mgr.remove(s.id)
         raise

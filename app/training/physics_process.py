@@ -111,7 +111,8 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
             p = op[2]
             manager.create(p["name"], op[1], p["speed_kn"], p["heading_deg"],
                            WindScenario.from_dict(p["wind"]), session_id=p["id"],
-                           control_token="-", created_at=p["created_at"])
+                           control_token="-", created_at=p["created_at"],
+                           x_m=p.get("x_m", 0.0), y_m=p.get("y_m", 0.0))
         elif kind == "remove":
             manager.remove(op[1])
         elif kind == "model":
@@ -188,8 +189,8 @@ class RemoteSession:
 
     def __init__(self, owner: "RemoteSessions", local):
         self._owner = owner
-        for k in ("id", "name", "model_id", "control_token", "speed_kn", "heading_deg", "created_at",
-                  "wind", "wind_t0", "dt"):
+        for k in ("id", "name", "model_id", "model", "control_token", "speed_kn", "heading_deg",
+                  "x0_m", "y0_m", "created_at", "wind", "wind_t0", "dt"):
             setattr(self, k, getattr(local, k))
         self.latest = {**local.snapshot()}
         self.diverged = None
@@ -282,13 +283,14 @@ class RemoteSessions:
     # -- membership (the SessionManager interface) -------------------------------------------
     def create(self, name: str | None = None, model_id: str | None = None, speed_kn: float = 30.0,
                heading_deg: float = 0.0, wind: WindScenario = CALM, session_id: str | None = None,
-               control_token: str | None = None, created_at: float | None = None) -> RemoteSession:
+               control_token: str | None = None, created_at: float | None = None,
+               x_m: float = 0.0, y_m: float = 0.0) -> RemoteSession:
         mid, model = self.model_resolver(model_id)
         with self.lock:
             if len(self.sessions) >= self.max_sessions:
                 raise SessionError(f"too many sessions (at most {self.max_sessions})")
         local = make_session(mid, model, name or "craft", speed_kn, heading_deg, wind, self.dt,
-                             session_id, control_token, created_at)
+                             session_id, control_token, created_at, x_m, y_m)
         if not name:
             local.name = f"craft {local.id[:4]}"
         rs = RemoteSession(self, local)
@@ -309,7 +311,7 @@ class RemoteSessions:
             self._models_sent[id(model)] = key
         self._send(("create", key, {"id": rs.id, "name": rs.name, "speed_kn": rs.speed_kn,
                                     "heading_deg": rs.heading_deg, "wind": rs.wind.to_dict(),
-                                    "created_at": rs.created_at}))
+                                    "created_at": rs.created_at, "x_m": rs.x0_m, "y_m": rs.y0_m}))
 
     def remove(self, session_id: str) -> RemoteSession | None:
         with self.lock:

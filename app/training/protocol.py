@@ -105,6 +105,15 @@ class StateMessage(_Msg):
     wind_speed_mps: float
     wind_from_deg: float = Field(ge=0.0, lt=360.0)
     ack_seq: int | None = Field(description="seq of the last command applied")
+    cog_deg: float = Field(ge=0.0, lt=360.0, description="course over ground, 0-360 true: the direction "
+                           "of the velocity over the ground (u, v turned into the earth frame)")
+    sog_kn: float = Field(ge=0.0, description="speed over ground, hypot(u, v)")
+    air_speed_kn: float = Field(ge=0.0, description="speed through the air, hypot(u_a, v_a) (docs/model.md)")
+    apparent_wind_mps: float = Field(ge=0.0, description="apparent wind speed, hypot(u_a, v_a)")
+    apparent_wind_rel_deg: float = Field(ge=-180.0, le=180.0, description="where the apparent wind comes "
+                                         "from, relative to the bow, + starboard: atan2(v_a, u_a)")
+    wind_rel_deg: float = Field(ge=-180.0, le=180.0, description="where the true wind comes from, relative "
+                                "to the bow, + starboard")
 
 
 class ErrorMessage(_Msg):
@@ -132,9 +141,40 @@ CLOSE_NOT_FOUND = 4404       # no such session
 CLOSE_ENDED = 4410           # the session was deleted
 
 
+_R2D = 180.0 / math.pi
+
+
 def _deg360(a: float) -> float:
     d = math.degrees(a) % 360.0
     return 0.0 if d >= 360.0 else d
+
+
+def _wrap180(d: float) -> float:
+    d = (d + 180.0) % 360.0 - 180.0
+    return 180.0 if d == -180.0 else d
+
+
+def derived(snap: dict) -> tuple:
+    """(cog_deg 0-360, sog [m/s], air speed [m/s], apparent wind from relative to the bow [deg,
+    + starboard], true wind from relative to the bow [deg, + starboard]) of a snapshot.
+
+    The model's u, v are the velocity over the ground in body axes (x' = u cos psi - v sin psi,
+    y' = u sin psi + v cos psi, docs/model.md section 2: there is no current), so the course over
+    ground is psi + atan2(v, u) = psi - drift.  The air-relative velocity is u_a = u + V_w
+    cos(psi_w - psi), v_a = v + V_w sin(psi_w - psi) (docs/model.md section 1)."""
+    psi, u, v = snap["psi"], snap["u"], snap["v"]
+    ws, wf = snap["wind"]
+    vn = u * math.cos(psi) - v * math.sin(psi)
+    ve = u * math.sin(psi) + v * math.cos(psi)
+    sog = math.hypot(vn, ve)
+    cog = (math.atan2(ve, vn) * _R2D) % 360.0 if sog > 1e-9 else (psi * _R2D) % 360.0
+    if cog >= 359.99995:
+        cog = 0.0
+    rel = wf - psi
+    ua, va = u + ws * math.cos(rel), v + ws * math.sin(rel)
+    air = math.hypot(ua, va)
+    app = math.atan2(va, ua) * _R2D if air > 1e-9 else 0.0
+    return cog, sog, air, app, _wrap180(rel * _R2D)
 
 
 def state_dict(snap: dict) -> dict:
@@ -148,7 +188,14 @@ def state_dict(snap: dict) -> dict:
             "rudder_deg": r6(math.degrees(act[0])), "pitch_port": r6(act[1]), "pitch_stbd": r6(act[2]),
             "bow_thruster": r6(act[3]), "rudder_cmd_deg": r6(math.degrees(cmd[0])),
             "pitch_port_cmd": r6(cmd[1]), "pitch_stbd_cmd": r6(cmd[2]), "bow_thruster_cmd": r6(cmd[3]),
-            "wind_speed_mps": r6(ws), "wind_from_deg": r6(_deg360(wf)) % 360.0, "ack_seq": snap["ack_seq"]}
+            "wind_speed_mps": r6(ws), "wind_from_deg": r6(_deg360(wf)) % 360.0, "ack_seq": snap["ack_seq"],
+            **_derived_dict(snap, r6)}
+
+
+def _derived_dict(snap: dict, r6) -> dict:
+    cog, sog, air, app, rel = derived(snap)
+    return {"cog_deg": r6(cog) % 360.0, "sog_kn": r6(sog / KNOT), "air_speed_kn": r6(air / KNOT),
+            "apparent_wind_mps": r6(air), "apparent_wind_rel_deg": r6(app), "wind_rel_deg": r6(rel)}
 
 
 _STATE_TEMPLATE = ('{"type":"state","session_id":"%s","tick":%d,"t_s":%.3f,"x_m":%.3f,"y_m":%.3f,'
@@ -156,8 +203,8 @@ _STATE_TEMPLATE = ('{"type":"state","session_id":"%s","tick":%d,"t_s":%.3f,"x_m"
                    '"drift_deg":%.4f,"rudder_deg":%.4f,"pitch_port":%.4f,"pitch_stbd":%.4f,'
                    '"bow_thruster":%.4f,"rudder_cmd_deg":%.4f,"pitch_port_cmd":%.4f,'
                    '"pitch_stbd_cmd":%.4f,"bow_thruster_cmd":%.4f,"wind_speed_mps":%.4f,'
-                   '"wind_from_deg":%.4f,"ack_seq":%s}')
-_R2D = 180.0 / math.pi
+                   '"wind_from_deg":%.4f,"ack_seq":%s,"cog_deg":%.4f,"sog_kn":%.4f,"air_speed_kn":%.4f,'
+                   '"apparent_wind_mps":%.4f,"apparent_wind_rel_deg":%.4f,"wind_rel_deg":%.4f}')
 
 
 def encode_state(snap: dict) -> str:
@@ -167,8 +214,10 @@ def encode_state(snap: dict) -> str:
     h = (snap["psi"] * _R2D) % 360.0
     wd = (wf * _R2D) % 360.0
     a = snap["ack_seq"]
+    cog, sog, air, app, rel = derived(snap)
     return _STATE_TEMPLATE % (
         snap["id"], snap["tick"], snap["t"], snap["x"], snap["y"], 0.0 if h >= 359.99995 else h,
         snap["speed"] / KNOT, snap["u"], snap["v"], snap["r"] * _R2D, snap["drift"] * _R2D,
         act[0] * _R2D, act[1], act[2], act[3], cmd[0] * _R2D, cmd[1], cmd[2], cmd[3], ws,
-        0.0 if wd >= 359.99995 else wd, "null" if a is None else str(int(a)))
+        0.0 if wd >= 359.99995 else wd, "null" if a is None else str(int(a)),
+        cog, sog / KNOT, air / KNOT, air, app, rel)

@@ -78,6 +78,8 @@ class Session:
     wind_t0: float = 0.0           # session time at which the scenario's t = 0
     speed_kn: float = 30.0         # initial conditions, for the record
     heading_deg: float = 0.0
+    x0_m: float = 0.0              # start position north of the origin [m]
+    y0_m: float = 0.0              # start position east of the origin [m]
     created_at: float = field(default_factory=time.time)
     tick: int = 0
     dt: float = 0.02
@@ -122,15 +124,17 @@ class Session:
 
 def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, heading_deg: float = 0.0,
                  wind: WindScenario = CALM, dt: float = 0.02, session_id: str | None = None,
-                 control_token: str | None = None, created_at: float | None = None) -> Session:
-    """A session at the origin with the given speed and heading, the trim pitch held, rudder 0."""
-    x0 = initial_state(speed_kn, heading_deg)
+                 control_token: str | None = None, created_at: float | None = None,
+                 x_m: float = 0.0, y_m: float = 0.0) -> Session:
+    """A session at (x_m north, y_m east) of the origin with the given speed and heading, the
+    trim pitch held, rudder 0."""
+    x0 = (float(x_m), float(y_m), *initial_state(speed_kn, heading_deg)[2:])
     p = trim_pitch(model, x0[3], wind, x0[2])
     c0 = clip_command((0.0, p, p, 0.0))
     s = Session(id=session_id or secrets.token_hex(6), name=name, model_id=model_id, model=model,
                 control_token=control_token or secrets.token_urlsafe(18), x=tuple(map(float, x0)),
                 act=c0, cmd=c0, wind=wind, speed_kn=speed_kn, heading_deg=heading_deg, dt=dt,
-                created_at=created_at or time.time())
+                created_at=created_at or time.time(), x0_m=float(x_m), y0_m=float(y_m))
     s.w = s.wind_now()
     return s
 
@@ -159,13 +163,14 @@ class SessionManager:
     # -- membership -----------------------------------------------------------------------
     def create(self, name: str | None = None, model_id: str | None = None, speed_kn: float = 30.0,
                heading_deg: float = 0.0, wind: WindScenario = CALM, session_id: str | None = None,
-               control_token: str | None = None, created_at: float | None = None) -> Session:
+               control_token: str | None = None, created_at: float | None = None,
+               x_m: float = 0.0, y_m: float = 0.0) -> Session:
         mid, model = self.model_resolver(model_id)
         with self.lock:
             if len(self.sessions) >= self.max_sessions:
                 raise SessionError(f"too many sessions (at most {self.max_sessions})")
         s = make_session(mid, model, name or "craft", speed_kn, heading_deg, wind, self.dt,
-                         session_id, control_token, created_at)
+                         session_id, control_token, created_at, x_m, y_m)
         if not name:
             s.name = f"craft {s.id[:4]}"
         with self.lock:

@@ -1,0 +1,133 @@
+"""The trainee's bridge (issue 12) without a browser: the start position x_m, y_m (REST and the
+state's frame), course and speed over ground and the air-relative quantities of the state message
+against a hand computation in a turn with drift and wind, the predictor (the server's look-ahead
+with the session's own model), the session record's clients, idle sessions ending."""
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from app.training.protocol import StateMessage, encode_state, state_dict
+from app.training.sessions import SessionManager
+from sim.units import DEG, KNOT
+from sim.wind import WindScenario
+
+from servers import running_server
+
+
+def turning_session(wind=WindScenario(8.0, 250.0), rudder_deg=20.0, seconds=40.0, heading_deg=30.0):
+    """A session in a steady starboard turn (rudder held), with a wind."""
+    m = SessionManager(dt=0.02)
+    s = m.create("turn", heading_deg=heading_deg, wind=wind, x_m=1500.0, y_m=-700.0)
+    s.submit({"rudder": rudder_deg * DEG})
+    for _ in range(int(round(seconds / 0.02))):
+        m.step_all()
+    return m, s
+
+
+# -- 1. contracts: cog / sog and the air-relative quantities ------------------------------------
+def test_cog_sog_in_a_turn_with_drift_match_a_hand_computation():
+    m, s = turning_session()
+    snap = s.snapshot()
+    st = state_dict(snap)
+    StateMessage(**st)                                    # the documented message model accepts it
+    x, y, psi, u, v, r = s.x
+    assert r > 0 and st["drift_deg"] > 5.0                # a starboard turn, with a visible drift
+    # by hand: the velocity over the ground in the earth frame (docs/model.md section 2)
+    vn = u * math.cos(psi) - v * math.sin(psi)
+    ve = u * math.sin(psi) + v * math.cos(psi)
+    cog = math.degrees(math.atan2(ve, vn)) % 360.0
+    assert st["cog_deg"] == pytest.approx(cog, abs=1e-4)
+    assert st["sog_kn"] == pytest.approx(math.hypot(vn, ve) / KNOT, abs=1e-4)
+    # the drift angle is the heading minus the course; in a starboard turn the course lags the
+    # heading (the bow is inside the turn)
+    assert (st["heading_deg"] - st["cog_deg"]) % 360.0 == pytest.approx(st["drift_deg"] % 360.0, abs=1e-3)
+    # the course is where the craft actually goes: one more tick moves it along cog
+    x0, y0 = x, y
+    m.step_all()
+    dx, dy = s.x[0] - x0, s.x[1] - y0
+    assert math.degrees(math.atan2(dy, dx)) % 360.0 == pytest.approx(cog, abs=0.05)
+    assert math.hypot(dx, dy) / 0.02 / KNOT == pytest.approx(st["sog_kn"], rel=2e-3)
+
+
+def test_air_relative_speed_and_winds_relative_to_the_bow():
+    m, s = turning_session(wind=WindScenario(10.0, 90.0), rudder_deg=0.0, seconds=0.02, heading_deg=0.0)
+    st = state_dict(s.snapshot())
+    _, _, psi, u, v, _ = s.x
+    # heading north with a wind from the east: the true wind comes from 90 deg to starboard;
+    # u_a = u + V cos(psi_w - psi), v_a = v + V sin(psi_w - psi) (docs/model.md section 1)
+    ua, va = u + 10.0 * math.cos(90 * DEG - psi), v + 10.0 * math.sin(90 * DEG - psi)
+    assert st["wind_rel_deg"] == pytest.approx(90.0 - math.degrees(psi), abs=1e-4)
+    assert st["air_speed_kn"] == pytest.approx(math.hypot(ua, va) / KNOT, abs=1e-4)
+    assert st["apparent_wind_mps"] == pytest.approx(math.hypot(ua, va), abs=1e-4)
+    assert st["apparent_wind_rel_deg"] == pytest.approx(math.degrees(math.atan2(va, ua)), abs=1e-4)
+    assert 0 < st["apparent_wind_rel_deg"] < 90          # from ahead and starboard
+
+
+def test_the_fast_encoder_gives_the_same_new_fields():
+    m, s = turning_session()
+    snap = s.snapshot()
+    a, b = json.loads(encode_state(snap)), state_dict(snap)
+    assert set(a) == set(b)
+    for k in ("cog_deg", "sog_kn", "air_speed_kn", "apparent_wind_mps", "apparent_wind_rel_deg",
+              "wind_rel_deg", "x_m", "y_m"):
+        assert a[k] == pytest.approx(b[k], abs=2e-3), k
+
+
+def test_state_position_is_from_the_origin():
+    m = SessionManager(dt=0.02)
+    s = m.create("far", x_m=20000.0, y_m=-3000.0, heading_deg=90.0)
+    st = state_dict(s.snapshot())
+    assert (st["x_m"], st["y_m"]) == (20000.0, -3000.0)
+    m.step_all()
+    st = state_dict(s.snapshot())
+    assert st["x_m"] == pytest.approx(20000.0, abs=1e-6) and st["y_m"] > -3000.0     # heading east
+
+
+# -- server ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def srv(tmp_path_factory):
+    with running_server(tmp_path_factory.mktemp("acv-bridge"), viser=False) as s:
+        yield s
+
+
+def test_rest_start_position(srv):
+    h = srv.headers("trainee")
+    r = httpx.post(srv.url("/api/sessions"), json={"name": "Far", "x_m": 20000, "y_m": -5000.5}, headers=h)
+    assert r.status_code == 201, r.text
+    s = r.json()
+    assert (s["x_m"], s["y_m"]) == (20000.0, -5000.5)
+    assert s["state"]["x_m"] == pytest.approx(20000.0, abs=50) and s["state"]["y_m"] == pytest.approx(-5000.5, abs=50)
+    g = httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=h).json()
+    assert (g["x_m"], g["y_m"]) == (20000.0, -5000.5)
+    # defaults: the origin
+    d = httpx.post(srv.url("/api/sessions"), json={}, headers=h).json()
+    assert (d["x_m"], d["y_m"]) == (0.0, 0.0)
+    # at most 100 km from the origin (each component within, and the distance too)
+    for body in ({"x_m": 100001}, {"y_m": -100000.5}, {"x_m": 80000, "y_m": 80000},
+                 {"x_m": float("nan")}):
+        try:
+            r = httpx.post(srv.url("/api/sessions"), content=json.dumps(body), headers={**h, "Content-Type": "application/json"})
+        except ValueError:
+            continue
+        assert r.status_code == 422, (body, r.text)
+    ok = httpx.post(srv.url("/api/sessions"), json={"x_m": 70000, "y_m": -70000}, headers=h)
+    assert ok.status_code == 201
+
+
+def test_the_store_keeps_the_start_position(tmp_path):
+    from app.core.store import Store
+    st = Store(tmp_path / "a.sqlite")
+    base = {"name": "n", "model_id": "default", "control_token": "t", "speed_kn": 30.0, "heading_deg": 0.0,
+            "wind": {}, "created_at": 1.0}
+    st.insert_session({**base, "id": "a1", "x_m": 20000.0, "y_m": -4.5})
+    st.insert_session({**base, "id": "b2"})
+    recs = {r["id"]: r for r in st.list_sessions()}
+    assert (recs["a1"]["x_m"], recs["a1"]["y_m"]) == (20000.0, -4.5)
+    assert (recs["b2"]["x_m"], recs["b2"]["y_m"]) == (0.0, 0.0)
+    assert st.delete_session("a1") and [r["id"] for r in st.list_sessions()] == ["b2"]
