@@ -33,6 +33,9 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
     p.add_argument("--track-s", type=float, help="seconds of each session's track kept for "
                                                  "GET /api/sessions/{id}/track.csv (default 1800; 0: none)")
+    p.add_argument("--predictor-hz", type=float, help="rate of the predictor messages (default 1; 0: none)")
+    p.add_argument("--session-idle-s", type=float, help="end a session without clients for this long "
+                                                        "(default 1800; 0: never); its track stays")
     p.add_argument("--public-url", help="base URL for the printed links")
     p.add_argument("--log-level", default="warning", help="uvicorn log level (default warning)")
     a = vars(p.parse_args(argv))

@@ -67,6 +67,53 @@ def restore_sessions(store: Store, manager: SessionManager) -> int:
     return n
 
 
+ENDED_KEEP = 200          # records (and tracks) of sessions ended for want of clients that are kept
+
+
+def end_session(app, session_id: str, detail: str) -> dict | None:
+    """End a session: it leaves the physics and the store, its watchers are told; its track stays
+    in the recorder and a record of it in ``app.state.ended`` (the debrief: track.csv still
+    answers), the oldest of them going beyond ENDED_KEEP."""
+    st = app.state
+    s = st.sessions.remove(session_id)
+    if s is None:
+        return None
+    st.store.delete_session(session_id)
+    st.hub.end(session_id, detail)
+    rec = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
+           "x_m": s.x0_m, "y_m": s.y0_m, "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
+           "ended_at": time.time(), "reason": detail, "t_s": round(s.t, 6),
+           "track_path": f"/api/sessions/{s.id}/track.csv", "control_token": s.control_token}
+    st.ended[s.id] = rec
+    while len(st.ended) > ENDED_KEEP:
+        old = next(iter(st.ended))
+        st.ended.pop(old)
+        st.recorder.drop(old)
+    return rec
+
+
+async def end_idle_sessions(app, period_s: float | None = None) -> None:
+    """Every period, end the sessions that have had no WebSocket client for ``session_idle_s``
+    (counted from the last client leaving, or from the start for one nobody joined)."""
+    st = app.state
+    idle = st.settings.session_idle_s
+    period_s = period_s or max(0.5, min(30.0, idle / 4))
+    started = time.time()
+    while True:
+        await asyncio.sleep(period_s)
+        try:
+            now = time.time()
+            for s in st.sessions.list():
+                since = max(started, s.created_at)
+                if st.hub.idle_s(s.id, now, since) >= idle:
+                    rec = end_session(app, s.id, f"no client for {idle:g} s: the session was ended "
+                                                 f"(its track is kept for the debrief)")
+                    if rec is not None:
+                        log.warning("session %s ended: no client for %g s", s.id, idle)
+        except Exception:   # noqa: BLE001 -- keep watching
+            log.exception("ending idle sessions failed")
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or load_settings()
 
@@ -105,8 +152,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.hub, app.state.loop, app.state.started = hub, loop, time.time()
         app.state.recorder = recorder
         app.state.scene = None
+        app.state.ended = {}              # session id -> record of a session ended for want of clients
+        from .training.predictor import Predictor
+        predictor = Predictor(manager, hub, settings.predictor_hz)
+        app.state.predictor = predictor
         restored = restore_sessions(store, manager)
-        scene = None
+        scene = reaper = None
         try:
             if settings.viser:
                 from .training.scene import Scene
@@ -114,6 +165,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 scene.start()
                 app.state.scene = scene
             loop.start()
+            predictor.start()
+            reaper = asyncio.create_task(end_idle_sessions(app)) if settings.session_idle_s > 0 else None
             jobs.start()
             links = page_links(settings, tokens, scene.port if scene else None)
             print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
@@ -126,6 +179,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 print(f"  (new tokens made and kept in {settings.data_dir / 'tokens.json'})", flush=True)
             yield
         finally:
+            if reaper is not None:
+                reaper.cancel()
+            predictor.stop()
             jobs.stop()
             loop.stop()
             if scene is not None:

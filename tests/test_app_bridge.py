@@ -131,3 +131,116 @@ def test_the_store_keeps_the_start_position(tmp_path):
     assert (recs["a1"]["x_m"], recs["a1"]["y_m"]) == (20000.0, -4.5)
     assert (recs["b2"]["x_m"], recs["b2"]["y_m"]) == (0.0, 0.0)
     assert st.delete_session("a1") and [r["id"] for r in st.list_sessions()] == ["b2"]
+
+
+# -- 2. the predictor ------------------------------------------------------------------------
+def test_the_predictor_bends_to_starboard_and_matches_a_fine_integration():
+    from app.training.predictor import held_wind, predict_sessions
+    from sim.integrate import simulate
+    m, s = turning_session(wind=WindScenario(5.0, 120.0, 1.0, 5.0, seed=3), rudder_deg=15.0, seconds=30.0)
+    assert s.x[5] > 0                                     # turning to starboard now
+    msg = predict_sessions([s])[0]
+    assert msg["type"] == "predictor" and msg["session_id"] == s.id and msg["t_s"] == pytest.approx(s.t)
+    pts = np.array(msg["points"])
+    assert len(pts) == 31 and pts[0] == pytest.approx(s.x[:2], abs=0.01)
+    # bends to starboard (docs/model.md: x north, y east, bearings clockwise from north): the
+    # bearing of each predicted leg is larger than the one before, and every point lies to the
+    # right of the present course over ground
+    d = np.diff(pts, axis=0)
+    bearings = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    assert (np.diff(bearings) > 0).all() and bearings[-1] - bearings[0] > math.radians(45)
+    cog = math.radians(state_dict(s.snapshot())["cog_deg"])
+    right = np.array([-math.sin(cog), math.cos(cog)])
+    assert ((pts[1:] - pts[0]) @ right > 0).all()
+    assert (msg["at_60s"]["heading_deg"] - math.degrees(s.x[2])) % 360.0 > 45.0
+    # the same model integrated separately at the physics' own step, from the same state, the same
+    # held command (the actuators moving on at their rates) and the same held mean wind
+    w = held_wind(s)
+    from sim.wind import WindScenario as WS
+    tr = simulate(s.model, s.x, lambda t, x, c: s.cmd, 60.0, dt=0.02, log_dt=0.02,
+                  wind=WS(w[0], math.degrees(w[1])), u0=s.act)
+    k30 = int(round(30.0 / 0.02))
+    ref30 = tr.x[k30, :2]
+    at30 = np.array([msg["at_30s"]["x_m"], msg["at_30s"]["y_m"]])
+    assert msg["at_30s"]["t_ahead_s"] == 30.0
+    assert np.linalg.norm(at30 - ref30) < 2.0, (at30, ref30)
+    assert np.linalg.norm(np.array([msg["at_60s"]["x_m"], msg["at_60s"]["y_m"]]) - tr.x[-1, :2]) < 5.0
+
+
+def test_the_predictor_batch_path_equals_the_scalar_one():
+    from app.training import predictor as P
+    m = SessionManager(dt=0.02)
+    ss = [m.create(f"c{i}", heading_deg=10.0 * i, wind=WindScenario(4.0, 20.0 * i)) for i in range(3)]
+    for i, s in enumerate(ss):
+        s.submit({"rudder": (i - 1) * 8 * DEG})
+    for _ in range(100):
+        m.step_all()
+    scalar = P.predict_sessions(ss)
+    old = P.BATCH_MIN
+    P.BATCH_MIN = 1
+    try:
+        batch = P.predict_sessions(ss)
+    finally:
+        P.BATCH_MIN = old
+    for a, b in zip(scalar, batch):
+        assert np.allclose(a["points"], b["points"], atol=0.02)
+
+
+def test_predictor_messages_on_the_websocket(srv):
+    from websockets.sync.client import connect
+    s = httpx.post(srv.url("/api/sessions"), json={"name": "Pred", "x_m": 20000, "heading_deg": 90},
+                   headers=srv.headers("trainee")).json()
+    with connect(srv.ws_url(f"/ws/sessions/{s['id']}"), open_timeout=10) as ws:
+        ws.send(json.dumps({"type": "auth", "token": s["control_token"]}))
+        ws.send(json.dumps({"type": "command", "seq": 1, "rudder_deg": 10}))
+        got, states, t_end = [], 0, time.monotonic() + 20
+        while len(got) < 2 and time.monotonic() < t_end:
+            m = json.loads(ws.recv(timeout=10))
+            if m["type"] == "predictor":
+                got.append(m)
+            elif m["type"] == "state":
+                states += 1
+        assert len(got) == 2 and states > 10               # the states keep flowing besides it
+        p = got[-1]
+        assert p["session_id"] == s["id"] and len(p["points"]) == 31
+        assert p["points"][0][0] == pytest.approx(20000, abs=200)       # from the origin's frame
+        assert p["at_30s"]["y_m"] > p["points"][0][1] + 300              # heading east at 30 kn
+        assert got[1]["t_s"] - got[0]["t_s"] == pytest.approx(1.0, abs=0.5)   # about 1 Hz
+
+
+# -- 5. session lifecycle: clients in the record, idle sessions end, their tracks stay ----------
+def test_clients_and_idle_sessions_end_keeping_their_track(tmp_path):
+    from websockets.sync.client import connect
+    with running_server(tmp_path, viser=False, env={"ACV_SESSION_IDLE_S": "3"}) as srv:
+        h = srv.headers("trainee")
+        kept = httpx.post(srv.url("/api/sessions"), json={"name": "Kept"}, headers=h).json()
+        gone = httpx.post(srv.url("/api/sessions"), json={"name": "Gone"}, headers=h).json()
+        with connect(srv.ws_url(f"/ws/sessions/{kept['id']}?token={kept['control_token']}"), open_timeout=10) as ws:
+            ws.recv(timeout=5)
+            rec = {s["id"]: s for s in httpx.get(srv.url("/api/sessions"), headers=srv.headers()).json()}
+            assert rec[kept["id"]]["clients"] == 1 and rec[kept["id"]]["controllers"] == 1
+            assert rec[gone["id"]]["clients"] == 0
+            t_end = time.monotonic() + 20
+            while time.monotonic() < t_end:
+                ws.recv(timeout=5)                     # keep reading: the client stays
+                if httpx.get(srv.url(f"/api/sessions/{gone['id']}"), headers=h).status_code == 404:
+                    break
+            r = httpx.get(srv.url(f"/api/sessions/{gone['id']}"), headers=h)
+            assert r.status_code == 404 and "ended" in r.json()["detail"]
+            assert httpx.get(srv.url(f"/api/sessions/{kept['id']}"), headers=h).status_code == 200
+        ended = httpx.get(srv.url("/api/sessions/ended"), headers=h).json()
+        assert ended[0]["id"] == gone["id"] and "control_token" not in ended[0]
+        assert "no client for 3 s" in ended[0]["reason"] and ended[0]["t_s"] > 2.0
+        # the debrief: the ended session's track is still there, with its own control token too
+        t = httpx.get(srv.url(f"/api/sessions/{gone['id']}/track.csv?control={gone['control_token']}"))
+        assert t.status_code == 200 and "training session Gone" in t.text
+        # the one that had a client ends too once it has been left alone long enough
+        t_end = time.monotonic() + 20
+        while httpx.get(srv.url(f"/api/sessions/{kept['id']}"), headers=h).status_code == 200:
+            assert time.monotonic() < t_end
+            time.sleep(0.5)
+        # and a WebSocket to an ended session is told it is not there (the page makes a new one)
+        with connect(srv.ws_url(f"/ws/sessions/{kept['id']}?token={kept['control_token']}"), open_timeout=10) as ws:
+            with pytest.raises(Exception) as e:
+                ws.recv(timeout=5)
+            assert "4404" in str(e.value)

@@ -32,6 +32,11 @@ class Settings(BaseModel):
     physics_hz: float = Field(50.0, ge=1.0, le=1000.0, description="physics step rate [Hz]")
     stream_hz: float = Field(20.0, ge=0.5, le=100.0, description="state stream rate [Hz]")
     scene_hz: float = Field(20.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
+    predictor_hz: float = Field(1.0, ge=0.0, le=5.0, description="rate of the predictor messages (where each "
+                                "watched craft will be in 30 and 60 s) [Hz]; 0: none")
+    session_idle_s: float = Field(1800.0, ge=0.0, le=7 * 86400.0,
+                                  description="a session without any WebSocket client for this long is ended "
+                                              "(its track is kept for the debrief) [s]; 0: never")
     physics_process: bool = Field(True, description="run the real-time loop in a process of its own "
                                                     "(its own GIL); else in a thread of the server")
     physics_nice: int = Field(-10, ge=-20, le=19,

@@ -97,6 +97,8 @@ def session_out(s: Session, request: Request, role: Role | None, with_token: boo
            "x_m": s.x0_m, "y_m": s.y0_m,
            "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "x_m": s.x0_m, "y_m": s.y0_m},
            "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(), "watchers": hub.watchers(s.id),
+           "clients": hub.watchers(s.id), "controllers": hub.controllers(s.id),
+           "idle_s": round(hub.idle_s(s.id, since=s.created_at), 1),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
            "ws_path": f"/ws/sessions/{s.id}"}
     if with_token or role is Role.instructor:
@@ -107,8 +109,19 @@ def session_out(s: Session, request: Request, role: Role | None, with_token: boo
 def _session(request: Request, session_id: str) -> Session:
     s = request.app.state.sessions.get(session_id)
     if s is None:
+        ended = getattr(request.app.state, "ended", {}).get(session_id)
+        if ended is not None:
+            raise HTTPException(404, f"session {session_id!r} has ended ({ended['reason']}); its track is at "
+                                     f"{ended['track_path']}")
         raise HTTPException(404, f"no session with id {session_id!r}")
     return s
+
+
+def ended_out(rec: dict, role: Role | None) -> dict:
+    out = {k: v for k, v in rec.items() if k != "control_token"}
+    if role is Role.instructor:
+        out["control_token"] = rec["control_token"]
+    return out
 
 
 @router.post("/sessions", status_code=status.HTTP_201_CREATED)
@@ -133,6 +146,13 @@ def list_sessions(request: Request, role: Role = Depends(require_any)) -> list[d
     return [session_out(s, request, role) for s in request.app.state.sessions.list()]
 
 
+@router.get("/sessions/ended")
+def list_ended_sessions(request: Request, role: Role = Depends(require_any)) -> list[dict]:
+    """Sessions ended for want of clients (setting session_idle_s), oldest first: their tracks
+    stay readable at track_path for the debrief."""
+    return [ended_out(r, role) for r in getattr(request.app.state, "ended", {}).values()]
+
+
 @router.get("/sessions/{session_id}")
 def get_session(session_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
     return session_out(_session(request, session_id), request, role)
@@ -153,24 +173,31 @@ async def get_session_track(session_id: str, request: Request,
     format: state, actual controls and true wind; it can be uploaded as a trial (open-loop
     validation: its manoeuvre is not a zig-zag or a turning circle)."""
     s = request.app.state.sessions.get(session_id)
-    own = (s is not None and control is not None
-           and secrets.compare_digest(control.encode(), s.control_token.encode()))
+    ended = getattr(request.app.state, "ended", {}).get(session_id) if s is None else None
+    token = s.control_token if s is not None else ended["control_token"] if ended else None
+    own = (token is not None and control is not None
+           and secrets.compare_digest(control.encode(), token.encode()))
     if role is None and not own:
         raise HTTPException(401, "missing or invalid token (Authorization: Bearer <token>, ?token= or the "
                                  "session's ?control=)", headers={"WWW-Authenticate": "Bearer"})
-    s = _session(request, session_id)
+    if ended is not None:             # ended for want of clients: its track stays for the debrief
+        name, model_id = ended["name"], ended["model_id"]
+        speed_kn, heading_deg = ended["initial"]["speed_kn"], ended["initial"]["heading_deg"]
+    else:
+        s = _session(request, session_id)
+        name, model_id, speed_kn, heading_deg = s.name, s.model_id, s.speed_kn, s.heading_deg
     rec = request.app.state.recorder
     if not rec.enabled:
         raise HTTPException(409, "track recording is off (setting track_s = 0, ACV_TRACK_S)")
-    meta = {"manoeuvre": f"training session {s.name}", "source": "acv-trainer session track",
-            "session_id": s.id, "model_id": s.model_id, "initial_speed_kn": s.speed_kn,
-            "initial_heading_deg": s.heading_deg}
-    log = await asyncio.to_thread(rec.to_trial_log, s.id, meta, last_s)
+    meta = {"manoeuvre": f"training session {name}", "source": "acv-trainer session track",
+            "session_id": session_id, "model_id": model_id, "initial_speed_kn": speed_kn,
+            "initial_heading_deg": heading_deg}
+    log = await asyncio.to_thread(rec.to_trial_log, session_id, meta, last_s)
     if log is None:
-        raise HTTPException(409, f"session {s.id!r} has fewer than 2 recorded samples so far; try again in a moment")
+        raise HTTPException(409, f"session {session_id!r} has fewer than 2 recorded samples so far; try again in a moment")
     text = await asyncio.to_thread(trial_log_to_csv, log)
     return Response(text, media_type="text/csv; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="track-{s.id}.csv"'})
+                    headers={"Content-Disposition": f'attachment; filename="track-{session_id}.csv"'})
 
 
 @router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)

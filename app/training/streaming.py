@@ -4,22 +4,27 @@
 the 50 Hz ticks: tick k streams when floor(k*stream/physics) moves) and right after a tick that
 applied a session's new command, it encodes the states of the sessions somebody watches and
 hands them to the event loop (``call_soon_threadsafe``).  Each connection has a ``Subscriber``:
-a one-message slot (latest wins, so a slow client gets fewer states and never a backlog).
+a one-message slot (latest wins, so a slow client gets fewer states and never a backlog), plus
+a slot per other message type (``offer_side``: the predictor's messages, latest of each type wins,
+sent before the next state).
 """
 from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 from .protocol import encode_state
 
 
 class Subscriber:
-    def __init__(self):
+    def __init__(self, role: str | None = None):
         self.latest: str | None = None
+        self.side: dict[str, str] = {}     # message type -> latest message of that type
         self.event = asyncio.Event()
         self.dropped = 0
         self.ended: str | None = None      # set when the session is deleted
+        self.role = role                   # "control" or "watch" (None: not told)
 
     def offer(self, msg: str) -> None:
         if self.latest is not None:
@@ -27,14 +32,26 @@ class Subscriber:
         self.latest = msg
         self.event.set()
 
+    def offer_side(self, kind: str, msg: str) -> None:
+        self.side[kind] = msg
+        self.event.set()
+
     async def next(self) -> str | None:
-        """The latest state message; None once the session has ended (see ``ended``)."""
-        await self.event.wait()
-        self.event.clear()
-        if self.ended is not None:
-            return None
-        msg, self.latest = self.latest, None
-        return msg
+        """The next message: a side message (e.g. the predictor) first, else the latest state;
+        None once the session has ended (see ``ended``)."""
+        while True:
+            await self.event.wait()
+            self.event.clear()
+            if self.ended is not None:
+                return None
+            if self.side:
+                msg = self.side.pop(next(iter(self.side)))
+                if self.side or self.latest is not None:
+                    self.event.set()
+                return msg
+            if self.latest is not None:
+                msg, self.latest = self.latest, None
+                return msg
 
 
 class StateHub:
@@ -42,6 +59,7 @@ class StateHub:
         self.loop = loop
         self.ratio = stream_hz / physics_hz
         self.subscribers: dict[str, set[Subscriber]] = {}
+        self.last_client: dict[str, float] = {}     # session id -> when its last client left (or came)
         self.frames = 0
 
     def is_stream_tick(self, tick: int) -> bool:
@@ -71,13 +89,25 @@ class StateHub:
             for sub in tuple(self.subscribers.get(sid, ())):
                 sub.offer(msg)
 
-    def subscribe(self, session_id: str) -> Subscriber:
-        sub = Subscriber()
+    # any thread (the predictor's): messages besides the states, to each watcher of the session
+    def publish_side(self, out: list, kind: str = "predictor") -> None:
+        if out:
+            self.loop.call_soon_threadsafe(self._publish_side, out, kind)
+
+    def _publish_side(self, out: list, kind: str) -> None:
+        for sid, msg in out:
+            for sub in tuple(self.subscribers.get(sid, ())):
+                sub.offer_side(kind, msg)
+
+    def subscribe(self, session_id: str, role: str | None = None) -> Subscriber:
+        sub = Subscriber(role)
         self.subscribers.setdefault(session_id, set()).add(sub)
+        self.last_client[session_id] = time.time()
         return sub
 
     def unsubscribe(self, session_id: str, sub: Subscriber) -> None:
         subs = self.subscribers.get(session_id)
+        self.last_client[session_id] = time.time()
         if subs is not None:
             subs.discard(sub)
             if not subs:
@@ -91,3 +121,15 @@ class StateHub:
 
     def watchers(self, session_id: str) -> int:
         return len(self.subscribers.get(session_id, ()))
+
+    def controllers(self, session_id: str) -> int:
+        """Connections that may steer the session (its control token or the instructor's)."""
+        return sum(1 for s in self.subscribers.get(session_id, ()) if s.role == "control")
+
+    def idle_s(self, session_id: str, now: float | None = None, since: float | None = None) -> float:
+        """Seconds without any client (0 while one is connected); ``since``: when the session
+        came to be, for one nobody has connected to yet."""
+        if self.subscribers.get(session_id):
+            return 0.0
+        t = self.last_client.get(session_id, since)
+        return 0.0 if t is None else max(0.0, (now or time.time()) - t)

@@ -144,7 +144,7 @@ class Connection:
                                         physics_hz=st.settings.physics_hz,
                                         stream_hz=st.settings.stream_hz).model_dump_json())
             await self.send(encode_state(session.snapshot()))
-            sub = st.hub.subscribe(session.id)
+            sub = st.hub.subscribe(session.id, self.role)
             sender = asyncio.create_task(self._sender(sub))
             try:
                 await self._receiver(session, sender)
