@@ -10,7 +10,7 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse, RedirectResponse, Response
 
-STATIC = Path(__file__).resolve().parent.parent / "static"     # source checkout / editable install
+STATIC = Path(__file__).resolve().parents[2] / "static"     # source checkout / editable install (app/core/pages.py -> static/)
 
 
 def static_dir(request: Request) -> Path:

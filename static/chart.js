@@ -1,0 +1,164 @@
+// A chart: a canvas 2D plan of the craft (plain JS, no third-party code), usable by any page.
+//   const c = ACVChart.create(canvas, {own: sessionId, token, zoomIn, zoomOut, orient, range});
+//   c.state(stateMessage); c.predictor(predictorMessage); c.setOwn(id); c.resize();
+// North-up or heading-up, centred on the own craft (or on all craft without one); the own track
+// in its own colour, the other craft (GET /api/sessions every 2 s, with a role token) and their
+// tracks, range rings, a scale bar, zoom (buttons, + / - keys, the mouse wheel) and the predictor's
+// points with the 30 s and 60 s positions. Positions: x north, y east [m] (docs/protocol.md).
+"use strict";
+const ACVChart = (() => {
+  const RANGES = [250, 500, 1000, 2000, 5000, 10000, 20000, 50000, 100000];   // m, centre to the nearer edge
+  const OWN = "#ff4fd8", OTHER = "#ffe14a", PRED = "#3ddc84", TRACK_DT_S = 1.0, TRACK_MAX = 7200;
+
+  function nice(v) {            // 1, 2 or 5 times a power of ten, at most v
+    const p = Math.pow(10, Math.floor(Math.log10(v)));
+    return [5, 2, 1].map((k) => k * p).find((k) => k <= v) || p;
+  }
+  function fmtDist(m) { return m >= 1000 ? `${m / 1000} km` : `${m} m`; }
+
+  function create(canvas, opts = {}) {
+    const ctx = canvas.getContext("2d");
+    const st = { own: opts.own || null, last: null, pred: null, track: [], tAdd: -1e9, others: new Map(),
+      zoom: 3, headingUp: false, dirty: true };
+    const OTHERS_MS = 2000;
+
+    function setOwn(id) { if (id !== st.own) { st.own = id; st.track = []; st.pred = null; st.dirty = true; } }
+    function state(s) {
+      st.last = s;
+      if (s.t_s - st.tAdd >= TRACK_DT_S || s.t_s < st.tAdd) {
+        if (s.t_s < st.tAdd) st.track = [];
+        st.track.push([s.x_m, s.y_m]);
+        if (st.track.length > TRACK_MAX) st.track.splice(0, st.track.length - TRACK_MAX);
+        st.tAdd = s.t_s;
+      }
+      st.dirty = true;
+    }
+    function predictor(m) { st.pred = m; st.dirty = true; }
+
+    async function pollOthers() {
+      if (!opts.token) return;
+      try {
+        const r = await fetch("/api/sessions", { headers: { Authorization: "Bearer " + opts.token } });
+        if (!r.ok) return;
+        const seen = new Set();
+        for (const s of await r.json()) {
+          seen.add(s.id);
+          if (s.id === st.own) continue;
+          const o = st.others.get(s.id) || { name: s.name, track: [] };
+          o.name = s.name; o.x = s.state.x_m; o.y = s.state.y_m; o.h = s.state.heading_deg;
+          o.track.push([o.x, o.y]);
+          if (o.track.length > TRACK_MAX / 2) o.track.shift();
+          st.others.set(s.id, o);
+        }
+        for (const id of Array.from(st.others.keys())) if (!seen.has(id)) st.others.delete(id);
+        st.dirty = true;
+      } catch (e) { /* offline: keep what is drawn */ }
+    }
+    setInterval(pollOthers, OTHERS_MS);
+    pollOthers();
+
+    function resize() {
+      const r = canvas.getBoundingClientRect(), d = window.devicePixelRatio || 1;
+      if (r.width < 2 || r.height < 2) return;
+      canvas.width = Math.round(r.width * d); canvas.height = Math.round(r.height * d);
+      st.dirty = true;
+    }
+    window.addEventListener("resize", resize);
+
+    function centre() {
+      if (st.last) return [st.last.x_m, st.last.y_m];
+      const all = Array.from(st.others.values());
+      if (!all.length) return [0, 0];
+      return [all.reduce((a, o) => a + o.x, 0) / all.length, all.reduce((a, o) => a + o.y, 0) / all.length];
+    }
+
+    function draw() {
+      if (!st.dirty || canvas.hidden || canvas.offsetParent === null) return;
+      st.dirty = false;
+      if (canvas.width < 4) resize();
+      const W = canvas.width, H = canvas.height, d = window.devicePixelRatio || 1;
+      const range = RANGES[st.zoom], px = Math.min(W, H) / 2 / range;      // pixels per metre
+      const [cx, cy] = centre();
+      const rot = st.headingUp && st.last ? -st.last.heading_deg * Math.PI / 180 : 0;
+      // (x north, y east) -> canvas: east to the right, north up, turned by rot about the centre
+      const toPx = (x, y) => {
+        const e = (y - cy) * px, n = (x - cx) * px;
+        return [W / 2 + e * Math.cos(rot) - n * Math.sin(rot), H / 2 - (e * Math.sin(rot) + n * Math.cos(rot))];
+      };
+      ctx.fillStyle = "#0a2438"; ctx.fillRect(0, 0, W, H);
+      ctx.font = `${11 * d}px system-ui, sans-serif`;
+      // range rings about the own craft (or the centre)
+      const ring = nice(range / 2);
+      ctx.strokeStyle = "rgba(140, 190, 220, 0.35)"; ctx.fillStyle = "rgba(170, 210, 235, 0.8)"; ctx.lineWidth = d;
+      for (let k = 1; k * ring <= range * 1.5; k++) {
+        ctx.beginPath(); ctx.arc(W / 2, H / 2, k * ring * px, 0, 2 * Math.PI); ctx.stroke();
+        ctx.fillText(fmtDist(k * ring), W / 2 + 3 * d, H / 2 - k * ring * px - 3 * d);
+      }
+      // north arrow
+      ctx.save(); ctx.translate(W - 26 * d, 44 * d); ctx.rotate(rot);
+      ctx.fillStyle = "#f88"; ctx.beginPath(); ctx.moveTo(0, -14 * d); ctx.lineTo(-6 * d, 6 * d); ctx.lineTo(6 * d, 6 * d); ctx.fill();
+      ctx.fillText("N", -4 * d, 20 * d); ctx.restore();
+      const line = (pts, colour, width) => {
+        if (pts.length < 2) return;
+        ctx.strokeStyle = colour; ctx.lineWidth = width * d; ctx.beginPath();
+        pts.forEach(([x, y], i) => { const [u, v] = toPx(x, y); if (i) ctx.lineTo(u, v); else ctx.moveTo(u, v); });
+        ctx.stroke();
+      };
+      const craft = (x, y, hdg, colour, label) => {
+        const [u, v] = toPx(x, y);
+        ctx.save(); ctx.translate(u, v); ctx.rotate(hdg * Math.PI / 180 + rot);
+        const L = Math.max(14 * d, 26.8 * px), B = Math.max(8 * d, 14.3 * px);
+        ctx.fillStyle = colour; ctx.strokeStyle = "#000"; ctx.lineWidth = d;
+        ctx.beginPath(); ctx.moveTo(0, -L / 2); ctx.lineTo(B / 2, L / 3); ctx.lineTo(-B / 2, L / 3); ctx.closePath(); ctx.fill(); ctx.stroke();
+        ctx.restore();
+        if (label) { ctx.fillStyle = colour; ctx.fillText(label, u + 10 * d, v - 8 * d); }
+      };
+      for (const o of st.others.values()) line(o.track, "rgba(255, 225, 74, 0.6)", 1.5);
+      line(st.track.concat(st.last ? [[st.last.x_m, st.last.y_m]] : []), OWN, 2.5);
+      if (st.pred && st.pred.session_id === st.own) {
+        ctx.fillStyle = PRED;
+        line(st.pred.points, "rgba(61, 220, 132, 0.5)", 1);
+        for (const [x, y] of st.pred.points) { const [u, v] = toPx(x, y); ctx.fillRect(u - 1.5 * d, v - 1.5 * d, 3 * d, 3 * d); }
+        for (const [k, a] of [["30 s", st.pred.at_30s], ["60 s", st.pred.at_60s]]) {
+          if (!a) continue;
+          const [u, v] = toPx(a.x_m, a.y_m);
+          ctx.strokeStyle = PRED; ctx.lineWidth = 2 * d; ctx.beginPath(); ctx.arc(u, v, 5 * d, 0, 2 * Math.PI); ctx.stroke();
+          ctx.fillText(k, u + 7 * d, v + 4 * d);
+        }
+      }
+      for (const o of st.others.values()) craft(o.x, o.y, o.h, OTHER, o.name);
+      if (st.last) {
+        const s = st.last, [u, v] = toPx(s.x_m, s.y_m);
+        // heading line and the course over ground (a minute's run at the present speed)
+        const run = (s.sog_kn || 0) * 0.514444 * 60;
+        const end = (deg) => toPx(s.x_m + run * Math.cos(deg * Math.PI / 180), s.y_m + run * Math.sin(deg * Math.PI / 180));
+        ctx.lineWidth = 1.5 * d;
+        ctx.strokeStyle = "#fff"; ctx.setLineDash([6 * d, 4 * d]); ctx.beginPath(); ctx.moveTo(u, v); ctx.lineTo(...end(s.heading_deg)); ctx.stroke();
+        ctx.setLineDash([]);
+        ctx.strokeStyle = PRED; ctx.beginPath(); ctx.moveTo(u, v); ctx.lineTo(...end(s.cog_deg ?? s.heading_deg)); ctx.stroke();
+        craft(s.x_m, s.y_m, s.heading_deg, OWN, null);
+      }
+      // scale bar
+      const bar = nice(range / 2);
+      ctx.fillStyle = "#fff"; ctx.fillRect(12 * d, H - 16 * d, bar * px, 3 * d);
+      ctx.fillText(fmtDist(bar), 12 * d, H - 22 * d);
+      if (opts.range) opts.range.textContent = `range ${fmtDist(range)}`;
+      if (opts.orient) opts.orient.textContent = st.headingUp ? "heading-up" : "north-up";
+    }
+    setInterval(draw, 100);
+
+    function zoom(k) { st.zoom = Math.max(0, Math.min(RANGES.length - 1, st.zoom + k)); st.dirty = true; draw(); }
+    if (opts.zoomIn) opts.zoomIn.addEventListener("click", () => zoom(-1));
+    if (opts.zoomOut) opts.zoomOut.addEventListener("click", () => zoom(1));
+    if (opts.orient) opts.orient.addEventListener("click", () => { st.headingUp = !st.headingUp; st.dirty = true; draw(); });
+    canvas.addEventListener("wheel", (ev) => { ev.preventDefault(); zoom(ev.deltaY > 0 ? 1 : -1); }, { passive: false });
+    window.addEventListener("keydown", (ev) => {
+      if (canvas.hidden || ev.target.tagName === "INPUT") return;
+      if (ev.key === "+" || ev.key === "=") zoom(-1); else if (ev.key === "-") zoom(1);
+    });
+    return { state, predictor, setOwn, resize, zoom, info: () => ({ range: RANGES[st.zoom], headingUp: st.headingUp,
+      track: st.track.length, others: st.others.size, pred: st.pred ? st.pred.points.length : 0 }) };
+  }
+  return { create };
+})();
+window.ACVChart = ACVChart;
