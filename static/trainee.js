@@ -412,14 +412,30 @@
   // -- the view: 3D (own craft or all craft) or the chart -----------------------------------------
   let chart = null;
   function viewerSrc(follow) {
-    // The 3D view from another site than the page (127.0.0.1 <-> localhost) so that Chromium
-    // renders it in a process of its own: its slow software rendering then does not hold up this
-    // page's keys, socket and gauges.
+    // ?isolate=1: the 3D view from another site than the page (127.0.0.1 <-> localhost), so that
+    // Chromium renders it in a process of its own and its slow software rendering cannot hold up
+    // this page's keys, socket and gauges (the issue's experiment: key to command p50 23-35 ms
+    // instead of 80-276 ms). Not the default: headless Chromium with software WebGL composites
+    // such a cross-site frame washed out (nearly white), as seen in the browser tests; to be
+    // measured on a quiet machine with a real display before it is made the default.
     const host = location.hostname;
-    const alt = host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
+    const isolate = P.get("isolate") === "1";
+    const alt = !isolate ? host : host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
     const wsProto = location.protocol === "https:" ? "wss" : "ws";
-    const w = `${wsProto}://${alt}:${viserPort}/?follow=${encodeURIComponent(follow)}`;
+    const w = `${wsProto}://${alt}:${viserPort}/?follow=${encodeURIComponent(follow)}&view=${viewId}`;
     return `${location.protocol}//${alt}:${viserPort}/?websocket=${encodeURIComponent(w)}`;
+  }
+  // The viewer is loaded once; "3D" / "3D all" re-point its camera over REST (PUT /api/views/ID),
+  // since reloading it is slow in software rendering (and in headless Chromium with software
+  // WebGL a reloaded viser frame is composited washed out, nearly white).
+  const viewId = Array.from(crypto.getRandomValues(new Uint8Array(8)), (b) => b.toString(16).padStart(2, "0")).join("");
+  let viewerFollow = null;
+  async function pointViewer(follow) {
+    try {
+      await ACV.api(`/api/views/${viewId}`, { method: "PUT", body: { follow } });
+      viewerFollow = follow;
+      return true;
+    } catch (e) { return false; }
   }
   function setView(mode) {
     viewMode = mode;
@@ -428,8 +444,11 @@
     $("view").hidden = !is3d;
     $("chart").hidden = $("chartbar").hidden = is3d;
     if (is3d && viserPort) {
-      const src = viewerSrc(mode === "all" ? "*" : sessionId);
-      if ($("view").getAttribute("src") !== src) $("view").src = src;
+      const follow = mode === "all" ? "*" : sessionId;
+      if (!$("view").getAttribute("src")) { $("view").src = viewerSrc(follow); viewerFollow = follow; }
+      else if (follow !== viewerFollow) {
+        pointViewer(follow).then((ok) => { if (!ok) { $("view").src = viewerSrc(follow); viewerFollow = follow; } });
+      }
     }
     if (!is3d && chart) chart.resize();
     focusControls();

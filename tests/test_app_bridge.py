@@ -244,3 +244,21 @@ def test_clients_and_idle_sessions_end_keeping_their_track(tmp_path):
             with pytest.raises(Exception) as e:
                 ws.recv(timeout=5)
             assert "4404" in str(e.value)
+
+
+# -- 6. the overview frames every craft --------------------------------------------------------
+@pytest.mark.parametrize("spread_m", [100.0, 4000.0, 20000.0, 50000.0, 100000.0])
+def test_the_overview_camera_frames_every_craft(spread_m):
+    from app.training.scene import overview_camera, world
+    pos = np.array([world(0.0, 0.0), world(spread_m, 0.3 * spread_m), world(-0.2 * spread_m, -0.5 * spread_m)])
+    fov, aspect = math.radians(75.0), 920 / 678
+    look, cam, dist = overview_camera(pos, fov, aspect)
+    fwd = (look - cam) / np.linalg.norm(look - cam)
+    right = np.cross(fwd, [0.0, 0.0, 1.0]); right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    for p in pos:
+        d = p - cam
+        z = d @ fwd
+        assert z > 0 and np.linalg.norm(d) < 12.0 * dist          # in front, nearer than the far plane
+        assert abs(d @ up) / z < math.tan(fov / 2)                # inside the vertical field of view
+        assert abs(d @ right) / z < math.tan(fov / 2) * aspect    # and the horizontal one

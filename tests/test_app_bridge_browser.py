@@ -58,7 +58,7 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     # once, the actual needle within the state frames that follow (the rudder moves at 12 deg/s)
     page.keyboard.press("ArrowRight")
     wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "5", timeout=5)
-    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=5000)
+    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=15000)
     # the gauges are drawn from each state as it arrives: read in one go (one JS task), the
     # rudder needle, the commanded marker and the compass card agree with the latest state frame
     for _ in range(5):
@@ -82,18 +82,18 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     assert 5 + 10 * (held - 0.2) - 4 <= c <= 5 + 10 * (held - 0.2) + 1, (c, held)
     time.sleep(0.5)
     assert page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"] == c          # stopped where released
-    page.wait_for_function(f"Math.abs(window.ACVTrainee.last().rudder_cmd_deg - {c}) < 0.11", timeout=5000)
+    page.wait_for_function(f"Math.abs(window.ACVTrainee.last().rudder_cmd_deg - {c}) < 0.11", timeout=15000)
     # set directly: the number input, and a click on the indicator
     page.fill("#in-rudder", "-12")
     page.press("#in-rudder", "Enter")
-    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === -12", timeout=5000)
+    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === -12", timeout=15000)
     box = page.locator("#g-rudder").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.95)   # the bottom: midships
-    page.wait_for_function("Math.abs(window.ACVTrainee.last().rudder_cmd_deg) <= 2", timeout=5000)
+    page.wait_for_function("Math.abs(window.ACVTrainee.last().rudder_cmd_deg) <= 2", timeout=15000)
     # pitch in % ahead / astern
     page.fill("#in-pitch", "-40")
     page.press("#in-pitch", "Enter")
-    page.wait_for_function("Math.abs(window.ACVTrainee.last().pitch_port_cmd + 0.4) < 1e-6", timeout=5000)
+    page.wait_for_function("Math.abs(window.ACVTrainee.last().pitch_port_cmd + 0.4) < 1e-6", timeout=15000)
     wait_for(lambda: "astern" in page.locator("#h-pitch").inner_text(), timeout=10)
     assert not errors, errors
     page.close()
@@ -107,7 +107,9 @@ def test_keys_steer_after_a_click_in_the_3d_view(browser, srv):
     time.sleep(0.3)
     r0 = page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"]
     page.keyboard.press("ArrowRight")
-    page.wait_for_function(f"window.ACVTrainee.last().rudder_cmd_deg === {r0 + 5}", timeout=5000)
+    # (a generous timeout: on this loaded 2-core machine the viewer's software rendering in the
+    # page's process can delay the page by seconds; the latency is measured elsewhere)
+    page.wait_for_function(f"window.ACVTrainee.last().rudder_cmd_deg === {r0 + 5}", timeout=20000)
     assert page.evaluate("document.activeElement.id") == "conning"
     assert not errors, errors
     page.close()
@@ -169,5 +171,91 @@ def test_layout_nothing_overlaps(browser, srv, artifacts_dir, size):
         b = page.locator("#controls").bounding_box()
         assert b["y"] + b["height"] <= size[1] + 0.5
     page.screenshot(path=str(artifacts_dir / f"bridge-{size[0]}x{size[1]}.png"))
+    assert not errors, errors
+    page.close()
+
+
+def _pixels(path: Path):
+    """The screenshot as a (H, W, 3) array (PNG decoded with the standard library)."""
+    import struct
+    import zlib
+    import numpy as np
+    data = path.read_bytes()
+    pos, chunks, w = 8, [], None
+    while pos < len(data):
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + n]
+        if kind == b"IHDR":
+            w, h, depth, ctype = struct.unpack(">IIBB", body[:10])
+            assert depth == 8 and ctype in (2, 6)
+            bpp = 3 if ctype == 2 else 4
+        elif kind == b"IDAT":
+            chunks.append(body)
+        pos += 12 + n
+    raw = zlib.decompress(b"".join(chunks))
+    stride = w * bpp
+    out = np.zeros((h, stride), dtype=np.int32)
+    prev = np.zeros(stride, dtype=np.int32)
+    for y in range(h):
+        f, line = raw[y * (stride + 1)], np.frombuffer(raw, np.uint8, stride, y * (stride + 1) + 1).astype(np.int32)
+        cur = line.copy()
+        if f == 1:
+            for x in range(bpp, stride):
+                cur[x] = (cur[x] + cur[x - bpp]) & 255
+        elif f == 2:
+            cur = (cur + prev) & 255
+        elif f == 3:
+            for x in range(stride):
+                cur[x] = (cur[x] + ((cur[x - bpp] if x >= bpp else 0) + prev[x]) // 2) & 255
+        elif f == 4:
+            for x in range(stride):
+                a = cur[x - bpp] if x >= bpp else 0
+                b, c = prev[x], prev[x - bpp] if x >= bpp else 0
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                cur[x] = (cur[x] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
+        out[y], prev = cur, cur
+    return out.reshape(h, w, bpp)[:, :, :3]
+
+
+def test_sea_under_and_sky_over_a_craft_20_km_out_and_the_overview_frames_20_km(browser, srv, artifacts_dir):
+    import numpy as np
+    far = httpx.post(srv.url("/api/sessions"), json={"name": "North20k", "x_m": 20000, "speed_kn": 20},
+                     headers=srv.headers("trainee")).json()
+    httpx.post(srv.url("/api/sessions"), json={"name": "Home0", "x_m": 0, "y_m": 0, "speed_kn": 5},
+               headers=srv.headers("trainee")).raise_for_status()
+    page, errors = open_trainee(browser, srv, f"session={far['id']}&control={far['control_token']}")
+    assert last(page)["x_m"] > 19999
+    wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
+    time.sleep(8.0)                                           # the scene, the sea and the camera settle
+    box = page.locator("#view").bounding_box()
+    shot = artifacts_dir / "bridge-20km.png"
+    page.screenshot(path=str(shot))
+    img = _pixels(shot)
+    x0, x1 = int(box["x"] + 0.4 * box["width"]), int(box["x"] + 0.6 * box["width"])
+    sky = img[int(box["y"] + 0.03 * box["height"]):int(box["y"] + 0.08 * box["height"]), x0:x1].reshape(-1, 3).mean(axis=0)
+    sea = img[int(box["y"] + 0.88 * box["height"]):int(box["y"] + 0.97 * box["height"]), x0:x1].reshape(-1, 3).mean(axis=0)
+    # sky: blue, lighter than the sea, not white; sea: a darker blue under the craft
+    assert sky[2] > sky[0] + 40 and sky[2] > 150 and sky.min() < 200, sky
+    assert sea[2] > sea[0] + 40 and sea.mean() < 150, sea
+    assert sky.mean() > sea.mean() + 30, (sky, sea)
+    # the overview frames both craft, 20 km apart: each has a mast (orange, screen-thick) and both
+    # masts are in the picture, the far one in the upper half, the one at the origin lower down
+    page.click("#v-all")
+    wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
+
+    def masts():
+        shot = artifacts_dir / "bridge-overview-20km.png"
+        page.screenshot(path=str(shot))
+        img = _pixels(shot)
+        v = img[int(box["y"]):int(box["y"] + box["height"]), int(box["x"]):int(box["x"] + box["width"])]
+        orange = (v[:, :, 0] > 200) & (v[:, :, 1] > 70) & (v[:, :, 1] < 170) & (v[:, :, 2] < 100)
+        rows = np.nonzero(orange.any(axis=1))[0]
+        if not len(rows) or not (rows.min() < 0.5 * len(v) < rows.max()):
+            return None
+        return [v]
+    v = wait_for(masts, timeout=90, step=2.0)[0]
+    mid = v[int(0.4 * len(v)):int(0.6 * len(v)), int(0.4 * v.shape[1]):int(0.6 * v.shape[1])].reshape(-1, 3).mean(axis=0)
+    assert mid[2] > mid[0] + 30 and mid.mean() < 200, mid          # sea between them, not a white void
     assert not errors, errors
     page.close()

@@ -200,6 +200,23 @@ async def get_session_track(session_id: str, request: Request,
                     headers={"Content-Disposition": f'attachment; filename="track-{session_id}.csv"'})
 
 
+class ViewFollow(_Body):
+    follow: str = Field(min_length=1, max_length=64, description="a session id, or '*' for every craft")
+
+
+@router.put("/views/{view_id}")
+def put_view(view_id: str, body: ViewFollow, request: Request) -> dict:
+    """Point the 3D viewer opened with ``?view=VIEW_ID`` (in its WebSocket URL) at a session or
+    at every craft ('*'), without reloading it.  No token: the viewer itself has none (it only
+    shows), and the view id is the page's own random one.  404 when no such viewer is connected."""
+    scene = request.app.state.scene
+    if body.follow != "*" and request.app.state.sessions.get(body.follow) is None:
+        raise HTTPException(404, f"no session with id {body.follow!r}")
+    if scene is None or not scene.set_view(view_id, body.follow):
+        raise HTTPException(404, f"no 3D viewer with view id {view_id!r} is connected")
+    return {"view_id": view_id, "follow": body.follow}
+
+
 @router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
     s = request.app.state.sessions.remove(session_id)

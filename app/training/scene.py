@@ -14,6 +14,17 @@ long session).  Each viser client may follow one craft (chase camera): the train
 page opens the viewer with ``?websocket=ws://host:port/?follow=<session id>``; every client
 also gets a "Follow" dropdown.
 
+A world to the horizon: each client has its own sea (an opaque "infinite" viser grid, whose
+plane reaches its fade distance from the camera) placed under the craft it follows, or under
+the middle of the fleet in the overview, snapped to the grid's sections so the lines stay put in
+the world; a haze (fog) of the horizon's colour where the sea meets the sky, and a sky gradient
+behind everything; the camera's near and far planes follow the distance it looks over.  The
+overview ("(all craft)") frames every craft whatever their spread (tested at 20 km, made for
+100 km): the camera stands back by the spread over the field of view, and each craft gets a
+mast (a screen-thick line) so that it shows when its hull is smaller than a pixel.  The craft a
+client follows has a ring round it and its own track in its own colour (magenta; the others'
+tracks are yellow), both nodes of that client alone.
+
 viser has no authentication: anybody who reaches its port sees the scene (it cannot steer).
 """
 from __future__ import annotations
@@ -41,6 +52,14 @@ WIND_ARROW_M_PER_MPS = 6.0
 WIND_ARROW_M = 12.0
 TRACK_CHUNK = 30          # points per frozen track node
 CHASE_BACK_M, CHASE_UP_M = 90.0, 45.0
+SEA_RGB = (38, 92, 132)          # the water
+HAZE_RGB = (196, 218, 234)       # the sky at the horizon (and the fog)
+SKY_TOP_RGB = (84, 150, 212)     # the sky overhead
+OWN_RGB = (255, 70, 220)         # the followed craft's ring and track
+TRACK_RGB = (250, 250, 90)       # every craft's track
+CHASE_SEA_M = 40000.0            # fade distance of the sea around a chase camera (the horizon is ~24 km)
+OWN_TRACK_CHUNK = 120            # points per frozen node of a client's own track
+OVERVIEW_ELEVATION = math.radians(55.0)
 NONE_LABEL = "(free camera)"
 ALL_LABEL = "(all craft)"
 ALL = "*"                 # follow value: frame all the crafts
@@ -58,6 +77,50 @@ def heading_wxyz(psi: float) -> tuple:
 def world(xn: float, ye: float, z: float = 0.0) -> np.ndarray:
     """Simulation (x north, y east) -> scene (X east, Y north, Z up)."""
     return np.array([ye, xn, z])
+
+
+def sky_image(h: int = 256) -> np.ndarray:
+    """The background: the sky from overhead (top) to the haze at the horizon (middle and below)."""
+    t = np.clip(np.linspace(0.0, 1.0, h) / 0.55, 0.0, 1.0)[:, None] ** 0.8
+    col = (1 - t) * np.array(SKY_TOP_RGB) + t * np.array(HAZE_RGB)
+    return np.repeat(col[:, None, :], 4, axis=1).astype(np.uint8)
+
+
+def overview_camera(pos: np.ndarray, fov: float = math.radians(75.0), aspect: float = 16 / 9) -> tuple:
+    """(look_at, camera position, distance) that frame every point of ``pos`` (N, 3), seen from
+    the south at OVERVIEW_ELEVATION; ``fov`` the vertical field of view [rad]."""
+    c = pos.mean(axis=0)
+    r = max(80.0, float(np.max(np.linalg.norm(pos[:, :2] - c[:2], axis=1))))
+    half = min(fov / 2, math.atan(math.tan(fov / 2) * min(aspect, 1e3)))   # the narrower half-angle
+    dist = 1.35 * r / math.tan(half) + 40.0
+    back = np.array([0.0, -math.cos(OVERVIEW_ELEVATION), math.sin(OVERVIEW_ELEVATION)])
+    return c, c + back * dist, dist
+
+
+def ring_segments(radius: float, n: int = 48, z: float = 0.6) -> np.ndarray:
+    a = np.linspace(0.0, 2 * math.pi, n + 1)
+    p = np.stack([radius * np.cos(a), radius * np.sin(a), np.full_like(a, z)], axis=1)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+class _View:
+    """One viser client's own nodes: its sea, the ring round the craft it follows, its own track."""
+
+    def __init__(self):
+        self.sea = None
+        self.sea_fade = 0.0
+        self.sea_cell = 50.0
+        self.sea_at = None
+        self.fog = None
+        self.ring = None
+        self.ring_r = 0.0
+        self.masts = None
+        self.masts_t = -1e9
+        self.track_sid = None
+        self.track_from = 0
+        self.track_n = 0
+        self.track_nodes: list = []
+        self.clip = None
 
 
 class _Craft:
@@ -90,6 +153,8 @@ class Scene:
         self._track_n = 0
         self._frozen: dict[str, dict] = {}   # node name -> {session id: (first, end) point index}
         self._frozen_count = 0
+        self.views: dict[int, _View] = {}       # viser client id -> its own nodes
+        self.view_ids: dict[str, int] = {}      # ?view= of a client's URL -> viser client id
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -103,9 +168,7 @@ class Scene:
         s = self.server
         s.gui.configure_theme(show_share_button=False, dark_mode=False)
         s.scene.set_up_direction("+z")
-        s.scene.add_grid("/water", width=6000.0, height=6000.0, cell_size=50.0, section_size=500.0,
-                         plane_color=(70, 130, 180), plane_opacity=0.55, cell_color=(150, 190, 220),
-                         section_color=(90, 140, 190), fade_distance=3000.0, position=(0.0, 0.0, -0.05))
+        s.scene.set_background_image(sky_image(), format="png")
         s.scene.add_label("/north", "N", position=(0.0, 300.0, 1.0))
         s.initial_camera.position = (0.0, -250.0, 180.0)
         s.initial_camera.look_at = (0.0, 100.0, 0.0)
@@ -127,17 +190,39 @@ class Scene:
                 "update_ms_mean": round(1e3 * self.update_s / self.updates, 3) if self.updates else None}
 
     # -- clients ----------------------------------------------------------------------------
-    def _requested_follow(self, client) -> str | None:
-        """The ?follow= of the client's WebSocket URL (viser keeps the connection privately;
-        without it the client starts in the overview and picks its craft in the dropdown)."""
+    def _query(self, client) -> dict:
+        """The query of the client's WebSocket URL (viser keeps the connection privately)."""
         try:
             conn = self.server._websock_server._live_connections[client.client_id]  # noqa: SLF001
-            q = parse_qs(urlsplit(conn.request.path).query)
-            return q.get("follow", [None])[0]
+            return parse_qs(urlsplit(conn.request.path).query)
         except Exception:   # noqa: BLE001 -- private API of viser; optional
-            return None
+            return {}
+
+    def _requested_follow(self, client) -> str | None:
+        """The ?follow= of the client's WebSocket URL (without it the client starts in the
+        overview and picks its craft in the dropdown)."""
+        return self._query(client).get("follow", [None])[0]
+
+    def set_view(self, view_id: str, follow: str) -> bool:
+        """Point the viser client opened with ``?view=view_id`` at a session id or ALL (the
+        trainee page's "3D" / "3D all" buttons, without reloading the viewer).  False when no
+        such client is connected."""
+        cid = self.view_ids.get(view_id)
+        if cid is None or cid not in self.follow:
+            return False
+        self.follow[cid] = follow
+        dd = self._dropdowns.get(cid)
+        if dd is not None:
+            try:
+                dd.value = self._label_of(follow)
+            except Exception:   # noqa: BLE001 -- the label is not among the options yet
+                pass
+        return True
 
     def _on_connect(self, client) -> None:
+        view_id = self._query(client).get("view", [None])[0]
+        if view_id:
+            self.view_ids[view_id[:64]] = client.client_id
         sid = self._requested_follow(client)
         self.follow[client.client_id] = sid if sid in self.manager.sessions else ALL
         options = self._options()
@@ -152,6 +237,9 @@ class Scene:
     def _on_disconnect(self, client) -> None:
         self.follow.pop(client.client_id, None)
         self._dropdowns.pop(client.client_id, None)
+        self.views.pop(client.client_id, None)
+        for k in [k for k, v in self.view_ids.items() if v == client.client_id]:
+            self.view_ids.pop(k, None)
 
     def _label_of(self, sid: str | None) -> str:
         if sid == ALL:
@@ -280,29 +368,113 @@ class Scene:
     def _cameras(self, snaps: list[dict], pos: np.ndarray) -> None:
         index = {s["id"]: j for j, s in enumerate(snaps)}
         clients = None
+        now = time.perf_counter()
         for cid, sid in list(self.follow.items()):
-            if sid == ALL and len(pos):
-                clients = clients or self.server.get_clients()
-                client = clients.get(cid)
-                if client is not None:
-                    c = pos.mean(axis=0)
-                    r = max(80.0, float(np.max(np.linalg.norm(pos - c, axis=1))))
-                    with client.atomic():
-                        client.camera.look_at = c
-                        client.camera.position = c + np.array([0.0, -1.3 * r - 40.0, 1.0 * r + 40.0])
-                continue
-            j = index.get(sid) if sid else None
-            if j is None:
-                continue
             clients = clients or self.server.get_clients()
             client = clients.get(cid)
             if client is None:
                 continue
-            psi = snaps[j]["psi"]
-            back = -np.array([math.sin(psi), math.cos(psi), 0.0]) * CHASE_BACK_M
-            with client.atomic():
-                client.camera.look_at = pos[j]
-                client.camera.position = pos[j] + back + np.array([0.0, 0.0, CHASE_UP_M])
+            view = self.views.setdefault(cid, _View())
+            j = index.get(sid) if sid and sid != ALL else None
+            try:
+                with client.atomic():
+                    if sid == ALL and len(pos):
+                        try:
+                            fov, aspect = float(client.camera.fov), float(client.camera.aspect)
+                        except Exception:   # noqa: BLE001 -- the camera state is not known yet
+                            fov, aspect = math.radians(75.0), 16 / 9
+                        look, cam, dist = overview_camera(pos, fov, aspect)
+                        client.camera.look_at = look
+                        client.camera.position = cam
+                        self._world(client, view, look, dist, overview=True)
+                        self._masts(client, view, pos, dist, now)
+                    elif j is not None:
+                        psi = snaps[j]["psi"]
+                        back = -np.array([math.sin(psi), math.cos(psi), 0.0]) * CHASE_BACK_M
+                        client.camera.look_at = pos[j]
+                        client.camera.position = pos[j] + back + np.array([0.0, 0.0, CHASE_UP_M])
+                        self._world(client, view, pos[j], math.hypot(CHASE_BACK_M, CHASE_UP_M), overview=False)
+                        self._masts(client, view, None, 0.0, now)
+                    self._own(client, view, sid if j is not None else None, pos[j] if j is not None else None,
+                              math.hypot(CHASE_BACK_M, CHASE_UP_M))
+            except Exception:   # noqa: BLE001 -- a client that just left
+                log.debug("camera update of client %s failed", cid, exc_info=True)
+
+    def _world(self, client, view: _View, at: np.ndarray, dist: float, overview: bool) -> None:
+        """The client's sea under ``at`` (snapped to the sections), reaching well beyond what the
+        camera at ``dist`` sees; the haze and the clipping planes for that distance."""
+        fade = max(CHASE_SEA_M, 6.0 * dist)
+        if view.sea is None or not (fade <= view.sea_fade <= 2.5 * fade):
+            if view.sea is not None:
+                view.sea.remove()
+            view.sea_fade = fade * 1.5
+            view.sea_at = None
+            view.sea_cell = 50.0 if view.sea_fade < 1.0e5 else 500.0     # coarser lines over a wide view
+            view.sea = client.scene.add_grid(
+                "/sea", width=2.0, height=2.0, infinite_grid=True, cell_size=view.sea_cell,
+                section_size=10.0 * view.sea_cell,
+                plane_color=SEA_RGB, plane_opacity=1.0, cell_color=(78, 132, 170), section_color=(120, 170, 205),
+                cell_thickness=1.0, section_thickness=1.2, fade_distance=view.sea_fade, fade_strength=0.25,
+                shadow_opacity=0.0, position=(0.0, 0.0, -0.05))
+        sec = 10.0 * view.sea_cell
+        snap = (round(float(at[0]) / sec) * sec, round(float(at[1]) / sec) * sec)
+        if snap != view.sea_at:
+            view.sea_at = snap
+            view.sea.position = (snap[0], snap[1], -0.05)
+        fog = (0.25 * view.sea_fade, 0.8 * view.sea_fade) if not overview else (3.0 * dist, 8.0 * dist)
+        if view.fog is None or abs(fog[1] - view.fog[1]) > 0.2 * view.fog[1]:
+            view.fog = fog
+            client.scene.configure_fog(fog[0], fog[1], color=HAZE_RGB)
+        clip = (max(0.5, dist / 400.0), max(2.0e5, 12.0 * dist))
+        if view.clip is None or abs(clip[1] - view.clip[1]) > 0.2 * view.clip[1]:
+            view.clip = clip
+            client.camera.near, client.camera.far = clip
+
+    def _masts(self, client, view: _View, pos, dist: float, now: float) -> None:
+        """In the overview, a mast on each craft (screen-thick lines, tall with the distance)."""
+        if pos is None or not len(pos):
+            if view.masts is not None:
+                view.masts.remove()
+                view.masts = None
+            return
+        if now - view.masts_t < 0.5 and view.masts is not None:
+            return
+        view.masts_t = now
+        h = 0.08 * dist
+        seg = np.stack([pos, pos + np.array([0.0, 0.0, h])], axis=1)
+        view.masts = client.scene.add_line_segments("/overview/masts", seg, (255, 120, 40), thickness=4.0, thickness_units="screen")
+
+    def _own(self, client, view: _View, sid: str | None, p, dist: float) -> None:
+        """The ring round the followed craft and its track in OWN_RGB (this client's nodes)."""
+        if sid != view.track_sid:
+            for h in view.track_nodes:
+                h.remove()
+            view.track_nodes = []
+            view.track_sid, view.track_n = sid, 0
+            c = self.crafts.get(sid) if sid else None
+            view.track_from = 0 if c is None else max(0, len(c.track) - 3600)
+            if sid is None and view.ring is not None:
+                view.ring.remove()
+                view.ring = None
+        if sid is None or p is None:
+            return
+        if view.ring is None:
+            view.ring = client.scene.add_line_segments("/own/ring", ring_segments(24.0), OWN_RGB, thickness=3.0, thickness_units="screen")
+        view.ring.position = p
+        c = self.crafts.get(sid)
+        if c is None or len(c.track) == view.track_n:
+            return
+        view.track_n = len(c.track)
+        pts = np.array(c.track[view.track_from:]) + np.array([0.0, 0.0, 0.2])
+        if len(pts) >= 2:
+            seg = np.stack([pts[:-1], pts[1:]], axis=1)
+            if len(pts) >= OWN_TRACK_CHUNK:           # freeze it into a node of its own
+                view.track_nodes.append(client.scene.add_line_segments(
+                    f"/own/track/{len(view.track_nodes)}", seg, OWN_RGB, thickness=4.0, thickness_units="screen"))
+                client.scene.remove_by_name("/own/track/open")
+                view.track_from = len(c.track) - 1
+            else:
+                client.scene.add_line_segments("/own/track/open", seg, OWN_RGB, thickness=4.0, thickness_units="screen")
 
     def _add(self, s: dict, p: np.ndarray) -> _Craft:
         c = _Craft(s["id"])
@@ -347,7 +519,7 @@ class Scene:
                 p = np.array(c.track[a:b])
                 segs.append(np.stack([p[:-1], p[1:]], axis=1))
         if segs:
-            self.server.scene.add_line_segments(name, np.concatenate(segs), (250, 250, 90),
+            self.server.scene.add_line_segments(name, np.concatenate(segs), TRACK_RGB,
                                                 thickness=3.0, thickness_units="screen")
         else:
             self.server.scene.remove_by_name(name)
