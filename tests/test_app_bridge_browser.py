@@ -104,7 +104,9 @@ def test_keys_steer_after_a_click_in_the_3d_view(browser, srv):
     wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
     box = page.locator("#view").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.6)     # into the 3D view
-    time.sleep(0.3)
+    # the page takes the keyboard back from the viewer at once (a task after the window's blur;
+    # a key pressed before that, on a loaded machine, still goes to the viewer)
+    page.wait_for_function("document.activeElement.id === 'conning'", timeout=15000)
     r0 = page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"]
     page.keyboard.press("ArrowRight")
     # (a generous timeout: on this loaded 2-core machine the viewer's software rendering in the
