@@ -163,18 +163,18 @@
   // in it), the page takes it back at once and says so; the mouse still turns the 3D camera.
   function focusControls() { $("conning").focus({ preventScroll: true }); }
   let noteTimer = null;
-  window.addEventListener("blur", () => {
-    setTimeout(() => {
-      if (document.activeElement === $("view")) {
-        releaseAll();
-        focusControls();
-        const n = $("focusnote");
-        n.hidden = false;
-        clearTimeout(noteTimer);
-        noteTimer = setTimeout(() => { n.hidden = true; }, 2500);
-      }
-    }, 0);
-  });
+  function takeFocusBack() {
+    if (document.activeElement !== $("view")) return;
+    releaseAll();
+    focusControls();
+    const n = $("focusnote");
+    n.hidden = false;
+    clearTimeout(noteTimer);
+    noteTimer = setTimeout(() => { n.hidden = true; }, 2500);
+  }
+  // on the window's blur (the frame gets the focus a moment later), and every 250 ms besides
+  window.addEventListener("blur", () => { for (const ms of [0, 50, 150, 400]) setTimeout(takeFocusBack, ms); });
+  setInterval(takeFocusBack, 250);
 
   // Gamepad: left stick x = rudder, right stick y (or left stick y) = pitch, bumpers = bow thruster.
   let lastPad = "";
@@ -412,14 +412,16 @@
   // -- the view: 3D (own craft or all craft) or the chart -----------------------------------------
   let chart = null;
   function viewerSrc(follow) {
-    // ?isolate=1: the 3D view from another site than the page (127.0.0.1 <-> localhost), so that
-    // Chromium renders it in a process of its own and its slow software rendering cannot hold up
-    // this page's keys, socket and gauges (the issue's experiment: key to command p50 23-35 ms
-    // instead of 80-276 ms). Not the default: headless Chromium with software WebGL composites
-    // such a cross-site frame washed out (nearly white), as seen in the browser tests; to be
-    // measured on a quiet machine with a real display before it is made the default.
+    // The 3D view from another site than the page (127.0.0.1 <-> localhost), so that Chromium
+    // renders it in a process of its own and its slow software rendering cannot hold up this
+    // page's keys, socket and gauges. On this loaded 2-core machine, with the viewer in the
+    // page's process a key after a click in the view was not acknowledged within 20 s; with it
+    // in its own process at once (tests/test_app_bridge_browser.py). ?isolate=0 keeps it in the
+    // page's process: headless Chromium with software WebGL composites a cross-site viewer
+    // washed out (nearly white) in screenshots, so the tests that measure the 3D view's colours
+    // use that; whether a headed browser shows the same is to be checked on a real display.
     const host = location.hostname;
-    const isolate = P.get("isolate") === "1";
+    const isolate = P.get("isolate") !== "0";
     const alt = !isolate ? host : host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
     const wsProto = location.protocol === "https:" ? "wss" : "ws";
     const w = `${wsProto}://${alt}:${viserPort}/?follow=${encodeURIComponent(follow)}&view=${viewId}`;

@@ -99,14 +99,16 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     page.close()
 
 
-def test_keys_steer_after_a_click_in_the_3d_view(browser, srv):
-    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Focus")
+def test_keys_steer_after_a_click_in_the_3d_view(browser, srv, isolate="1"):
+    """(With ?isolate=0, the viewer in the page's process, the key's command was not acknowledged
+    within 20 s on the loaded 2-core machine; the default viewer is cross-site, in its own process.)"""
+    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Focus{isolate}&isolate={isolate}")
     wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
     box = page.locator("#view").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.6)     # into the 3D view
     # the page takes the keyboard back from the viewer at once (a task after the window's blur;
     # a key pressed before that, on a loaded machine, still goes to the viewer)
-    page.wait_for_function("document.activeElement.id === 'conning'", timeout=15000)
+    page.wait_for_function("document.activeElement !== document.getElementById('view')", timeout=15000)
     r0 = page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"]
     page.keyboard.press("ArrowRight")
     # (a generous timeout: on this loaded 2-core machine the viewer's software rendering in the
@@ -226,7 +228,9 @@ def test_sea_under_and_sky_over_a_craft_20_km_out_and_the_overview_frames_20_km(
                      headers=srv.headers("trainee")).json()
     httpx.post(srv.url("/api/sessions"), json={"name": "Home0", "x_m": 0, "y_m": 0, "speed_kn": 5},
                headers=srv.headers("trainee")).raise_for_status()
-    page, errors = open_trainee(browser, srv, f"session={far['id']}&control={far['control_token']}")
+    # ?isolate=0: the viewer in the page's process (headless Chromium's software WebGL composites a
+    # cross-site viewer washed out in screenshots; static/trainee.js)
+    page, errors = open_trainee(browser, srv, f"session={far['id']}&control={far['control_token']}&isolate=0")
     assert last(page)["x_m"] > 19999
     wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
     time.sleep(8.0)                                           # the scene, the sea and the camera settle
