@@ -16,12 +16,13 @@ import secrets
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
 
 from ..core.auth import Role, optional_role, require_any, require_instructor
+from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 from .protocol import state_dict
 from .sessions import Session
 
@@ -39,11 +40,24 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
+MAX_START_M = 100_000.0     # a start position at most 100 km from the origin
+
+
 class SessionCreate(_Body):
     model_id: str | None = Field(None, min_length=1, max_length=64, description="stored model id (default model if omitted)")
     name: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[^\x00-\x1f<>]+$")
     speed_kn: float = Field(30.0, ge=0.0, le=60.0, allow_inf_nan=False, description="initial speed [kn]")
     heading_deg: float = Field(0.0, ge=0.0, le=360.0, allow_inf_nan=False, description="initial heading [deg from north]")
+    x_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,
+                       description="start position north of the origin [m]")
+    y_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,
+                       description="start position east of the origin [m]")
+
+    @model_validator(mode="after")
+    def _near_enough(self):
+        if math.hypot(self.x_m, self.y_m) > MAX_START_M:
+            raise ValueError(f"the start position (x_m, y_m) must be at most {MAX_START_M:g} m from the origin")
+        return self
 
 
 class Wind(_Body):
@@ -109,9 +123,13 @@ def session_out(s: Session, request: Request, role: Role | None, with_token: boo
     hub = request.app.state.hub
     now, to_come = wind_now(s.wind, s.t - s.wind_t0)
     out = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
-           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg}, "created_by": s.created_by,
+           "x_m": s.x0_m, "y_m": s.y0_m,
+           "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "x_m": s.x0_m, "y_m": s.y0_m},
+           "created_by": s.created_by,
            "tick": s.tick, "t_s": round(s.t, 6), "wind": s.wind.to_dict(),
            "wind_now": now, "wind_to_come": to_come, "watchers": hub.watchers(s.id),
+           "clients": hub.watchers(s.id), "controllers": hub.controllers(s.id),
+           "idle_s": round(hub.idle_s(s.id, since=s.created_at), 1),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
            "ws_path": f"/ws/sessions/{s.id}"}
     if with_token or role is Role.instructor:
@@ -122,8 +140,19 @@ def session_out(s: Session, request: Request, role: Role | None, with_token: boo
 def _session(request: Request, session_id: str) -> Session:
     s = request.app.state.sessions.get(session_id)
     if s is None:
+        ended = getattr(request.app.state, "ended", {}).get(session_id)
+        if ended is not None:
+            raise HTTPException(404, f"session {session_id!r} has ended ({ended['reason']}); its track is at "
+                                     f"{ended['track_path']}")
         raise HTTPException(404, f"no session with id {session_id!r}")
     return s
+
+
+def ended_out(rec: dict, role: Role | None) -> dict:
+    out = {k: v for k, v in rec.items() if k != "control_token"}
+    if role is Role.instructor:
+        out["control_token"] = rec["control_token"]
+    return out
 
 
 @router.post("/sessions", status_code=status.HTTP_201_CREATED,
@@ -138,22 +167,34 @@ async def create_session(body: SessionCreate, request: Request, role: Role = Dep
     ``instructor_reserved_sessions`` slots (429)."""
     mgr = request.app.state.sessions
     # Resolving a stored model and finding its trim may read files: keep it off the event loop.
-    s = await asyncio.to_thread(mgr.create, body.name, body.model_id, body.speed_kn, body.heading_deg,
-                                created_by=role.value)
+    s = await asyncio.to_thread(lambda: mgr.create(body.name, body.model_id, body.speed_kn, body.heading_deg,
+                                                   created_by=role.value, x_m=body.x_m, y_m=body.y_m))
     try:
         request.app.state.store.insert_session(
             {"id": s.id, "name": s.name, "model_id": s.model_id, "control_token": s.control_token,
              "speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "wind": s.wind.to_dict(),
-             "created_at": s.created_at, "created_by": s.created_by})
+             "created_at": s.created_at, "created_by": s.created_by, "x_m": s.x0_m, "y_m": s.y0_m})
     except Exception:
         mgr.remove(s.id)
         raise
     return session_out(s, request, role, with_token=True)
 
 
-@router.get("/sessions")
-def list_sessions(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    return [session_out(s, request, role) for s in request.app.state.sessions.list()]
+@router.get("/sessions", responses={200: {"headers": PAGE_HEADERS}})
+def list_sessions(request: Request, response: Response, role: Role = Depends(require_any),
+                  p: Page = Depends(page)) -> list[dict]:
+    """The running sessions, oldest first, a page at a time (``?limit=``, ``?offset=``)."""
+    return [session_out(s, request, role)
+            for s in paged_list(request.app.state.sessions.list(), p, request, response)]
+
+
+@router.get("/sessions/ended", responses={200: {"headers": PAGE_HEADERS}})
+def list_ended_sessions(request: Request, response: Response, role: Role = Depends(require_any),
+                        p: Page = Depends(page)) -> list[dict]:
+    """Sessions ended for want of clients (setting session_idle_s), oldest first: their tracks
+    stay readable at track_path for the debrief."""
+    ended = list(getattr(request.app.state, "ended", {}).values())
+    return [ended_out(r, role) for r in paged_list(ended, p, request, response)]
 
 
 @router.get("/sessions/{session_id}")
@@ -176,24 +217,48 @@ async def get_session_track(session_id: str, request: Request,
     format: state, actual controls and true wind; it can be uploaded as a trial (open-loop
     validation: its manoeuvre is not a zig-zag or a turning circle)."""
     s = request.app.state.sessions.get(session_id)
-    own = (s is not None and control is not None
-           and secrets.compare_digest(control.encode(), s.control_token.encode()))
+    ended = getattr(request.app.state, "ended", {}).get(session_id) if s is None else None
+    token = s.control_token if s is not None else ended["control_token"] if ended else None
+    own = (token is not None and control is not None
+           and secrets.compare_digest(control.encode(), token.encode()))
     if role is None and not own:
         raise HTTPException(401, "missing or invalid token (Authorization: Bearer <token>, ?token= or the "
                                  "session's ?control=)", headers={"WWW-Authenticate": "Bearer"})
-    s = _session(request, session_id)
+    if ended is not None:             # ended for want of clients: its track stays for the debrief
+        name, model_id = ended["name"], ended["model_id"]
+        speed_kn, heading_deg = ended["initial"]["speed_kn"], ended["initial"]["heading_deg"]
+    else:
+        s = _session(request, session_id)
+        name, model_id, speed_kn, heading_deg = s.name, s.model_id, s.speed_kn, s.heading_deg
     rec = request.app.state.recorder
     if not rec.enabled:
         raise HTTPException(409, "track recording is off (setting track_s = 0, ACV_TRACK_S)")
-    meta = {"manoeuvre": f"training session {s.name}", "source": "acv-trainer session track",
-            "session_id": s.id, "model_id": s.model_id, "initial_speed_kn": s.speed_kn,
-            "initial_heading_deg": s.heading_deg}
-    log = await asyncio.to_thread(rec.to_trial_log, s.id, meta, last_s)
+    meta = {"manoeuvre": f"training session {name}", "source": "acv-trainer session track",
+            "session_id": session_id, "model_id": model_id, "initial_speed_kn": speed_kn,
+            "initial_heading_deg": heading_deg}
+    log = await asyncio.to_thread(rec.to_trial_log, session_id, meta, last_s)
     if log is None:
-        raise HTTPException(409, f"session {s.id!r} has fewer than 2 recorded samples so far; try again in a moment")
+        raise HTTPException(409, f"session {session_id!r} has fewer than 2 recorded samples so far; try again in a moment")
     text = await asyncio.to_thread(trial_log_to_csv, log)
     return Response(text, media_type="text/csv; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="track-{s.id}.csv"'})
+                    headers={"Content-Disposition": f'attachment; filename="track-{session_id}.csv"'})
+
+
+class ViewFollow(_Body):
+    follow: str = Field(min_length=1, max_length=64, description="a session id, or '*' for every craft")
+
+
+@router.put("/views/{view_id}")
+def put_view(view_id: str, body: ViewFollow, request: Request) -> dict:
+    """Point the 3D viewer opened with ``?view=VIEW_ID`` (in its WebSocket URL) at a session or
+    at every craft ('*'), without reloading it.  No token: the viewer itself has none (it only
+    shows), and the view id is the page's own random one.  404 when no such viewer is connected."""
+    scene = request.app.state.scene
+    if body.follow != "*" and request.app.state.sessions.get(body.follow) is None:
+        raise HTTPException(404, f"no session with id {body.follow!r}")
+    if scene is None or not scene.set_view(view_id, body.follow):
+        raise HTTPException(404, f"no 3D viewer with view id {view_id!r} is connected")
+    return {"view_id": view_id, "follow": body.follow}
 
 
 @router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
