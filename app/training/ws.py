@@ -108,10 +108,12 @@ class Connection:
         except ValidationError as e:
             return _validation_detail(e)
 
-    def authorise(self, token: str | None, session) -> str | None:
-        """'control', 'watch' or None (constant-time comparisons, as on the REST paths)."""
-        if token and session is not None and secrets.compare_digest(
-                token.encode("utf-8", "surrogatepass"), session.control_token.encode()):
+    def authorise(self, token: str | None, session, ended: dict | None = None) -> str | None:
+        """'control', 'watch' or None (constant-time comparisons, as on the REST paths).  The
+        control token of a session that has ended (``ended``: its record) still authenticates, so
+        that its page learns it has ended (4404) and makes a new one."""
+        own = session.control_token if session is not None else (ended or {}).get("control_token")
+        if token and own and secrets.compare_digest(token.encode("utf-8", "surrogatepass"), own.encode()):
             return "control"
         role = self.st.tokens.role_of(token)
         if role is Role.instructor:
@@ -137,7 +139,8 @@ class Connection:
                     raise _Close(CLOSE_UNAUTHORIZED, "the first message must be {\"type\": \"auth\", \"token\": ...}")
                 token = m.token
             session = st.sessions.get(self.session_id)
-            self.role = self.authorise(token, session)
+            ended = getattr(st, "ended", {}).get(self.session_id) if session is None else None
+            self.role = self.authorise(token, session, ended)
             if self.role is None:
                 raise _Close(CLOSE_UNAUTHORIZED, "invalid token for this session")
             if session is None:
