@@ -144,10 +144,13 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
 def allowed_methods(app: FastAPI, path: str) -> list[str]:
     """The methods some route of ``app`` serves at ``path`` (for the Allow header of a 405)."""
     from starlette.routing import compile_path
+    matches = [(route, route_path) for route, route_path in api_routes(app)
+               if compile_path(route_path)[0].match(path)]
+    if any(route_path == path for _, route_path in matches):      # /api/sessions/ended, not .../{id}
+        matches = [(r, rp) for r, rp in matches if rp == path]
     methods = set()
-    for route, route_path in api_routes(app):
-        if compile_path(route_path)[0].match(path):
-            methods |= set(route.methods or ())
+    for route, _ in matches:
+        methods |= set(route.methods or ())
     if "GET" in methods:
         methods.add("HEAD")
     return sorted(methods)
