@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         f"schemathesis {__import__('schemathesis').__version__} (its command line, `--checks all`, phases "
         f"examples, coverage, fuzzing, stateful; exceptions in tests/schemathesis.toml) against a real server "
         f"process, instructor token, {a.examples} examples per operation, seed 1.", "",
-        f"Result: **{n} requests over {len(per)} operations, {n5} responses 5xx; failures found by the checks: "
+        f"Result: **{n} requests over {len(per)} method and path pairs (the unsupported-method probes included), {n5} responses 5xx; failures found by the checks: "
         f"{found}**; pytest: `{tail}`; {wall:.0f} s wall.", "", *rows])
     print(body)
     if r.returncode != 0:
