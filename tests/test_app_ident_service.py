@@ -417,7 +417,7 @@ def test_failing_jobs_say_why(srv, trial_ids):
     assert bad.status_code == 422 and "passes" in bad.json()["detail"]
     bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),
                      json={"trial_ids": ["0123456789abcdef"], "method": "ekf"})
-    assert bad.status_code == 422 and "0123456789abcdef" in bad.json()["detail"]
+    assert bad.status_code == 404 and "0123456789abcdef" in bad.json()["detail"]    # names nothing stored
     bad = httpx.post(srv.url("/api/identifications"), headers=srv.headers(),
                      json={"trial_ids": trial_ids, "method": "magic"})
     assert bad.status_code == 422

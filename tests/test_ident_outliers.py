@@ -100,9 +100,9 @@ def test_find_on_a_channel_at_its_own_rate(model):
 
 
 def test_bad_option(model):
-    with pytest.raises(IdentificationError, match="outliers must be one of"):
+    with pytest.raises(IdentificationError, match="option outliers: Input should be 'reject' or 'keep'"):
         ident.identify(fit_set(model)[:1], method="ls", base_model=model, options={"outliers": "drop"})
-    with pytest.raises(IdentificationError, match="outlier_threshold must be a positive number"):
+    with pytest.raises(IdentificationError, match="option outlier_threshold: Input should be greater than 0"):
         ident.identify(fit_set(model)[:1], method="ls", base_model=model, options={"outlier_threshold": 0})
 
 

@@ -144,5 +144,5 @@ def test_calibrate_needs_output_error_and_known_names(model):
     logs = fit_set(model, None)[:1]
     with pytest.raises(ident.IdentificationError, match="needs method 'oe'"):
         ident.identify(logs, method="ekf", base_model=model, options={"calibrate": ["gnss_offset"]})
-    with pytest.raises(ident.IdentificationError, match="calibrate must be a list of"):
+    with pytest.raises(ident.IdentificationError, match="option calibrate.0: Input should be 'gnss_offset' or 'heading_bias'"):
         ident.identify(logs, method="oe", base_model=model, options={"calibrate": ["lever"]})
