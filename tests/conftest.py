@@ -42,3 +42,15 @@ def publish_screenshot(shot: Path, name: str) -> None:
         dest = Path(__file__).resolve().parent.parent / "docs" / "img"
         dest.mkdir(parents=True, exist_ok=True)
         shutil.copy(shot, dest / name)
+
+
+def wait_for(pred, timeout=30.0, step=0.2):
+    """Poll ``pred()`` until it is truthy (returned) or ``timeout`` s pass (AssertionError)."""
+    import time
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    raise AssertionError("condition not met in time")

@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, publish_screenshot
+from conftest import CHROMIUM, wait_for
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -24,14 +24,6 @@ def srv(tmp_path_factory):
         yield s
 
 
-def wait_for(pred, timeout=30.0, step=0.1):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError("condition not met in time")
 
 
 def open_trainee(browser, srv, query, viewport=(1280, 720)):

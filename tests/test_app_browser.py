@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, publish_screenshot
+from conftest import CHROMIUM, publish_screenshot, wait_for
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -27,14 +27,6 @@ def heading(page) -> float:
     return float(page.locator("#h-heading").inner_text())
 
 
-def wait_for(pred, timeout=30.0, step=0.2):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError("condition not met in time")
 
 
 def dismiss_viewer_notices(page):

@@ -5,13 +5,12 @@ shows the mean wind now and the events still to come, not the scenario's base.""
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 
 import httpx
 import pytest
 
-from conftest import CHROMIUM
+from conftest import CHROMIUM, wait_for as conftest_wait_for
 from servers import running_server
 
 browser_only = pytest.mark.skipif(not Path(CHROMIUM).exists(),
@@ -26,13 +25,7 @@ def srv(tmp_path_factory):
 
 
 def wait_for(pred, timeout=15.0, step=0.2):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError("condition not met in time")
+    return conftest_wait_for(pred, timeout, step)
 
 
 def ramped_session(srv, name: str) -> dict:
