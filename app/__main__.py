@@ -31,8 +31,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
     p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 20)")
     p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
-    p.add_argument("--track-s", type=float, help="seconds of each session's track kept for "
-                                                 "GET /api/sessions/{id}/track.csv (default 1800; 0: none)")
+    p.add_argument("--track-s", type=float, help="the longest a session's recording takes rows "
+                                                 "[s of session time] (default 14400; 0: no recording)")
     p.add_argument("--predictor-hz", type=float, help="rate of the predictor messages (default 1; 0: none)")
     p.add_argument("--session-idle-s", type=float, help="end a session without clients for this long "
                                                         "(default 1800; 0: never); its track stays")

@@ -5,7 +5,8 @@ starts the real-time loop and the viser 3D scene, prints the page links, and sto
 reverse order.  Live objects are in ``app.state``: settings, store, tokens, sessions (a
 RemoteSessions mirror of the physics process, or with --physics-thread the SessionManager),
 hub (StateHub), loop (the RemoteSessions again, or the RealtimeLoop), scene (Scene or None),
-recorder (TrackRecorder: each session's track, fed with the same frames or ticks as the hub).
+recordings (Recordings: every session recorded into the store, fed with the same frames or ticks
+as the hub).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from .core.auth import load_or_create_tokens
 from .core.openapi import allowed_methods, install_openapi
 from .training.physics_process import RemoteSessions
-from .training.recorder import TrackRecorder
+from .training.recordings import Recordings
 from .training.realtime import RealtimeLoop
 from .training.sessions import SessionError, SessionLimit, SessionManager, UnknownModel
 from .core.settings import Settings, load_settings
@@ -79,7 +80,7 @@ def print_banner(settings: Settings, tokens, viser_port: int | None, restored: i
               f"--print-tokens prints the links with them)", flush=True)
 
 
-def restore_sessions(store: Store, manager: SessionManager) -> int:
+def restore_sessions(store: Store, manager: SessionManager, recordings: Recordings | None = None) -> int:
     """Recreate the sessions the store holds (fresh initial state; the live state is not kept).
     Only max_sessions applies: the trainee token's limits refuse new sessions, not kept ones."""
     from sim.wind import WindScenario
@@ -91,6 +92,8 @@ def restore_sessions(store: Store, manager: SessionManager) -> int:
                                control_token=rec["control_token"], created_at=rec["created_at"],
                                x_m=rec.get("x_m", 0.0), y_m=rec.get("y_m", 0.0))
             s.created_by = rec.get("created_by") or "instructor"
+            if recordings is not None:
+                recordings.start(s, meta={"restored": True})
             n += 1
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)
@@ -101,15 +104,16 @@ ENDED_KEEP = 200          # records (and tracks) of sessions ended for want of c
 
 
 def end_session(app, session_id: str, detail: str) -> dict | None:
-    """End a session: it leaves the physics and the store, its watchers are told; its track stays
-    in the recorder and a record of it in ``app.state.ended`` (the debrief: track.csv still
-    answers), the oldest of them going beyond ENDED_KEEP."""
+    """End a session: it leaves the physics and the store, its watchers are told, its recording is
+    closed (it stays in the store); a record of it stays in ``app.state.ended`` (its own control
+    token still reads its track.csv), the oldest of them going beyond ENDED_KEEP."""
     st = app.state
     s = st.sessions.remove(session_id)
     if s is None:
         return None
     st.store.delete_session(session_id)
     st.hub.end(session_id, detail)
+    st.recordings.end(session_id, detail)
     rec = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
            "x_m": s.x0_m, "y_m": s.y0_m, "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
            "ended_at": time.time(), "reason": detail, "t_s": round(s.t, 6),
@@ -118,7 +122,6 @@ def end_session(app, session_id: str, detail: str) -> dict | None:
     while len(st.ended) > ENDED_KEEP:
         old = next(iter(st.ended))
         st.ended.pop(old)
-        st.recorder.drop(old)
     return rec
 
 
@@ -159,14 +162,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         jobs = JobManager(store, trials, models, settings)
         app.state.trials, app.state.models, app.state.jobs = trials, models, jobs
         hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
-        recorder = TrackRecorder(settings.track_s)
+        # the recordings write through a connection of their own (WAL: readers never wait on them)
+        recordings = Recordings(Store(settings.db_path), settings.track_s,
+                                int(settings.recordings_max_mb * 2**20))
+        recordings.close_unfinished()
 
         def on_frame(frame):
-            recorder.on_frame(frame)
+            recordings.on_frame(frame)
             hub.on_frame(frame)
 
         def on_tick(tick, sessions):
-            recorder.on_tick(tick, sessions)
+            recordings.on_tick(tick, sessions)
             hub.on_tick(tick, sessions)
 
         if settings.physics_process:        # the loop in a process of its own (the default)
@@ -182,13 +188,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                 switch_interval_s=settings.switch_interval_s)
         app.state.store, app.state.tokens, app.state.sessions = store, tokens, manager
         app.state.hub, app.state.loop, app.state.started = hub, loop, time.time()
-        app.state.recorder = recorder
+        app.state.recordings = recordings
         app.state.scene = None
         app.state.ended = {}              # session id -> record of a session ended for want of clients
         from .training.predictor import Predictor
         predictor = Predictor(manager, hub, settings.predictor_hz)
         app.state.predictor = predictor
-        restored = restore_sessions(store, manager)
+        restored = restore_sessions(store, manager, recordings)
+        recordings.start_writer()
         scene = reaper = None
         try:
             if settings.viser:
@@ -208,6 +215,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             predictor.stop()
             jobs.stop()
             loop.stop()
+            recordings.stop()
+            recordings.store.close()
             if scene is not None:
                 scene.stop()
             store.close()
@@ -231,9 +240,10 @@ def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
     from .core import api_health, pages
     from .identification import api_identifications, api_models, api_trials
-    from .training import api_sessions, ws
+    from .training import api_recordings, api_sessions, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
+    app.include_router(api_recordings.router)
     app.include_router(api_trials.router)
     app.include_router(api_identifications.router)
     app.include_router(api_models.router)

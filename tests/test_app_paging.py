@@ -40,7 +40,8 @@ def test_trials_are_paged(srv):
     assert httpx.get(srv.url("/api/trials"), params={"offset": 10}, headers=h).json() == []
 
 
-@pytest.mark.parametrize("path", ["/api/trials", "/api/models", "/api/sessions", "/api/identifications"])
+@pytest.mark.parametrize("path", ["/api/trials", "/api/models", "/api/sessions", "/api/identifications",
+                                  "/api/recordings"])
 def test_limits_are_bounded(srv, path):
     h = srv.headers()
     assert httpx.get(srv.url(path), params={"limit": 1}, headers=h).status_code == 200

@@ -72,9 +72,12 @@ class Settings(BaseModel):
         10, ge=0, le=10000,
         description="sessions only the instructor may create: the trainee token gets 429 when fewer "
                     "than this many slots of max_sessions are left (at most half of max_sessions)")
-    track_s: float = Field(1800.0, ge=0.0, le=86400.0,
-                           description="seconds of each session's track kept in memory at 10 Hz for "
-                                       "GET /api/sessions/{id}/track.csv (0: no recording)")
+    track_s: float = Field(14400.0, ge=0.0, le=7 * 86400.0,
+                           description="the longest a session's recording takes rows, in session time [s] "
+                                       "(recorded to the store at 10 Hz; 0: no recording)")
+    recordings_max_mb: float = Field(4096.0, gt=0.0, le=1 << 20,
+                                     description="disk budget of all recordings [MiB]: beyond it no recording "
+                                                 "takes more rows (each says so); delete recordings to free it")
     ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
                                       description="larger WebSocket messages close the connection (1009)")
     ws_max_rate_hz: float = Field(100.0, ge=1.0, le=10000.0,

@@ -85,9 +85,47 @@ MIGRATIONS: list[tuple[str, str]] = [
     ("session creator", """
         ALTER TABLE sessions ADD COLUMN created_by TEXT NOT NULL DEFAULT 'instructor';
     """),
+    # every session recorded as it runs, kept past the session (app/training/recordings.py)
+    ("recordings", """
+        CREATE TABLE recordings (
+            id          TEXT PRIMARY KEY,
+            session_id  TEXT NOT NULL,           -- no foreign key: a recording outlives its session
+            name        TEXT NOT NULL,
+            exercise    TEXT,
+            model_id    TEXT NOT NULL,
+            meta_json   TEXT NOT NULL,
+            started_at  REAL NOT NULL,           -- wall clock [s since the epoch]
+            ended_at    REAL,                    -- NULL while the session runs
+            end_reason  TEXT,
+            t_start     REAL,                    -- session time of the first and last row [s]
+            t_end       REAL,
+            rows        INTEGER NOT NULL DEFAULT 0,
+            bytes       INTEGER NOT NULL DEFAULT 0,
+            truncated   TEXT,                    -- why rows stopped being taken, if they did
+            score_json  TEXT
+        );
+        CREATE INDEX recordings_session ON recordings (session_id, started_at);
+        CREATE TABLE recording_chunks (
+            recording_id TEXT NOT NULL REFERENCES recordings (id) ON DELETE CASCADE,
+            seq          INTEGER NOT NULL,
+            t0           REAL NOT NULL,
+            rows         INTEGER NOT NULL,
+            data         BLOB NOT NULL,          -- rows of recordings.CHUNK_DTYPE, little-endian
+            PRIMARY KEY (recording_id, seq)
+        );
+        CREATE TABLE recording_events (
+            recording_id TEXT NOT NULL REFERENCES recordings (id) ON DELETE CASCADE,
+            seq          INTEGER NOT NULL,
+            t_s          REAL NOT NULL,          -- session time [s]
+            wall         REAL NOT NULL,
+            kind         TEXT NOT NULL,          -- command | wind | pause | resume | reset | reposition | objective | score | ...
+            data_json    TEXT NOT NULL,
+            PRIMARY KEY (recording_id, seq)
+        );
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
-trials' per-channel sample counts, then the sessions' creator."""
+trials' per-channel sample counts, then the sessions' creator, then the recordings."""
 
 
 class StoreError(RuntimeError):

@@ -177,6 +177,7 @@ async def create_session(body: SessionCreate, request: Request, role: Role = Dep
     except Exception:
         mgr.remove(s.id)
         raise
+    await asyncio.to_thread(request.app.state.recordings.start, s)
     return session_out(s, request, role, with_token=True)
 
 
@@ -213,7 +214,8 @@ async def get_session_track(session_id: str, request: Request,
                             control: str | None = Query(None, max_length=200,
                                                         description="the session's control token (the trainee page)"),
                             role: Role | None = Depends(optional_role)) -> Response:
-    """The session's track at 10 Hz (the last ``track_s`` seconds, default 1800) in the trial-log
+    """The session's recorded track at 10 Hz (its latest recording, from its start or the last
+    ``last_s`` seconds; the recording outlives the session: GET /api/recordings) in the trial-log
     format: state, actual controls and true wind; it can be uploaded as a trial (open-loop
     validation: its manoeuvre is not a zig-zag or a turning circle)."""
     s = request.app.state.sessions.get(session_id)
@@ -230,13 +232,14 @@ async def get_session_track(session_id: str, request: Request,
     else:
         s = _session(request, session_id)
         name, model_id, speed_kn, heading_deg = s.name, s.model_id, s.speed_kn, s.heading_deg
-    rec = request.app.state.recorder
+    rec = request.app.state.recordings
     if not rec.enabled:
-        raise HTTPException(409, "track recording is off (setting track_s = 0, ACV_TRACK_S)")
+        raise HTTPException(409, "recording is off (setting track_s = 0, ACV_TRACK_S)")
     meta = {"manoeuvre": f"training session {name}", "source": "acv-trainer session track",
             "session_id": session_id, "model_id": model_id, "initial_speed_kn": speed_kn,
             "initial_heading_deg": heading_deg}
-    log = await asyncio.to_thread(rec.to_trial_log, session_id, meta, last_s)
+    rid = await asyncio.to_thread(rec.latest_for_session, session_id)
+    log = None if rid is None else await asyncio.to_thread(rec.to_trial_log, rid, {**meta, "recording_id": rid}, last_s)
     if log is None:
         raise HTTPException(409, f"session {session_id!r} has fewer than 2 recorded samples so far; try again in a moment")
     text = await asyncio.to_thread(trial_log_to_csv, log)
@@ -267,7 +270,7 @@ def delete_session(session_id: str, request: Request, role: Role = Depends(requi
     if s is None:
         raise HTTPException(404, f"no session with id {session_id!r}")
     request.app.state.store.delete_session(session_id)
-    request.app.state.recorder.drop(session_id)
+    request.app.state.recordings.end(session_id, "the session was deleted by the instructor")
     request.app.state.hub.end(session_id, "the session was deleted by the instructor")
     return Response(status_code=204)
 
@@ -280,8 +283,10 @@ def _apply(request: Request, sessions: list[Session], make) -> list[dict]:
             w = make(s)
             s.set_wind(w)
             out.append((s, w))
+    rec = request.app.state.recordings
     for s, w in out:
         store.update_session_wind(s.id, w.to_dict())
+        rec.event(s.id, s.t, "wind", w.to_dict())
     return [{"id": s.id, "wind": w.to_dict(), "applied_at_t_s": round(s.wind_t0, 6)} for s, w in out]
 
 

@@ -12,8 +12,8 @@ Each tick k, for each session, in the order of ``sim.integrate.simulate``: the p
 command through their limits and rates, and one RK4 step integrates the state with the actuators
 held.  So the same commands at the same ticks give the same trajectory.  The last
 ``COMMAND_LOG_LEN`` applied commands are kept with their tick (``Session.command_log``, a bounded
-deque: a session's memory does not grow with the commands it is sent; the track recorder keeps
-what a recording needs).
+deque: a session's memory does not grow with the commands it is sent; its recording keeps every
+command, in the store: app/training/recordings.py).
 """
 from __future__ import annotations
 

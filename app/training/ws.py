@@ -198,7 +198,9 @@ class Connection:
                     await self.send(_error("read-only connection: steering needs the session's "
                                            "control token or the instructor token", 403))
                 else:
-                    session.submit(m.si_values(), m.seq, self.st.sessions.actuators)
+                    values = m.si_values()
+                    session.submit(values, m.seq, self.st.sessions.actuators)
+                    self.st.recordings.event(session.id, session.t, "command", {**values, "seq": m.seq})
             elif isinstance(m, PingMessage):
                 await self.send(PongMessage(seq=m.seq).model_dump_json())
             elif isinstance(m, ClientHello):

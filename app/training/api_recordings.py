@@ -1,0 +1,112 @@
+"""REST for recordings: every session, recorded from start to end (app/training/recordings.py).
+
+GET /api/recordings (any role; ``?session_id=``, ``?exercise=``, paged) -> [{id, session_id, name,
+exercise, started_at, ended_at, duration_s, rows, score, running, ...}];
+GET /api/recordings/{id}; GET /api/recordings/{id}/events (commands, instructor actions, score
+events; paged, ``?kind=``); GET /api/recordings/{id}/track.csv (a trial log that acv-ident reads);
+GET /api/recordings/{id}/track.json (columns for replay, SI units, ``?step=`` keeps every n-th row);
+DELETE /api/recordings/{id} (instructor; 409 while its session runs: end the session first).
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+
+from sim.triallog import trial_log_to_csv
+
+from ..core.auth import Role, require_any, require_instructor
+from ..core.paging import PAGE_HEADERS, Page, page, paged_query
+from .recorder import COLUMNS
+
+router = APIRouter(prefix="/api", tags=["recordings"])
+
+
+def _recording(request: Request, recording_id: str) -> dict:
+    r = request.app.state.recordings.get(recording_id)
+    if r is None:
+        raise HTTPException(404, f"no recording with id {recording_id!r}")
+    return r
+
+
+@router.get("/recordings", responses={200: {"headers": PAGE_HEADERS}})
+def list_recordings(request: Request, response: Response, role: Role = Depends(require_any),
+                    p: Page = Depends(page),
+                    session_id: str | None = Query(None, min_length=1, max_length=64),
+                    exercise: str | None = Query(None, min_length=1, max_length=64)) -> list[dict]:
+    """Every recording, oldest first (running ones too: they grow as their session runs)."""
+    rec = request.app.state.recordings
+    _, total = rec.list(1, 0, session_id, exercise)
+    return paged_query(lambda limit, offset: rec.list(limit, offset, session_id, exercise)[0],
+                       total, p, request, response)
+
+
+@router.get("/recordings/{recording_id}")
+def get_recording(recording_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
+    return _recording(request, recording_id)
+
+
+@router.get("/recordings/{recording_id}/events", responses={200: {"headers": PAGE_HEADERS}})
+def get_recording_events(recording_id: str, request: Request, response: Response,
+                         role: Role = Depends(require_any), p: Page = Depends(page),
+                         kind: str | None = Query(None, min_length=1, max_length=32,
+                                                  description="only events of this kind (command, wind, ...)")) -> list[dict]:
+    """The recording's events in order: {t_s (session time), wall, kind, data}; commands are
+    coalesced to one event per 0.1 s (``data.n`` commands merged, the last values kept)."""
+    _recording(request, recording_id)
+    rec = request.app.state.recordings
+    _, total = rec.events(recording_id, 1, 0, kind)
+    return paged_query(lambda limit, offset: rec.events(recording_id, limit, offset, kind)[0],
+                       total, p, request, response)
+
+
+def _meta(r: dict) -> dict:
+    ini = r["meta"].get("initial", {})
+    return {"manoeuvre": f"training session {r['name']}", "source": "acv-trainer recording",
+            "recording_id": r["id"], "session_id": r["session_id"], "model_id": r["model_id"],
+            **({"exercise": r["exercise"]} if r["exercise"] else {}),
+            **({"initial_speed_kn": ini["speed_kn"], "initial_heading_deg": ini["heading_deg"]} if ini else {})}
+
+
+@router.get("/recordings/{recording_id}/track.csv", response_class=Response,
+            responses={200: {"content": {"text/csv": {}}, "description": "a trial log (docs/trial-log-format.md)"},
+                       409: {"description": "fewer than 2 samples recorded"}})
+async def get_recording_track(recording_id: str, request: Request, role: Role = Depends(require_any),
+                              last_s: float | None = Query(None, gt=0.0, le=7 * 86400.0, allow_inf_nan=False,
+                                                           description="only the last seconds of the track")) -> Response:
+    """The recorded track at 10 Hz in the trial-log format: state, actual controls and true wind;
+    it can be uploaded as a trial (POST /api/trials) and identified from."""
+    r = _recording(request, recording_id)
+    log = await asyncio.to_thread(request.app.state.recordings.to_trial_log, recording_id, _meta(r), last_s)
+    if log is None:
+        raise HTTPException(409, f"recording {recording_id!r} has fewer than 2 samples so far")
+    text = await asyncio.to_thread(trial_log_to_csv, log)
+    return Response(text, media_type="text/csv; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="recording-{recording_id}.csv"'})
+
+
+@router.get("/recordings/{recording_id}/track.json")
+async def get_recording_track_json(recording_id: str, request: Request, role: Role = Depends(require_any),
+                                   step: int = Query(1, ge=1, le=1000, description="keep every step-th row")) -> dict:
+    """The recorded track as columns, for replay: ``t`` [s], ``x``, ``y`` [m north, east], ``psi``
+    [rad, continuous], ``u``, ``v`` [m/s], ``r`` [rad/s], ``rudder`` [rad], ``pitch_p``,
+    ``pitch_s`` [-1..1], ``bow`` [-1..1], ``wind_speed`` [m/s], ``wind_from`` [rad]."""
+    _recording(request, recording_id)
+    a = await asyncio.to_thread(request.app.state.recordings.array, recording_id)
+    a = a[::step]
+    return {"columns": list(COLUMNS), "rows": len(a),
+            **{c: [round(float(v), 4) if math.isfinite(v) else None for v in a[:, k]] for k, c in enumerate(COLUMNS)}}
+
+
+@router.delete("/recordings/{recording_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={409: {"description": "its session is still running"}})
+def delete_recording(recording_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
+    """Delete a recording for good (the pages ask first).  Not while its session runs."""
+    r = _recording(request, recording_id)
+    rec = request.app.state.recordings
+    if rec.running(recording_id):
+        raise HTTPException(409, f"recording {recording_id!r} is still being recorded: end its session "
+                                 f"{r['session_id']!r} first")
+    rec.delete(recording_id)
+    return Response(status_code=204)
