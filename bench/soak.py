@@ -220,13 +220,17 @@ def run(minutes: float, warmup_min: float, n_clients: int) -> dict:
                 asyncio.run(main())
             health = httpx.get(srv.url("/api/health"), timeout=30).json()
             alive = srv.proc.poll() is None
+            recs = httpx.get(srv.url("/api/recordings"), params={"limit": 1000}, headers=hdr, timeout=60).json()
+            disk = sum(f.stat().st_size for f in (Path(d) / "data").glob("acv.sqlite*"))
         finally:
             srv.stop()
     return {"samples": samples, "labels": labels, "states": counts[0], "commands": counts[1],
             "ws_errors": ws_errors, "jobs_started": len(jobs.jobs), "jobs_done": jobs.done,
             "job_errors": jobs.errors, "uploads": ups.n, "upload_errors": ups.errors,
             "health": health, "alive": alive, "minutes": minutes, "warmup_min": warmup_min,
-            "clients": n_clients}
+            "clients": n_clients, "recordings": len(recs), "rec_rows": sum(x["rows"] for x in recs),
+            "rec_bytes": sum(x["bytes"] for x in recs),
+            "rec_hours": sum(x["duration_s"] for x in recs) / 3600.0, "db_bytes": disk}
 
 
 def summarise(r: dict) -> tuple[str, bool]:
@@ -263,7 +267,12 @@ def summarise(r: dict) -> tuple[str, bool]:
         f"tick lateness p99 {loop['lateness_ms']['p99']:.2f} ms (last window), overruns {loop['overruns']}.",
         "", *rows, "",
         f"Short-lived processes (identification workers, one a job): {len(short)} seen; largest RSS "
-        f"{max(before, default=float('nan')):.1f} MB in the warm-up, {max(after, default=float('nan')):.1f} MB after."])
+        f"{max(before, default=float('nan')):.1f} MB in the warm-up, {max(after, default=float('nan')):.1f} MB after.",
+        "",
+        f"Recordings (every session recorded into the store as it runs): {r['recordings']} recordings, "
+        f"{r['rec_hours']:.2f} session-hours, {r['rec_rows']} rows, {r['rec_bytes'] / 2**20:.1f} MiB of rows and events; "
+        f"the database files {r['db_bytes'] / 2**20:.1f} MiB in all "
+        f"({r['db_bytes'] / 2**20 / max(r['rec_hours'], 1e-9):.2f} MiB per session-hour)."])
     if r["ws_errors"][:3] or r["job_errors"][:3] or r["upload_errors"][:3]:
         text += "\n\nFirst errors: " + "; ".join(map(str, (r["ws_errors"][:3] + r["job_errors"][:3]
                                                            + r["upload_errors"][:3])))
