@@ -1,4 +1,4 @@
-"""The pages (static/: plain HTML, JS, CSS): /trainee, /instructor, /static/*, /api/config and
+"""The pages (static/: plain HTML, JS, CSS): /trainee, /instructor, /recordings (replay and debrief), /static/*, /api/config and
 /api/whoami (the role of the page's token, so a page opened with the wrong one can say so).
 
 The pages carry their token in the URL (?token=...), send it as a bearer token to the API and in
@@ -22,7 +22,7 @@ def static_dir(request: Request) -> Path:
 
 router = APIRouter(tags=["pages"])
 
-PAGES = {"trainee": "trainee.html", "instructor": "instructor.html"}
+PAGES = {"trainee": "trainee.html", "instructor": "instructor.html", "recordings": "recordings.html"}
 TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
          ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
 HEADERS = {"Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
@@ -46,6 +46,11 @@ def trainee_page(request: Request):
 @router.get("/instructor", include_in_schema=False)
 def instructor_page(request: Request):
     return FileResponse(static_dir(request) / PAGES["instructor"], media_type=TYPES[".html"], headers=HEADERS)
+
+
+@router.get("/recordings", include_in_schema=False)
+def recordings_page(request: Request):
+    return FileResponse(static_dir(request) / PAGES["recordings"], media_type=TYPES[".html"], headers=HEADERS)
 
 
 @router.get("/static/{name}", include_in_schema=False)

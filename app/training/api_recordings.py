@@ -4,6 +4,8 @@ GET /api/recordings (any role; ``?session_id=``, ``?exercise=``, paged) -> [{id,
 exercise, started_at, ended_at, duration_s, rows, score, running, ...}];
 GET /api/recordings/{id}; GET /api/recordings/{id}/events (commands, instructor actions, score
 events; paged, ``?kind=``); GET /api/recordings/{id}/track.csv (a trial log that acv-ident reads);
+GET /api/recordings/{id}/debrief.html (one self-contained file; ``?download=true`` as an attachment);
+track.csv and debrief.html take the token as ``?token=`` too (links);
 GET /api/recordings/{id}/track.json (columns for replay, SI units, ``?step=`` keeps every n-th row);
 DELETE /api/recordings/{id} (instructor; 409 while its session runs: end the session first).
 """
@@ -16,7 +18,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 
 from sim.triallog import trial_log_to_csv
 
-from ..core.auth import Role, require_any, require_instructor
+from ..core.auth import Role, require_any, require_instructor, require_reader
 from ..core.paging import PAGE_HEADERS, Page, page, paged_query
 from .recorder import COLUMNS
 
@@ -51,13 +53,15 @@ def get_recording(recording_id: str, request: Request, role: Role = Depends(requ
 def get_recording_events(recording_id: str, request: Request, response: Response,
                          role: Role = Depends(require_any), p: Page = Depends(page),
                          kind: str | None = Query(None, min_length=1, max_length=32,
-                                                  description="only events of this kind (command, wind, ...)")) -> list[dict]:
+                                                  description="only events of this kind (command, wind, ...)"),
+                         exclude: str | None = Query(None, min_length=1, max_length=32,
+                                                     description="every kind but this one (e.g. command)")) -> list[dict]:
     """The recording's events in order: {t_s (session time), wall, kind, data}; commands are
     coalesced to one event per 0.1 s (``data.n`` commands merged, the last values kept)."""
     _recording(request, recording_id)
     rec = request.app.state.recordings
-    _, total = rec.events(recording_id, 1, 0, kind)
-    return paged_query(lambda limit, offset: rec.events(recording_id, limit, offset, kind)[0],
+    _, total = rec.events(recording_id, 1, 0, kind, exclude)
+    return paged_query(lambda limit, offset: rec.events(recording_id, limit, offset, kind, exclude)[0],
                        total, p, request, response)
 
 
@@ -72,7 +76,7 @@ def _meta(r: dict) -> dict:
 @router.get("/recordings/{recording_id}/track.csv", response_class=Response,
             responses={200: {"content": {"text/csv": {}}, "description": "a trial log (docs/trial-log-format.md)"},
                        409: {"description": "fewer than 2 samples recorded"}})
-async def get_recording_track(recording_id: str, request: Request, role: Role = Depends(require_any),
+async def get_recording_track(recording_id: str, request: Request, role: Role = Depends(require_reader),
                               last_s: float | None = Query(None, gt=0.0, le=7 * 86400.0, allow_inf_nan=False,
                                                            description="only the last seconds of the track")) -> Response:
     """The recorded track at 10 Hz in the trial-log format: state, actual controls and true wind;
@@ -97,6 +101,39 @@ async def get_recording_track_json(recording_id: str, request: Request, role: Ro
     a = a[::step]
     return {"columns": list(COLUMNS), "rows": len(a),
             **{c: [round(float(v), 4) if math.isfinite(v) else None for v in a[:, k]] for k, c in enumerate(COLUMNS)}}
+
+
+MAX_DEBRIEF_EVENTS = 5000
+
+
+def _exercise_definition(request: Request, exercise_id: str | None) -> dict | None:
+    """The exercise's definition as a dict, when the service knows it (for the scenery)."""
+    lib = getattr(request.app.state, "exercises", None)
+    if not exercise_id or lib is None or not hasattr(lib, "get"):
+        return None
+    try:
+        d = lib.get(exercise_id)
+    except Exception:       # noqa: BLE001 -- an exercise deleted since: the debrief without scenery
+        return None
+    return d.model_dump() if hasattr(d, "model_dump") else d if isinstance(d, dict) else None
+
+
+@router.get("/recordings/{recording_id}/debrief.html", response_class=Response,
+            responses={200: {"content": {"text/html": {}}, "description": "a self-contained HTML file"}})
+async def get_recording_debrief(recording_id: str, request: Request, role: Role = Depends(require_reader),
+                                download: bool = Query(False, description="as an attachment (a file to keep)")) -> Response:
+    """The debrief: the track over the scenery, speed, heading and course, drift, rudder, pitch and
+    bow thruster against time, the instructor's actions, the objectives and the score; one HTML
+    file with inline SVG, no script and no link out."""
+    from .debrief import debrief_html
+    r = _recording(request, recording_id)
+    rec = request.app.state.recordings
+    a = await asyncio.to_thread(rec.array, recording_id)
+    events, _ = await asyncio.to_thread(rec.events, recording_id, MAX_DEBRIEF_EVENTS, 0, None, "command")
+    n_cmd = await asyncio.to_thread(rec.command_count, recording_id)
+    text = await asyncio.to_thread(debrief_html, r, a, events, _exercise_definition(request, r["exercise"]), n_cmd)
+    headers = {"Content-Disposition": f'attachment; filename="debrief-{recording_id}.html"'} if download else {}
+    return Response(text, media_type="text/html; charset=utf-8", headers=headers)
 
 
 @router.delete("/recordings/{recording_id}", status_code=status.HTTP_204_NO_CONTENT,

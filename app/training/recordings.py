@@ -299,16 +299,25 @@ class Recordings:
             a = a[a[:, 0] >= a[-1, 0] - last_s - 1e-9]
         return a
 
-    def events(self, recording_id: str, limit: int, offset: int, kind: str | None = None) -> tuple[list[dict], int]:
+    def events(self, recording_id: str, limit: int, offset: int, kind: str | None = None,
+               exclude: str | None = None) -> tuple[list[dict], int]:
         w, args = "WHERE recording_id = ?", [recording_id]
         if kind is not None:
             w += " AND kind = ?"
             args.append(kind)
+        if exclude is not None:
+            w += " AND kind != ?"
+            args.append(exclude)
         total = self.store.one(f"SELECT COUNT(*) AS n FROM recording_events {w}", tuple(args))["n"]
         rows = self.store.query(f"SELECT t_s, wall, kind, data_json FROM recording_events {w} "
                                 f"ORDER BY seq LIMIT ? OFFSET ?", (*args, limit, offset))
         return [{"t_s": r["t_s"], "wall": r["wall"], "kind": r["kind"], "data": json.loads(r["data_json"])}
                 for r in rows], total
+
+    def command_count(self, recording_id: str) -> int:
+        r = self.store.one("SELECT COALESCE(SUM(json_extract(data_json, '$.n')), 0) AS n FROM recording_events "
+                           "WHERE recording_id = ? AND kind = 'command'", (recording_id,))
+        return int(r["n"]) if r else 0
 
     def to_trial_log(self, recording_id: str, meta: dict, last_s: float | None = None) -> TrialLog | None:
         """The recorded track as a TrialLog (None with fewer than 2 rows)."""
