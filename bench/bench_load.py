@@ -146,8 +146,16 @@ class IdentJobs:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
-        hdr = self.srv.headers()
         while not self.stop_event.is_set():
+            try:
+                self._one()
+            except httpx.HTTPError as e:      # a slow answer is a finding, not the end of the run
+                self.errors.append(f"{type(e).__name__} at {time.strftime('%H:%M:%S')}: {e}")
+                self.stop_event.wait(2.0)
+
+    def _one(self):
+        hdr = self.srv.headers()
+        if not self.stop_event.is_set():
             r = httpx.post(self.srv.url("/api/identifications"), headers=hdr, timeout=30,
                            json={"trial_ids": self.ids, "method": "ekf",
                                  "options": {"prior_std": {"N_Hbeta": 1e-3}}})

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import socket
 
+import numpy as np
 import pytest
 
 from app.training import scene as S
@@ -46,7 +47,7 @@ def test_scene_tracks_labels_winds_and_removal(scene):
     assert sc._hulls[0].batched_positions.shape == (2, 3)
     assert sc.crafts[b.id].label_text.startswith("bravo") and "kn" in sc.crafts[b.id].label_text
     assert sc._arrows is not None and len(sc._arrows.points) == 1     # only bravo has wind
-    assert len(sc.crafts[a.id].track) == 12
+    assert sc.crafts[a.id].n == 12 and sc.crafts[a.id].end() == 12
     assert sc._frozen_count == 2 and set(sc._frozen["/tracks/0"]) == {a.id, b.id}
     m.remove(a.id)
     m.step_all()
@@ -57,6 +58,24 @@ def test_scene_tracks_labels_winds_and_removal(scene):
     m.step_all()
     sc.update(snaps(m))
     assert sc._arrows is None                                          # calm: no arrow
+
+
+def test_tracks_in_the_scene_are_bounded(scene, monkeypatch):
+    """The 3D view keeps the last SCENE_TRACK_S of each track: the points and the frozen nodes
+    (which viser keeps for every new client) stop growing, the newest points stay."""
+    monkeypatch.setattr(S, "SCENE_TRACK_POINTS", 20)
+    m, sc = scene
+    a = m.create("alpha", speed_kn=30.0)
+    for _ in range(300):
+        m.step_all()
+        sc.update(snaps(m))
+    c = sc.crafts[a.id]
+    assert c.end() == 300 and c.n <= 25 and c.base >= 275
+    assert len(sc._frozen) <= 20 // 5 + 2 and sc._frozen_count == 60
+    last = c.points(c.end() - 1, c.end())[0]
+    s = a.snapshot()
+    d = float(np.hypot(*last[:2]))
+    assert d > 80 and d == pytest.approx(float(np.hypot(s["x"], s["y"])), abs=1.0)    # the newest point kept
 
 
 def test_busy_viser_port_is_an_error(scene):

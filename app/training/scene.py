@@ -51,6 +51,8 @@ WIND_GAP_M = 22.0        # from the craft's centre to the arrow's tip
 WIND_ARROW_M_PER_MPS = 6.0
 WIND_ARROW_M = 12.0
 TRACK_CHUNK = 30          # points per frozen track node
+SCENE_TRACK_S = 900.0     # the 3D view shows the last 15 min of each track (the chart 2 h, the recording all)
+SCENE_TRACK_POINTS = int(SCENE_TRACK_S / TRACK_DT_S)
 CHASE_BACK_M, CHASE_UP_M = 90.0, 45.0
 SEA_RGB = (38, 92, 132)          # the water
 HAZE_RGB = (196, 218, 234)       # the sky at the horizon (and the fog)
@@ -124,12 +126,34 @@ class _View:
 
 
 class _Craft:
-    def __init__(self, sid: str):
+    """A craft's label and its track: the last ``cap`` points (scene frame) in a fixed array, so
+    that a session's memory in the scene does not grow with its age.  Point indices are absolute
+    (counted from the craft's first point): ``base`` is the index of the oldest point kept."""
+
+    def __init__(self, sid: str, cap: int | None = None):
         self.sid = sid
         self.label = None
         self.label_text = ""
-        self.track: list[np.ndarray] = []        # track points, scene frame
+        self.cap = max(SCENE_TRACK_POINTS if cap is None else cap, 2 * TRACK_CHUNK)
+        self.pts = np.empty((self.cap + TRACK_CHUNK, 3))
+        self.n = 0                                # points held
+        self.base = 0                             # absolute index of pts[0]
         self.open_from = 0                        # first point of the open (unfrozen) part
+
+    def end(self) -> int:
+        return self.base + self.n
+
+    def add(self, p) -> None:
+        if self.n == len(self.pts):               # full: the oldest chunk goes
+            self.pts[:-TRACK_CHUNK] = self.pts[TRACK_CHUNK:]
+            self.n -= TRACK_CHUNK
+            self.base += TRACK_CHUNK
+        self.pts[self.n] = p
+        self.n += 1
+
+    def points(self, a: int, b: int) -> np.ndarray:
+        """Points a..b-1 (absolute), those still held."""
+        return self.pts[max(0, a - self.base):max(0, b - self.base)]
 
 
 class Scene:
@@ -452,7 +476,7 @@ class Scene:
             view.track_nodes = []
             view.track_sid, view.track_n = sid, 0
             c = self.crafts.get(sid) if sid else None
-            view.track_from = 0 if c is None else max(0, len(c.track) - 3600)
+            view.track_from = 0 if c is None else max(c.base, c.end() - 3600)
             if sid is None and view.ring is not None:
                 view.ring.remove()
                 view.ring = None
@@ -462,17 +486,19 @@ class Scene:
             view.ring = client.scene.add_line_segments("/own/ring", ring_segments(24.0), OWN_RGB, thickness=3.0, thickness_units="screen")
         view.ring.position = p
         c = self.crafts.get(sid)
-        if c is None or len(c.track) == view.track_n:
+        if c is None or c.end() == view.track_n:
             return
-        view.track_n = len(c.track)
-        pts = np.array(c.track[view.track_from:]) + np.array([0.0, 0.0, 0.2])
+        view.track_n = c.end()
+        pts = c.points(view.track_from, c.end()) + np.array([0.0, 0.0, 0.2])
         if len(pts) >= 2:
             seg = np.stack([pts[:-1], pts[1:]], axis=1)
             if len(pts) >= OWN_TRACK_CHUNK:           # freeze it into a node of its own
                 view.track_nodes.append(client.scene.add_line_segments(
-                    f"/own/track/{len(view.track_nodes)}", seg, OWN_RGB, thickness=4.0, thickness_units="screen"))
+                    f"/own/track/{view.track_from}", seg, OWN_RGB, thickness=4.0, thickness_units="screen"))
                 client.scene.remove_by_name("/own/track/open")
-                view.track_from = len(c.track) - 1
+                view.track_from = c.end() - 1
+                while len(view.track_nodes) * OWN_TRACK_CHUNK > c.cap:     # as old as the scene's tracks
+                    view.track_nodes.pop(0).remove()
             else:
                 client.scene.add_line_segments("/own/track/open", seg, OWN_RGB, thickness=4.0, thickness_units="screen")
 
@@ -496,18 +522,19 @@ class Scene:
             return
         self._track_t = now
         for sid, p in zip(ids, pos):
-            self.crafts[sid].track.append(p + TRACK_UP)
+            self.crafts[sid].add(p + TRACK_UP)
         self._track_n += 1
-        ranges = {sid: (c.open_from, len(c.track)) for sid, c in self.crafts.items()}
+        ranges = {sid: (c.open_from, c.end()) for sid, c in self.crafts.items()}
         if self._track_n >= TRACK_CHUNK:
             name = f"/tracks/{self._frozen_count}"
             self._frozen_count += 1
             self._frozen[name] = ranges
             self._track_node(name, ranges)
             for c in self.crafts.values():
-                c.open_from = len(c.track) - 1
+                c.open_from = c.end() - 1
             self._track_n = 0
             self.server.scene.remove_by_name("/tracks/open")
+            self._drop_old_nodes()
         else:
             self._track_node("/tracks/open", ranges)
 
@@ -516,13 +543,22 @@ class Scene:
         for sid, (a, b) in ranges.items():
             c = self.crafts.get(sid)
             if c is not None and b - a >= 2:
-                p = np.array(c.track[a:b])
+                p = c.points(a, b)
                 segs.append(np.stack([p[:-1], p[1:]], axis=1))
         if segs:
             self.server.scene.add_line_segments(name, np.concatenate(segs), TRACK_RGB,
                                                 thickness=3.0, thickness_units="screen")
         else:
             self.server.scene.remove_by_name(name)
+
+    def _drop_old_nodes(self) -> None:
+        """Frozen nodes whose points every craft has dropped (older than SCENE_TRACK_S) go, oldest
+        first, so that the scene's nodes (which viser keeps for new clients) stay bounded."""
+        for name, ranges in list(self._frozen.items()):
+            if any(sid in self.crafts and b > self.crafts[sid].base + 1 for sid, (a, b) in ranges.items()):
+                break
+            self.server.scene.remove_by_name(name)
+            self._frozen.pop(name)
 
     def _drop_track(self, sid: str) -> None:
         """Re-send the frozen nodes that held the track of a craft that left."""
