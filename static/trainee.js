@@ -7,8 +7,8 @@
   const token = P.get("token");
   const $ = (id) => document.getElementById(id);
   const NS = "http://www.w3.org/2000/svg";
-  // The helm. A tap (key down and up within TAP_MS) moves the command one notch; a held key moves
-  // it at a steady rate until released (key auto-repeat is ignored). The LCAC's air rudders are
+  // The helm. A key down moves the command one notch at once (a tap); a key held moves it at a
+  // steady rate from the key down until released (key auto-repeat is ignored). The LCAC's air rudders are
   // driven at 12 deg/s (sim.integrate.Actuators); the held-key rate of 10 deg/s stays below it,
   // so the actual rudder follows the command without lagging behind, and hard over (30 deg) takes
   // 3 s. (A ship's SOLAS steering gear is far slower: 35 deg one side to 30 deg the other in 28 s,
@@ -19,7 +19,7 @@
     pitch: { rate: 0.25, notch: 0.1, lo: -1, hi: 1 },
     bow_thruster: { rate: 0.5, notch: 0.25, lo: -1, hi: 1 },
   };
-  const TAP_MS = 200, RAMP_MS = 40, RUDDER_MAX = 30;
+  const RAMP_MS = 40, RUDDER_MAX = 30;
   const HUMP_KN = 16.5, HUMP_BAND = [14.2, 19.2];   // Fr 0.56 on the 23.5 m cushion (docs/model.md); Fr 0.48-0.65
   const SESSION_KEY = "acv-trainee-session";       // {id, control} of the last session of this browser
   let sessionId = P.get("session"), control = P.get("control");
@@ -100,31 +100,37 @@
     return (dir > 0 ? Math.floor(k + 1e-6) + 1 : Math.ceil(k - 1e-6) - 1) * n;
   }
 
-  // Held keys: action -> {field, dir, t0, v0}; the ramp runs on a timer (not animation frames,
-  // which wait for the renderer) and computes the value from the time held, so its rate is steady.
+  // Held keys: action -> {field, dir, t0, v0, step}. The key's notch goes out at once, on key
+  // down (not on key up: a tap's command must not wait for the finger to lift); a held key then
+  // moves on at the steady rate, counted from the key down (the value is v0 + the larger of the
+  // notch and rate * time held, so a hold is never less than a tap) until released. The ramp
+  // runs on a timer (not animation frames, which wait for the renderer) and computes the value
+  // from the time held, so its rate is steady.
   const held = new Map();
   let rampTimer = null;
+  function heldValue(h, now) {
+    return h.v0 + h.dir * Math.max(h.step, HELM[h.field].rate * (now - h.t0) / 1000);
+  }
   function ramp() {
     const now = performance.now();
-    for (const h of held.values()) {
-      const dt = now - h.t0;
-      if (dt >= TAP_MS) setv(h.field, h.v0 + h.dir * HELM[h.field].rate * (dt - TAP_MS) / 1000 + h.dir * 1e-9);
-    }
+    for (const h of held.values()) setv(h.field, heldValue(h, now));
     sendCommand();
     if (!held.size) { clearInterval(rampTimer); rampTimer = null; }
   }
   function press(action, field, dir) {
     if (held.has(action) || !haveCmd) return;
-    held.set(action, { field, dir, t0: performance.now(), v0: getv(field) });
+    const v0 = getv(field);
+    const h = { field, dir, t0: performance.now(), v0, step: Math.abs(notch(v0, dir, HELM[field].notch) - v0) };
+    held.set(action, h);
+    setv(field, heldValue(h, h.t0));
+    sendCommand();
     if (!rampTimer) rampTimer = setInterval(ramp, RAMP_MS);
   }
   function release(action) {
     const h = held.get(action);
     if (!h) return;
     held.delete(action);
-    const dt = performance.now() - h.t0;
-    if (dt < TAP_MS) setv(h.field, notch(h.v0, h.dir, HELM[h.field].notch));
-    else setv(h.field, h.v0 + h.dir * HELM[h.field].rate * (dt - TAP_MS) / 1000);
+    setv(h.field, heldValue(h, performance.now()));
     sendCommand();
   }
   function releaseAll() { for (const a of Array.from(held.keys())) release(a); }

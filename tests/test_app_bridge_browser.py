@@ -26,8 +26,16 @@ def srv(tmp_path_factory):
 
 
 
-def open_trainee(browser, srv, query, viewport=(1280, 720)):
+# the commands the page sends, with the event that sent them (window.event: "keydown", ... or none)
+SENT_HOOK = """(() => { window.__sent = []; const send = WebSocket.prototype.send;
+  WebSocket.prototype.send = function (d) { try { const m = JSON.parse(d); if (m.type === 'command')
+    window.__sent.push({...m, by: window.event ? window.event.type : null}); } catch (e) {} return send.call(this, d); }; })();"""
+
+
+def open_trainee(browser, srv, query, viewport=(1280, 720), init_script=None):
     page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+    if init_script:
+        page.add_init_script(init_script)
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url(f"/trainee?{query}"))
@@ -45,10 +53,14 @@ def sid_of(page) -> str:
 
 
 def test_conning_display_follows_a_command_and_the_helm(browser, srv):
-    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Conning")
-    # a tap is one notch of 5 deg; the indicator's commanded marker and the number follow at
-    # once, the actual needle within the state frames that follow (the rudder moves at 12 deg/s)
-    page.keyboard.press("ArrowRight")
+    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Conning", init_script=SENT_HOOK)
+    # a key down sends its notch of 5 deg at once (a tap's command does not wait for the key up);
+    # the indicator's commanded marker and the number follow at once, the actual needle within
+    # the state frames that follow (the rudder moves at 12 deg/s)
+    page.keyboard.down("ArrowRight")
+    sent = page.evaluate("window.__sent")
+    page.keyboard.up("ArrowRight")
+    assert sent and sent[0]["by"] == "keydown" and sent[0]["rudder_deg"] == 5, sent
     wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "5", timeout=5)
     page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=15000)
     # the gauges are drawn from each state as it arrives: read in one go (one JS task), the
@@ -64,14 +76,15 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
         assert g["cog"] == pytest.approx(g["s"]["cog_deg"], abs=1e-3)
         time.sleep(0.15)
     wait_for(lambda: page.evaluate("window.ACVTrainee.last().rudder_deg") > 4.9, timeout=5)
-    # a held key: a steady 10 deg/s after the first 0.2 s, stopping where released
-    page.keyboard.down("ArrowRight")
+    # a held key: a steady 10 deg/s from the key down (never less than the notch), stopping
+    # where released
     t_hold = time.monotonic()
+    page.keyboard.down("ArrowRight")
     time.sleep(1.2)
     page.keyboard.up("ArrowRight")
     held = time.monotonic() - t_hold
     c = page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"]
-    assert 5 + 10 * (held - 0.2) - 4 <= c <= 5 + 10 * (held - 0.2) + 1, (c, held)
+    assert 5 + 10 * held - 4 <= c <= 5 + 10 * held + 1, (c, held)
     time.sleep(0.5)
     assert page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"] == c          # stopped where released
     page.wait_for_function(f"Math.abs(window.ACVTrainee.last().rudder_cmd_deg - {c}) < 0.11", timeout=15000)
