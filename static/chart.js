@@ -5,6 +5,10 @@
 // in its own colour, the other craft (GET /api/sessions every 2 s, with a role token) and their
 // tracks, range rings, a scale bar, zoom (buttons, + / - keys, the mouse wheel) and the predictor's
 // points with the 30 s and 60 s positions. Positions: x north, y east [m] (docs/protocol.md).
+// Without an own craft (the instructor page): {fit: true} frames every craft until the user
+// zooms; c.sessions(list) feeds the craft from a GET /api/sessions the page makes anyway (then
+// no token, no polling of its own); c.highlight(id) draws that craft and its track in the own
+// colour, the others as usual.
 "use strict";
 const ACVChart = (() => {
   const RANGES = [250, 500, 1000, 2000, 5000, 10000, 20000, 50000, 100000];   // m, centre to the nearer edge
@@ -19,7 +23,7 @@ const ACVChart = (() => {
   function create(canvas, opts = {}) {
     const ctx = canvas.getContext("2d");
     const st = { own: opts.own || null, last: null, pred: null, track: [], tAdd: -1e9, others: new Map(),
-      zoom: 3, headingUp: false, dirty: true };
+      zoom: 3, headingUp: false, dirty: true, hl: null, fit: !!opts.fit };
     const OTHERS_MS = 2000;
 
     function setOwn(id) { if (id !== st.own) { st.own = id; st.track = []; st.pred = null; st.dirty = true; } }
@@ -35,27 +39,33 @@ const ACVChart = (() => {
     }
     function predictor(m) { st.pred = m; st.dirty = true; }
 
+    function sessions(list) {          // session records of GET /api/sessions
+      const seen = new Set();
+      for (const s of list) {
+        seen.add(s.id);
+        if (s.id === st.own || !s.state) continue;
+        const o = st.others.get(s.id) || { name: s.name, track: [], t: -1e9 };
+        o.name = s.name; o.x = s.state.x_m; o.y = s.state.y_m; o.h = s.state.heading_deg;
+        if (s.state.t_s < o.t) o.track = [];
+        if (s.state.t_s !== o.t) o.track.push([o.x, o.y]);
+        o.t = s.state.t_s;
+        if (o.track.length > TRACK_MAX / 2) o.track.shift();
+        st.others.set(s.id, o);
+      }
+      for (const id of Array.from(st.others.keys())) if (!seen.has(id)) st.others.delete(id);
+      st.dirty = true;
+    }
     async function pollOthers() {
-      if (!opts.token) return;
       try {
         const r = await fetch("/api/sessions", { headers: { Authorization: "Bearer " + opts.token } });
-        if (!r.ok) return;
-        const seen = new Set();
-        for (const s of await r.json()) {
-          seen.add(s.id);
-          if (s.id === st.own) continue;
-          const o = st.others.get(s.id) || { name: s.name, track: [] };
-          o.name = s.name; o.x = s.state.x_m; o.y = s.state.y_m; o.h = s.state.heading_deg;
-          o.track.push([o.x, o.y]);
-          if (o.track.length > TRACK_MAX / 2) o.track.shift();
-          st.others.set(s.id, o);
-        }
-        for (const id of Array.from(st.others.keys())) if (!seen.has(id)) st.others.delete(id);
-        st.dirty = true;
+        if (r.ok) sessions(await r.json());
       } catch (e) { /* offline: keep what is drawn */ }
     }
-    setInterval(pollOthers, OTHERS_MS);
-    pollOthers();
+    if (opts.token) {
+      setInterval(pollOthers, OTHERS_MS);
+      pollOthers();
+    }
+    function highlight(id) { if (id !== st.hl) { st.hl = id; st.dirty = true; } }
 
     function resize() {
       const r = canvas.getBoundingClientRect(), d = window.devicePixelRatio || 1;
@@ -69,7 +79,14 @@ const ACVChart = (() => {
       if (st.last) return [st.last.x_m, st.last.y_m];
       const all = Array.from(st.others.values());
       if (!all.length) return [0, 0];
-      return [all.reduce((a, o) => a + o.x, 0) / all.length, all.reduce((a, o) => a + o.y, 0) / all.length];
+      const xs = all.map((o) => o.x), ys = all.map((o) => o.y);        // the middle of the fleet's extent
+      return [(Math.min(...xs) + Math.max(...xs)) / 2, (Math.min(...ys) + Math.max(...ys)) / 2];
+    }
+    function fitZoom(cx, cy) {         // the smallest range that holds every craft, with a margin
+      let far = 0;
+      for (const o of st.others.values()) far = Math.max(far, Math.abs(o.x - cx), Math.abs(o.y - cy));
+      const k = RANGES.findIndex((r) => r >= 1.15 * far + 100);
+      return k < 0 ? RANGES.length - 1 : k;
     }
 
     function draw() {
@@ -77,8 +94,9 @@ const ACVChart = (() => {
       st.dirty = false;
       if (canvas.width < 4) resize();
       const W = canvas.width, H = canvas.height, d = window.devicePixelRatio || 1;
-      const range = RANGES[st.zoom], px = Math.min(W, H) / 2 / range;      // pixels per metre
       const [cx, cy] = centre();
+      if (st.fit && !st.last) st.zoom = fitZoom(cx, cy);
+      const range = RANGES[st.zoom], px = Math.min(W, H) / 2 / range;      // pixels per metre
       const rot = st.headingUp && st.last ? -st.last.heading_deg * Math.PI / 180 : 0;
       // (x north, y east) -> canvas: east to the right, north up, turned by rot about the centre
       const toPx = (x, y) => {
@@ -113,7 +131,9 @@ const ACVChart = (() => {
         ctx.restore();
         if (label) { ctx.fillStyle = colour; ctx.fillText(label, u + 10 * d, v - 8 * d); }
       };
-      for (const o of st.others.values()) line(o.track, "rgba(255, 225, 74, 0.6)", 1.5);
+      for (const [id, o] of st.others) if (id !== st.hl) line(o.track, "rgba(255, 225, 74, 0.6)", 1.5);
+      const hl = st.others.get(st.hl);
+      if (hl) line(hl.track.concat([[hl.x, hl.y]]), OWN, 2.5);
       line(st.track.concat(st.last ? [[st.last.x_m, st.last.y_m]] : []), OWN, 2.5);
       if (st.pred && st.pred.session_id === st.own) {
         ctx.fillStyle = PRED;
@@ -126,7 +146,8 @@ const ACVChart = (() => {
           ctx.fillText(k, u + 7 * d, v + 4 * d);
         }
       }
-      for (const o of st.others.values()) craft(o.x, o.y, o.h, OTHER, o.name);
+      for (const [id, o] of st.others) if (id !== st.hl) craft(o.x, o.y, o.h, OTHER, o.name);
+      if (hl) craft(hl.x, hl.y, hl.h, OWN, hl.name);
       if (st.last) {
         const s = st.last, [u, v] = toPx(s.x_m, s.y_m);
         // heading line and the course over ground (a minute's run at the present speed)
@@ -147,7 +168,7 @@ const ACVChart = (() => {
     }
     setInterval(draw, 100);
 
-    function zoom(k) { st.zoom = Math.max(0, Math.min(RANGES.length - 1, st.zoom + k)); st.dirty = true; draw(); }
+    function zoom(k) { st.fit = false; st.zoom = Math.max(0, Math.min(RANGES.length - 1, st.zoom + k)); st.dirty = true; draw(); }
     if (opts.zoomIn) opts.zoomIn.addEventListener("click", () => zoom(-1));
     if (opts.zoomOut) opts.zoomOut.addEventListener("click", () => zoom(1));
     if (opts.orient) opts.orient.addEventListener("click", () => { st.headingUp = !st.headingUp; st.dirty = true; draw(); });
@@ -156,8 +177,9 @@ const ACVChart = (() => {
       if (canvas.hidden || ev.target.tagName === "INPUT") return;
       if (ev.key === "+" || ev.key === "=") zoom(-1); else if (ev.key === "-") zoom(1);
     });
-    return { state, predictor, setOwn, resize, zoom, info: () => ({ range: RANGES[st.zoom], headingUp: st.headingUp,
-      track: st.track.length, others: st.others.size, pred: st.pred ? st.pred.points.length : 0 }) };
+    return { state, predictor, setOwn, sessions, highlight, resize, zoom, info: () => ({ range: RANGES[st.zoom],
+      headingUp: st.headingUp, track: st.track.length, others: st.others.size, pred: st.pred ? st.pred.points.length : 0,
+      highlight: st.others.has(st.hl) ? st.hl : null, fit: st.fit }) };
   }
   return { create };
 })();

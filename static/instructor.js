@@ -91,7 +91,8 @@
   function newRow(s) {
     const radio = ACV.el("input", { type: "radio", name: "sel", value: s.id });
     radio.checked = s.id === selected;
-    radio.addEventListener("change", () => { selected = s.id; document.querySelector("input[name=target][value=selected]").checked = true; });
+    radio.addEventListener("change", () => { selected = s.id; document.querySelector("input[name=target][value=selected]").checked = true;
+      chart.highlight(s.id); });
     const del = ACV.el("button", { class: "danger", title: "end this session" }, "delete");
     del.addEventListener("click", async () => {
       try { await call(`/api/sessions/${s.id}`, { method: "DELETE" }); clearError(); log(`deleted ${s.name}`); refresh(); }
@@ -141,6 +142,7 @@
       return;
     }
     renderSessions(list);
+    chart.sessions(list);
     try {
       const h = await ACV.api("/api/health");
       const l = h.loop.lateness_ms;
@@ -199,6 +201,12 @@
       refresh();
     } catch (e) { showError(e.message); }
   });
+
+  // The chart of every craft (static/chart.js), fed by the session list above; the session ticked
+  // in the table is drawn in magenta with its track.
+  const chart = ACVChart.create($("chart"), { fit: true, zoomIn: $("c-zoom-in"), zoomOut: $("c-zoom-out"),
+    orient: $("c-orient"), range: $("c-range") });
+  window.ACVInstructor = { chart: () => chart.info(), selected: () => selected };
 
   async function start() {
     await checkRole();
