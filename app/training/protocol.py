@@ -116,6 +116,25 @@ class StateMessage(_Msg):
                                 "to the bow, + starboard")
 
 
+class PredictedPoint(_Msg):
+    t_ahead_s: float = Field(ge=0.0, description="seconds ahead of the state at t_s")
+    x_m: float = Field(description="north of the origin")
+    y_m: float = Field(description="east of the origin")
+    heading_deg: float = Field(ge=0.0, lt=360.0)
+
+
+class PredictorMessage(_Msg):
+    """Where the craft will be if its controls stay as they are (app/training/predictor.py)."""
+    type: Literal["predictor"] = "predictor"
+    session_id: str
+    t_s: float = Field(description="session time of the state it starts from")
+    dt_s: float = Field(gt=0.0, description="spacing of the points")
+    horizon_s: float = Field(ge=0.0, description="time of the last point ahead (60 s unless it diverged)")
+    points: list[tuple[float, float]] = Field(description="[x_m, y_m] every dt_s from now (the first: now)")
+    at_30s: PredictedPoint
+    at_60s: PredictedPoint
+
+
 class ErrorMessage(_Msg):
     type: Literal["error"] = "error"
     detail: str
