@@ -24,6 +24,9 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--physics-nice", type=int,
                    help="niceness change of the physics process (default -10: a higher priority "
                         "when allowed (CAP_SYS_NICE); 0 to keep the priority)")
+    p.add_argument("--server-nice", type=int,
+                   help="niceness change of the server process at start (default -10: a higher priority "
+                        "than the browser's renderer when allowed (CAP_SYS_NICE); 0 to keep the priority)")
     p.add_argument("--no-physics-realtime", dest="physics_realtime", action="store_const", const=False,
                    help="do not ask for real-time (SCHED_FIFO) scheduling of the physics process")
     p.add_argument("--data-dir", help="data directory (default ./data)")
@@ -55,6 +58,19 @@ def port_free(host: str, port: int) -> bool:
     return True
 
 
+def raise_priority(nice: int) -> None:
+    """The server's niceness change (settings.server_nice), before any thread or process starts
+    (they inherit it).  Without CAP_SYS_NICE a negative change is refused: a note, and on."""
+    import os
+    if not nice:
+        return
+    try:
+        os.nice(nice)
+    except OSError as e:
+        print(f"  (the server keeps its priority: niceness {nice} needs CAP_SYS_NICE: {e.strerror})",
+              file=sys.stderr)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     log_level = args.pop("log_level")
@@ -69,6 +85,7 @@ def main(argv=None) -> int:
             print(f"acv-server: {what} {port} on {host} is busy; choose another with "
                   f"--{what.replace(' ', '-')}", file=sys.stderr)
             return 1
+    raise_priority(settings.server_nice)
     import uvicorn
     from .core import redact
     from .main import create_app

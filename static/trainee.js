@@ -431,7 +431,9 @@
     const alt = !isolate ? host : host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
     const wsProto = location.protocol === "https:" ? "wss" : "ws";
     const w = `${wsProto}://${alt}:${viserPort}/?follow=${encodeURIComponent(follow)}&view=${viewId}`;
-    return `${location.protocol}//${alt}:${viserPort}/?websocket=${encodeURIComponent(w)}`;
+    const dpr = P.get("viewdpr");          // the viewer's pixel ratio (viser's fixedDpr), e.g. 0.5
+    return `${location.protocol}//${alt}:${viserPort}/?websocket=${encodeURIComponent(w)}` +
+      (dpr ? `&fixedDpr=${encodeURIComponent(dpr)}` : "");
   }
   // The viewer is loaded once; "3D" / "3D all" re-point its camera over REST (PUT /api/views/ID),
   // since reloading it is slow in software rendering (and in headless Chromium with software

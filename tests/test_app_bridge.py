@@ -262,3 +262,12 @@ def test_the_overview_camera_frames_every_craft(spread_m):
         assert z > 0 and np.linalg.norm(d) < 12.0 * dist          # in front, nearer than the far plane
         assert abs(d @ up) / z < math.tan(fov / 2)                # inside the vertical field of view
         assert abs(d @ right) / z < math.tan(fov / 2) * aspect    # and the horizontal one
+
+
+def test_the_server_asks_for_a_higher_priority_than_the_browsers_renderer(srv):
+    """The server process at niceness -10 (settings.server_nice) when the kernel allows it (root or
+    CAP_SYS_NICE): above Chromium's GPU process (-8), where software WebGL draws the 3D view."""
+    import os
+    h = httpx.get(srv.url("/api/health")).json()
+    allowed = os.geteuid() == 0             # (without CAP_SYS_NICE the server keeps its priority)
+    assert h["server_nice"] == (os.nice(0) - 10 if allowed else os.nice(0)), h["server_nice"]

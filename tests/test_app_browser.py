@@ -1,7 +1,7 @@
 """Browser test with Debian's Chromium (never a browser download) driven by playwright-python:
 the trainee page steers a craft with the keyboard, the HUD heading changes, and the viser 3D
 canvas is present inside the iframe; the instructor page lists the sessions.  Screenshots go to
-the test artifacts (and to docs/img/ for the README when ACV_UPDATE_SCREENSHOTS=1)."""
+the test artifacts (the README's pictures are made by scripts/screenshots)."""
 from __future__ import annotations
 
 import re
@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, publish_screenshot, wait_for
+from conftest import CHROMIUM, wait_for
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -77,7 +77,6 @@ def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
     shot = artifacts_dir / "trainee.png"
     page.screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
-    publish_screenshot(shot, "trainee.png")
     assert not errors, errors
     page.close()
 
@@ -107,7 +106,6 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     dismiss_viewer_notices(page)
     shot = artifacts_dir / "instructor.png"
     page.screenshot(path=str(shot))
-    publish_screenshot(shot, "instructor.png")
     assert not errors, errors
     page.close()
 

@@ -1,6 +1,7 @@
 """GET /api/health: liveness, loop timing (ticks, overruns, lateness p50/p99), counts.  No auth."""
 from __future__ import annotations
 
+import os
 import time
 
 from fastapi import APIRouter, Query, Request
@@ -20,6 +21,7 @@ def health(request: Request,
     return {"status": "ok" if loop.running and loop.error is None else "degraded",
             "version": request.app.version, "protocol": PROTOCOL_VERSION,
             "uptime_s": round(time.time() - st.started, 3),
+            "server_nice": os.getpriority(os.PRIO_PROCESS, os.getpid()),
             "sessions": len(st.sessions.sessions),
             "watchers": sum(len(v) for v in st.hub.subscribers.values()),
             "physics_hz": st.settings.physics_hz, "stream_hz": st.settings.stream_hz,

@@ -43,6 +43,14 @@ class Settings(BaseModel):
                               description="niceness change of the physics process (negative: a higher "
                                           "priority, granted only with CAP_SYS_NICE, e.g. as root; "
                                           "without it the process keeps its priority)")
+    server_nice: int = Field(-10, ge=-20, le=19,
+                             description="niceness change of the server process (its WebSocket and HTTP "
+                                         "handling), at start; negative: a higher priority, granted only "
+                                         "with CAP_SYS_NICE. Chromium raises its own GPU process (where "
+                                         "software WebGL renders the 3D view) to niceness -8 when it may: "
+                                         "a server at 0 then waits behind the renderer on a shared machine. "
+                                         "The processes it starts inherit it (the identification workers "
+                                         "add their +10 to it)")
     physics_realtime: bool = Field(True, description="ask for real-time scheduling (SCHED_FIFO, priority 10) "
                                                      "of the physics process; granted only with CAP_SYS_NICE, "
                                                      "else it keeps normal scheduling")
