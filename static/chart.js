@@ -74,6 +74,7 @@ const ACVChart = (() => {
       st.dirty = true;
     }
     window.addEventListener("resize", resize);
+    if (window.ResizeObserver) new ResizeObserver(resize).observe(canvas);    // its box changed (layout, shown)
 
     function centre() {
       if (st.last) return [st.last.x_m, st.last.y_m];
