@@ -160,7 +160,9 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     sending end of the job's own pipe.  Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
     failed {error}, cancelled {}."""
     try:
-        os.nice(WORKER_NICE)   # (helper C) below the real-time loop and the server: see bench_load
+        # niceness WORKER_NICE whatever the server's (it asks for -10: then +20), so that the
+        # workers stay below the real-time loop, the server and a browser on the same machine
+        os.nice(max(0, WORKER_NICE - os.nice(0)))
     except OSError:
         pass
     watch_parent_thread(parent_pid)
