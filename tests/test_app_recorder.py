@@ -122,6 +122,17 @@ def test_ending_closes_the_recording_and_it_outlives_the_session(recs):
     assert recs.delete(rid) and recs.get(rid) is None and recs.array(rid).shape == (0, 13)
 
 
+def test_the_score_goes_with_the_recording(recs):
+    rid = recs.start(FakeSession())
+    recs.set_score("a", {"total": 40, "finished": False, "objectives": []})
+    recs.flush()
+    assert recs.get(rid)["score"]["total"] == 40
+    recs.set_score("a", {"total": 85, "finished": True, "objectives": [{"id": "g1", "status": "passed"}]})
+    recs.end("a", "done")
+    r = recs.get(rid)
+    assert r["score"] == {"total": 85, "finished": True, "objectives": [{"id": "g1", "status": "passed"}]}
+
+
 def test_commands_coalesce_to_ten_a_second(recs):
     rid = recs.start(FakeSession())
     for k in range(1000):                  # 1000 commands in 10 s: a flood

@@ -66,6 +66,7 @@ class _Live:
     truncated: str | None = None
     seen: float = field(default_factory=time.monotonic)
     closing: tuple | None = None                       # (ended_at, reason) once the session ended
+    score: dict | None = None                          # the exercise's score, to write at the next flush
 
 
 class Recordings:
@@ -175,6 +176,14 @@ class Recordings:
                 ev = [float(t_s), wall, kind, data]
             lv.events.append(ev)
 
+    def set_score(self, session_id: str, score: dict) -> None:
+        """The exercise's score so far (final once ``score["finished"]``): kept with the recording,
+        written at the next flush (GET /api/recordings shows it)."""
+        with self._lock:
+            lv = self._live.get(session_id)
+            if lv is not None and lv.recording_id is not None:
+                lv.score = dict(score)
+
     def end(self, session_id: str, reason: str) -> str | None:
         """The session ended (deleted, or no client for too long): flush and close its recording."""
         with self._lock:
@@ -204,7 +213,7 @@ class Recordings:
                     if now - lv.seen > UNSTARTED_KEEP_S:
                         del self._live[sid]              # nobody started a recording for it
                     continue
-                if not (lv.rows or lv.events or lv.closing):
+                if not (lv.rows or lv.events or lv.closing or lv.score):
                     continue
                 over = self.bytes_total >= self.max_bytes
                 if over and not lv.truncated:
@@ -217,7 +226,8 @@ class Recordings:
                 if rows:
                     lv.t_end = rows[-1][0]
                     lv.n_rows += len(rows)
-                work.append((sid, lv, rows, events, lv.seq_chunk, lv.seq_event))
+                work.append((sid, lv, rows, events, lv.seq_chunk, lv.seq_event, lv.score))
+                lv.score = None
                 lv.seq_chunk += 1 if rows else 0
                 lv.seq_event += len(events)
                 if lv.closing is not None:
@@ -226,7 +236,7 @@ class Recordings:
             return 0
         n = 0
         with self.store.transaction() as db:
-            for sid, lv, rows, events, seq_c, seq_e in work:
+            for sid, lv, rows, events, seq_c, seq_e, score in work:
                 rid = lv.recording_id
                 size = 0
                 if rows:
@@ -246,9 +256,9 @@ class Recordings:
                            "truncated = ?, ended_at = COALESCE(?, ended_at), end_reason = COALESCE(?, end_reason) "
                            "WHERE id = ?", (lv.n_rows, lv.t_start, lv.t_end, size, lv.truncated,
                                             ended_at, reason, rid))
-                if any(e[2] == "score" for e in events):
-                    score = [e[3] for e in events if e[2] == "score"][-1]
-                    db.execute("UPDATE recordings SET score_json = ? WHERE id = ?", (json.dumps(score), rid))
+                if score is not None:
+                    db.execute("UPDATE recordings SET score_json = ? WHERE id = ?",
+                               (json.dumps(score, allow_nan=False), rid))
                 self.bytes_total += size
         return n
 
