@@ -71,8 +71,6 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
-from scipy.stats import chi2
 
 from sim.units import DEG
 
@@ -80,6 +78,18 @@ from .data import CHANNELS, STATE_INDEX, TrialData, initial_dynamic_state
 from .errors import IdentificationError
 
 TWO_PI = 2.0 * math.pi
+# chi-square 99.9 % quantiles by degrees of freedom (scipy.stats.chi2.ppf(0.999, d); a table, so
+# that the filter does not import scipy.stats, about a second of start-up; tests check it)
+CHI2_999 = (0.0, 10.827566170662733, 13.815510557964274, 16.26623619623813, 18.46682695290317,
+            20.515005652432873, 22.457744484825323, 24.321886347856854, 26.12448155837614)
+
+
+def chi2_999(d: int) -> float:
+    """The 99.9 % quantile of the chi-square distribution with d degrees of freedom."""
+    if d < len(CHI2_999):
+        return CHI2_999[d]
+    from scipy.stats import chi2
+    return float(chi2.ppf(0.999, d))
 
 # Measurement noise standard deviations (SI) per channel: the defaults of sim.noise.NoiseModel.
 try:
@@ -272,6 +282,55 @@ def make_rk4_step(model):
     return _compile_ident(rk4_source(model), model, "step")
 
 
+def rk4_stages_source(model) -> str:
+    """Source of ``stages(s, c0, cm, c1, w, th, h) -> (s', k1, k2, k3)``: one RK4 step of
+    s = (u, v, r, psi, x, y) with the wind w held, all four stages inlined (``rk4_source``'s
+    arithmetic, the first stage too), returning the first three stage derivatives as well, from
+    which the stage points s + h/2 k1, s + h/2 k2, s + h k3 follow (ident.identifiability's
+    forward sensitivities evaluate the Jacobians there)."""
+    from sim.mmg import source_pieces
+    pc = source_pieces(model.constants, model.terms)
+    W = model.W
+    Mx, My, Jz = (float(a) for a in model.mass_matrix_diag())
+    body = pc["preamble"] + pc["locals"] + pc["known"]
+    clash = re.findall(r"\b(?:[abgd][0-5]|u0_|v0_|r0_|p0_|x0_|y0_|hh|h6|cq|sq|X|Y|N)\s*=", body)
+    if clash:
+        raise ValueError(f"rk4_stages_source: the model's generated code assigns {clash}")
+    sums = [_weighted(W, e, pc["terms"]) for e in range(3)]
+
+    def stage(name, prev, frac, c):
+        if prev is None:
+            at = "u = u0_; v = v0_; r = r0_; psi = p0_"
+        else:
+            hv = "h" if frac == 1.0 else "hh"
+            at = f"u = u0_ + {hv}*{prev}0; v = v0_ + {hv}*{prev}1; r = r0_ + {hv}*{prev}2; psi = p0_ + {hv}*{prev}3"
+        return f"""
+    {at}
+    delta, tau_p, tau_s, bow = {c}
+{body}
+    cq = cos(psi); sq = sin(psi)
+    {name}0 = ({sums[0]} + X0 + {My!r}*v*r)/{Mx!r}
+    {name}1 = ({sums[1]} + Y0 - {Mx!r}*u*r)/{My!r}
+    {name}2 = ({sums[2]} + N0)/{Jz!r}
+    {name}3 = r; {name}4 = u*cq - v*sq; {name}5 = u*sq + v*cq"""
+
+    return f'''
+def stages(s, c0, cm, c1, w, th, h):
+    u0_, v0_, r0_, p0_, x0_, y0_ = s
+    Vw, psiw = w
+{_unpack_theta(len(pc["terms"]))}    hh = 0.5*h{stage("a", None, 0.0, "c0")}{stage("b", "a", 0.5, "cm")}{stage("g", "b", 0.5, "cm")}{stage("d", "g", 1.0, "c1")}
+    h6 = h/6.0
+    return ([u0_ + h6*(a0 + 2.0*(b0 + g0) + d0), v0_ + h6*(a1 + 2.0*(b1 + g1) + d1),
+             r0_ + h6*(a2 + 2.0*(b2 + g2) + d2), p0_ + h6*(a3 + 2.0*(b3 + g3) + d3),
+             x0_ + h6*(a4 + 2.0*(b4 + g4) + d4), y0_ + h6*(a5 + 2.0*(b5 + g5) + d5)],
+            (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (g0, g1, g2, g3, g4, g5))
+'''
+
+
+def make_rk4_stages(model):
+    return _compile_ident(rk4_stages_source(model), model, "stages")
+
+
 def rk4(fp, s, c0, cm, c1, w0, wm, w1, th, h, k1=None):
     """One RK4 step of the dynamic state s = (u, v, r, psi, x, y) over h, controls and wind
     at the start, the middle and the end of the step (equal for a zero-order hold); k1, if
@@ -399,6 +458,11 @@ class AugmentedEKF:
         self._fp = make_param_deriv(model)
         self._step = make_rk4_step(model)
         self._lin = {4: make_linearise(model, 4), 6: make_linearise(model, 6)}
+        # the compiled step also runs the model's code compiled (ident.compiled: the same source)
+        self._compiled_model = None
+        if self.compiled:
+            from . import compiled
+            self._compiled_model = compiled.functions(model)
         Mx, My, Jz = model.mass_matrix_diag()
         self._M = (Mx, My, Jz)
         self._Minv = np.array([1.0 / Mx, 1.0 / My, 1.0 / Jz])
@@ -467,7 +531,7 @@ class AugmentedEKF:
         qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])
         qz = st.theta_q ** 2
         # divergence limit by the number of channels in an update (fewer where a sample is missing)
-        nis_limits = [0.0] + [st.nis_factor * float(chi2.ppf(0.999, d)) for d in range(1, m + 1)]
+        nis_limits = [0.0] + [st.nis_factor * chi2_999(d) for d in range(1, m + 1)]
         gaps = not trial.complete
         full = trial.observed.all(axis=1).tolist() if gaps else None
         limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
@@ -525,6 +589,12 @@ class AugmentedEKF:
         hi = 0
         over = 0
         rk4s, lin, all_free = self._step, self._lin[nd], self._all_free
+        cm_ = self._compiled_model if self.compiled else None
+        if cm_ is not None:             # the same generated code compiled (ident.compiled); th: the array
+            lin, step_c = cm_[f"lin{nd}"], cm_["step"]
+
+            def rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f):
+                return list(step_c(tuple(s), ca, cm, cb, wa, wmm, wb, th, hs, f))
         tick_every = tick_every or N
         name = trial.name
 
@@ -543,6 +613,8 @@ class AugmentedEKF:
         thv = self._theta
         Ftop_sub = np.empty((nd, n))
         compiled = self.compiled
+        if not compiled:
+            from scipy.linalg.lapack import dpotrf, dpotrs     # the numpy path's Cholesky
         if compiled:
             from .ekf_kernel import predict as kn_predict, transition as kn_transition, update as kn_update
             Abuf, phibuf = np.empty(nd * nd), np.empty(len(self.theta0))
@@ -559,6 +631,8 @@ class AugmentedEKF:
         slist = []
 
         th = self._set_theta(z)
+        if cm_ is not None:
+            th = thv
         for k in range(N):
             if k > 0:
                 # ---- predict (eq. 15: X(k+1|k) = phi[X(k), U(k)], P(k+1|k) = Phi P Phi^T + Q)
@@ -648,7 +722,7 @@ class AugmentedEKF:
                     _check_state(s, limits, fail, k)
                 if k % check_every == 0 or k == N - 1:
                     _check_pd(P, fail, k)
-                th = thv.tolist()
+                th = thv if cm_ is not None else thv.tolist()
                 slist.append(s[:nd])
                 if hi < len(hist_k) and hist_k[hi] == k:
                     z_hist[hi] = z
@@ -748,6 +822,7 @@ def update_subset(P, s, z, zk, idx, rdiag, ipsi, csum=None, ccount=None) -> tupl
     that remain.  Updates P (Joseph form), the dynamic state list s and z in place; returns
     (NIS, number of channels used); with no channel, nothing changes and NIS is 0; NIS is NaN
     (and nothing changes) when C P C^T + R is not positive definite."""
+    from scipy.linalg.lapack import dpotrf, dpotrs
     sel = np.nonzero(np.isfinite(zk))[0]
     if sel.size == 0:
         return 0.0, 0

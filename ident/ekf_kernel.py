@@ -255,6 +255,61 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
     return nis, 0, mk
 
 
+@_jit
+def tangent_rk4(A, B, h, last, dY):
+    """Forward sensitivities of an RK4 re-simulation (ident.identifiability.forward_sensitivities):
+    A (4, S, 6, 6), B (4, S, 6, nf): the Jacobians d f / d x and d f / d theta at the four stage
+    points of each of S sub-steps of lengths h (S,); last (S,): the output row a sub-step ends
+    (-1: none).  From Sx = [0 | I] (6 x (nf + 6): coefficients, then the initial state), per
+    sub-step the tangent of RK4 (B extended by zeros on the initial-state columns):
+
+        dk1 = A1 Sx + B1,  dk2 = A2 (Sx + h/2 dk1) + B2,  dk3 = A3 (Sx + h/2 dk2) + B3,
+        dk4 = A4 (Sx + h dk3) + B4,  Sx <- Sx + h/6 (dk1 + 2 dk2 + 2 dk3 + dk4),
+
+    stored in dY[last[s]] (dY (K, 6, nf + 6); dY[0] = [0 | I])."""
+    S = h.shape[0]
+    nf = B.shape[3]
+    nc = nf + 6
+    if (A.shape[0] != 4 or A.shape[1] != S or B.shape[1] != S or last.shape[0] != S or dY.shape[1] != 6
+            or dY.shape[2] != nc):
+        raise ValueError("ekf_kernel.tangent_rk4: array shapes do not match")
+    Sx = np.zeros((6, nc))
+    for i in range(6):
+        Sx[i, nf + i] = 1.0
+    for i in range(6):
+        for j in range(nc):
+            dY[0, i, j] = Sx[i, j]
+    K = np.empty((4, 6, nc))
+    Xs = np.empty((6, nc))
+    for s in range(S):
+        hs = h[s]
+        for q in range(4):
+            if q == 0:
+                for i in range(6):
+                    for j in range(nc):
+                        Xs[i, j] = Sx[i, j]
+            else:
+                a = hs if q == 3 else 0.5 * hs
+                for i in range(6):
+                    for j in range(nc):
+                        Xs[i, j] = Sx[i, j] + a * K[q - 1, i, j]
+            for i in range(6):
+                for j in range(nc):
+                    acc = B[q, s, i, j] if j < nf else 0.0
+                    for m in range(6):
+                        acc += A[q, s, i, m] * Xs[m, j]
+                    K[q, i, j] = acc
+        h6 = hs / 6.0
+        for i in range(6):
+            for j in range(nc):
+                Sx[i, j] += h6 * (K[0, i, j] + 2.0 * K[1, i, j] + 2.0 * K[2, i, j] + K[3, i, j])
+        k = last[s]
+        if k >= 0:
+            for i in range(6):
+                for j in range(nc):
+                    dY[k, i, j] = Sx[i, j]
+
+
 def warm() -> bool:
     """Compile (or load from the cache) the three functions on tiny arrays; True if compiled
     code is available.  ``python -m ident.ekf_kernel`` runs it (the Dockerfile does, so the
@@ -270,6 +325,8 @@ def warm() -> bool:
     update(P, np.zeros(6), np.zeros((1, m)), 0, 3, np.arange(m), np.ones(m), np.empty((n, m)), np.empty((m, m)),
            np.empty((m, n)), np.empty((m, n)), np.empty(n), np.zeros(nf), np.zeros(3), np.zeros(3), np.ones(nf),
            np.arange(nf), np.zeros(m), np.zeros(m, dtype=np.int64))
+    tangent_rk4(np.zeros((4, 1, 6, 6)), np.zeros((4, 1, 6, nf)), np.full(1, 0.1), np.ones(1, dtype=np.int64),
+                np.zeros((2, 6, nf + 6)))
     return True
 
 

@@ -226,9 +226,226 @@ def measured_channels(log) -> list:
     return [c for c in ch if c in STATE_INDEX]
 
 
+def substep_inputs(log, stride: int = 1, max_step_s: float = 0.1):
+    """The RK4 sub-steps of a re-simulation through ``log`` (``simulate_log``'s scheme), as
+    arrays over all sub-steps s: h (S,), controls at each sub-step's start, middle and end
+    (3, S, 4: linear interpolation between the log samples), the wind (S, 2: held over each
+    sample interval) and ``last`` (S,) the output row (sample index in t[::stride]) a sub-step
+    ends, -1 where it does not end a sample interval."""
+    t = np.asarray(log.t, dtype=float)
+    U = np.asarray(log.controls(), dtype=float)
+    Wn = np.asarray(log.wind(), dtype=float)
+    idx = np.arange(0, len(t), max(1, int(stride)))
+    ta, tb = t[idx[:-1]], t[idx[1:]]
+    nsub = np.maximum(1, np.ceil((tb - ta) / max_step_s - 1e-9).astype(int))
+    h_int = (tb - ta) / nsub
+    k_of = np.repeat(np.arange(1, len(idx)), nsub)           # interval k-1 -> k of each sub-step
+    first = np.repeat(np.cumsum(nsub) - nsub, nsub)
+    j = np.arange(len(k_of)) - first                         # sub-step j of its interval
+    h = h_int[k_of - 1]
+    t0 = ta[k_of - 1] + j * h
+    times = np.stack([t0, t0 + 0.5 * h, t0 + h])
+    ctrl = np.stack([np.stack([np.interp(tt, t, U[:, i]) for i in range(4)], axis=-1) for tt in times])
+    wind = Wn[idx[k_of - 1]]
+    last = np.where(j == nsub[k_of - 1] - 1, k_of, -1)
+    return h, ctrl, wind, last, idx
+
+
+# state order of ident.ekf's generated step (u, v, r, psi, x, y) <-> CHANNELS (x, y, psi, u, v, r)
+_TO_EKF = [3, 4, 5, 2, 0, 1]
+_FROM_EKF = [4, 5, 3, 0, 1, 2]
+
+
+COMPILED = True
+"""Run the re-simulations' generated step compiled (ident.compiled) where numba is installed."""
+
+
+def _stages_function(model):
+    """(step, coefficients) of ident.ekf's generated RK4 step with its stages: compiled
+    (ident.compiled; coefficients an array) where numba is installed, else the Python code."""
+    if COMPILED:
+        from . import compiled
+        fns = compiled.functions(model)
+        if fns is not None:
+            return fns["stages"], np.ascontiguousarray(model.theta, dtype=float)
+    from .ekf import make_rk4_stages
+    return make_rk4_stages(model), model.theta.tolist()
+
+
+def _nominal_stages(model, x0, h, ctrl, wind, last, t_out):
+    """RK4 through the sub-steps with the model's generated step (ident.ekf.rk4_stages_source:
+    the scheme of ``simulate_log``, one call a sub-step): the states at the four stage points
+    of every sub-step (S, 4, 6) and the states at the output rows (K, 6), CHANNELS order."""
+    step, th = _stages_function(model)
+    S = len(h)
+    x = tuple(float(x0[i]) for i in _TO_EKF)
+    C0, C1, C2 = (tuple(map(tuple, c.tolist())) for c in ctrl)
+    Wl = list(map(tuple, wind.tolist()))
+    hl = h.tolist()
+    xs, k1s, k2s, k3s = [x], [], [], []
+    for s in range(S):
+        x, k1, k2, k3 = step(x, C0[s], C1[s], C2[s], Wl[s], th, hl[s])
+        xs.append(x)
+        k1s.append(k1)
+        k2s.append(k2)
+        k3s.append(k3)
+    X = np.array(xs)[:, _FROM_EKF]                   # (S + 1, 6): start of every sub-step, and the end
+    if not np.all(np.isfinite(X)):
+        bad = int(np.argmax(~np.all(np.isfinite(X[1:]), axis=1)))
+        k = last[bad:][last[bad:] >= 0]
+        raise IdentifiabilityError(f"re-simulation diverged at t = {t_out[k[0] if len(k) else -1]:.1f} s")
+    K1, K2, K3 = (np.array(k)[:, _FROM_EKF] for k in (k1s, k2s, k3s))
+    X1 = X[:-1]
+    hh = (0.5 * h)[:, None]
+    stages = np.stack([X1, X1 + hh * K1, X1 + hh * K2, X1 + h[:, None] * K3], axis=1)
+    out = np.empty((len(t_out), 6))
+    out[0] = X[0]
+    ends = last >= 0
+    out[last[ends]] = X[1:][ends]
+    return stages, out
+
+
+def jacobians(model, X, C, W, free_idx):
+    """A = d f / d x (M, 6, 6) and B = d f / d theta_free (M, 6, nf) of the state derivative at
+    M points (X (6, M), C (4, M), W (2, M); state order CHANNELS = x, y, psi, u, v, r), from the
+    model's generated regressor_grad (the same term table as its derivative):
+
+        d(X, Y, N)/d s = (W theta) @ d phi / d s + d F0 / d s   for s in (u, v, r, psi),
+        u' = (X + My v r)/Mx,  v' = (Y - Mx u r)/My,  r' = N/Jz,  psi' = r,
+        x' = u cos psi - v sin psi,  y' = u sin psi + v cos psi,
+        d (u', v', r')/d theta_k = W[:, k] phi_k / (Mx, My, Jz)."""
+    M = X.shape[1]
+    phi, dphi, _f0, df0 = model._regressor_grad_batch(X, C, W)
+    n = len(phi)
+
+    def arr(seq):
+        out = np.empty((len(seq), M))
+        for i, a in enumerate(seq):
+            out[i] = a
+        return out
+
+    Wt = model.W * model.theta[None, :]                      # (3, n)
+    dF = {var: Wt @ arr(d) for var, d in zip(("u", "v", "r", "psi"), dphi)}   # (3, M) each
+    dX0u, dX0p, dN0u, dN0p = (np.broadcast_to(a, (M,)) for a in df0)
+    dF["u"][0] += dX0u
+    dF["psi"][0] += dX0p
+    dF["u"][2] += dN0u
+    dF["psi"][2] += dN0p
+    Mx, My, Jz = model.mass_matrix_diag()
+    psi, u, v, r = X[2], X[3], X[4], X[5]
+    cp, sp = np.cos(psi), np.sin(psi)
+    A = np.zeros((M, 6, 6))
+    A[:, 0, 2], A[:, 0, 3], A[:, 0, 4] = -(u * sp + v * cp), cp, -sp      # x'
+    A[:, 1, 2], A[:, 1, 3], A[:, 1, 4] = u * cp - v * sp, sp, cp          # y'
+    A[:, 2, 5] = 1.0                                                      # psi' = r
+    inv = (Mx, My, Jz)
+    for e in range(3):
+        for col, var in ((2, "psi"), (3, "u"), (4, "v"), (5, "r")):
+            A[:, 3 + e, col] = dF[var][e] / inv[e]
+    A[:, 3, 4] += My * r / Mx                                             # Coriolis
+    A[:, 3, 5] += My * v / Mx
+    A[:, 4, 3] -= Mx * r / My
+    A[:, 4, 5] -= Mx * u / My
+    fi = np.asarray(free_idx, dtype=int)
+    Pf = arr([phi[k] for k in fi])                                        # (nf, M)
+    B = np.zeros((M, 6, len(fi)))
+    for e in range(3):
+        B[:, 3 + e, :] = (model.W[e, fi][:, None] * Pf / inv[e]).T
+    return A, B
+
+
+def forward_sensitivities(model, log, free_idx, scale, x0=None, stride: int = 1, max_step_s: float = 0.1):
+    """The re-simulation of ``simulate_log`` and its exact derivatives, in one pass per trial.
+
+    The forward sensitivity equations of the discrete RK4 scheme (its tangent linear map):
+    with A_i, B_i the Jacobians (``jacobians``) at the four stage points of a sub-step,
+
+        dk1 = A1 dx + B1,  dk2 = A2 (dx + h/2 dk1) + B2,  dk3 = A3 (dx + h/2 dk2) + B3,
+        dk4 = A4 (dx + h dk3) + B4,  dx' = dx + h/6 (dk1 + 2 dk2 + 2 dk3 + dk4),
+
+    from S = [0, I] (columns: the free coefficients times ``scale``, then the six initial
+    states): compiled (ident.ekf_kernel.tangent_rk4) where numba is installed, else composed over
+    all sub-steps at once into dx' = Phi dx + Gamma (batched numpy products) and S' = Phi S + [Gamma, 0].  The Jacobians come from the model's generated term table
+    (sim.mmg regressor_grad), evaluated at every stage point of the trial in one vectorised call.
+    Returns (t_out (K,), nominal states (K, 6), dY (K, 6, nf + 6))."""
+    t = np.asarray(log.t, dtype=float)
+    if len(t) < 3:
+        raise IdentifiabilityError("log too short to re-simulate (fewer than 3 samples)")
+    h, ctrl, wind, last, idx = substep_inputs(log, stride, max_step_s)
+    X0 = initial_state_of(log) if x0 is None else np.asarray(x0, dtype=float)
+    stages, xs = _nominal_stages(model, X0, h, ctrl, wind, last, t[idx])
+    S = len(h)
+    nf = len(free_idx)
+    Xb = stages.transpose(2, 1, 0).reshape(6, 4 * S)                      # (6, [stage, sub-step])
+    Cb = np.concatenate([ctrl[0], ctrl[1], ctrl[1], ctrl[2]]).T           # stage order 1, 2, 3, 4
+    Wb = np.concatenate([wind] * 4).T
+    A, B = jacobians(model, Xb, Cb, Wb, free_idx)
+    A = A.reshape(4, S, 6, 6)
+    B = B.reshape(4, S, 6, nf) * np.asarray(scale, dtype=float)
+    dY = np.empty((len(idx), 6, nf + 6))
+    from . import ekf_kernel
+    if COMPILED and ekf_kernel.AVAILABLE:
+        ekf_kernel.tangent_rk4(np.ascontiguousarray(A), np.ascontiguousarray(B), np.ascontiguousarray(h),
+                               np.ascontiguousarray(last, dtype=np.int64), dY)
+        return t[idx], xs, dY
+    I6 = np.eye(6)                      # the same recursion in numpy: composed over all sub-steps
+    hh = (0.5 * h)[:, None, None]
+    P1, Q1 = A[0], B[0]
+    P2, Q2 = A[1] @ (I6 + hh * P1), A[1] @ (hh * Q1) + B[1]
+    P3, Q3 = A[2] @ (I6 + hh * P2), A[2] @ (hh * Q2) + B[2]
+    P4, Q4 = A[3] @ (I6 + 2 * hh * P3), A[3] @ (2 * hh * Q3) + B[3]
+    h6 = (h / 6.0)[:, None, None]
+    Phi = I6 + h6 * (P1 + 2 * P2 + 2 * P3 + P4)
+    Gam = h6 * (Q1 + 2 * Q2 + 2 * Q3 + Q4)
+    Sx = np.zeros((6, nf + 6))
+    Sx[:, nf:] = I6
+    dY[0] = Sx
+    G = np.zeros((6, nf + 6))
+    lastl = last.tolist()
+    for s in range(S):
+        G[:, :nf] = Gam[s]
+        Sx = Phi[s] @ Sx + G
+        if lastl[s] >= 0:
+            dY[lastl[s]] = Sx
+    return t[idx], xs, dY
+
+
 def sensitivity(model, log, free_idx, scale, noise_std=None, rel_step: float = 1e-4, stride: int = 1,
-                max_step_s: float = 0.1, initial_state: bool = False):
+                max_step_s: float = 0.1, initial_state: bool = False, method: str = "forward"):
     """Whitened, prior-scaled output sensitivity S_z (rows: channel x sample, cols: free) of one log.
+
+    method "forward" (default): the forward sensitivity equations of the re-simulation
+    (``forward_sensitivities``: exact derivatives of the discrete scheme, one pass);
+    "fd": central differences of whole re-simulations with step rel_step * scale_j (2n+1
+    columns of ``simulate_log``; tests check the two agree).  With stride > 1 only every
+    stride-th sample is used and the rows are weighted by sqrt(stride) (same information
+    density).  Returns (S_z, nominal states (K, 6)); with ``initial_state`` also S_0 (same
+    rows, 6 columns): the sensitivity to the initial state in CHANNELS order, each in units of
+    its channel's noise std."""
+    if method == "fd":
+        return sensitivity_fd(model, log, free_idx, scale, noise_std, rel_step, stride, max_step_s, initial_state)
+    if method != "forward":
+        raise IdentifiabilityError(f"sensitivity method must be 'forward' or 'fd', got {method!r}")
+    noise = dict(DEFAULT_NOISE_STD, **(noise_std or {}))
+    nf = len(free_idx)
+    _, xs, dY = forward_sensitivities(model, log, free_idx, scale, stride=stride, max_step_s=max_step_s)
+    sig0 = np.array([noise[c] for c in CHANNELS])
+    rows, rows0 = [], []
+    for ch in measured_channels(log):
+        w = (math.sqrt(stride) / noise[ch]) * observed_rows(log, ch, stride)[:, None]
+        d = dY[:, STATE_INDEX[ch], :]
+        rows.append(d[:, :nf] * w)                                   # d y / d z_j  (z = theta/scale)
+        if initial_state:
+            rows0.append(d[:, nf:] * sig0[None, :] * w)              # d y / d (x0_i / sigma_i)
+    if initial_state:
+        return np.concatenate(rows, axis=0), xs, np.concatenate(rows0, axis=0)
+    return np.concatenate(rows, axis=0), xs
+
+
+def sensitivity_fd(model, log, free_idx, scale, noise_std=None, rel_step: float = 1e-4, stride: int = 1,
+                   max_step_s: float = 0.1, initial_state: bool = False):
+    """``sensitivity`` by finite differences (the analysis's original path, kept as the
+    reference of the tests).
 
     Central differences with step rel_step * scale_j (the model is linear in theta, so the
     error is second order in the state response only).  With stride > 1 only every stride-th
@@ -367,7 +584,8 @@ def residual_factors(log, e, S0=None, factor: float = INITIAL_STATE_STD_FACTOR, 
 
 def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: int = 1,
                        max_step_s: float = 0.1, initial_state: str = "estimated",
-                       residual_noise: bool = True, factors_out: list | None = None) -> list:
+                       residual_noise: bool = True, factors_out: list | None = None,
+                       method: str = "forward") -> list:
     """Per trial a matrix B with B^T B = the trial's Fisher information on the scaled free
     coefficients, for reuse across analyses of trial subsets: S_z itself with
     ``initial_state="known"``, else (default "estimated") the marginal block of S_z with the
@@ -377,19 +595,20 @@ def sensitivity_blocks(model, trials, free, prior_std, noise_std=None, stride: i
     RESIDUAL_MARGIN times its assumed noise (rms of the whitened residuals, initial state
     corrected), that channel's noise is taken as the residual level instead (its rows are
     divided by the ratio): the information the data carry about the model is limited by how well
-    the model follows them.  The ratios of each trial are appended to ``factors_out``."""
+    the model follows them.  The ratios of each trial are appended to ``factors_out``.
+    method: how ``sensitivity`` differentiates ("forward" sensitivity equations, or "fd")."""
     if initial_state not in INITIAL_STATES:
         raise IdentifiabilityError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
     names_all = list(model.coefficient_names)
     fidx = [names_all.index(n) for n in free]
     p = _prior_array(model, list(free), prior_std)
     if initial_state == "known" and not residual_noise:
-        return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s)[0]
+        return [sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s, method=method)[0]
                 for lg in trials]
     out = []
     for lg in trials:
         Sz, xs, S0 = sensitivity(model, lg, fidx, p, noise_std, stride=stride, max_step_s=max_step_s,
-                                 initial_state=True)
+                                 initial_state=True, method=method)
         if residual_noise:
             rho = residual_factors(lg, whitened_residuals(lg, xs, noise_std, stride),
                                    S0 if initial_state == "estimated" else None, stride=stride)
@@ -456,7 +675,7 @@ def _fmt_combo(names, c) -> str:
 def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=None, r_max: float = 0.3,
             collinear: float = 1e-4, stride: int = 1, max_step_s: float = 0.1,
             link: float = 0.3, blocks: list | None = None, initial_state: str = "estimated",
-            residual_noise: bool = True) -> Identifiability:
+            residual_noise: bool = True, sensitivity_method: str = "forward") -> Identifiability:
     """Identifiability of the free coefficients from ``trials`` (TrialLogs).
 
     model: the MMG model to linearise about (``result.model`` if a result is given);
@@ -469,7 +688,9 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     initial_state), if known; initial_state: "estimated" (default: each trial's initial state
     is a nuisance, as the estimators treat it) or "known" (taken from the first sample);
     residual_noise: use the residual level for channels the model misses by more than
-    RESIDUAL_MARGIN times their noise (see ``sensitivity_blocks``; noted in ``notes``)."""
+    RESIDUAL_MARGIN times their noise (see ``sensitivity_blocks``; noted in ``notes``);
+    sensitivity_method: "forward" (default: forward sensitivity equations) or "fd" (finite
+    differences of whole re-simulations, the original path)."""
     if result is not None:
         model = result.model
         free = list(result.free) if free is None else free
@@ -500,7 +721,7 @@ def analyse(model, trials, free=None, prior_std=None, result=None, noise_std=Non
     if blocks is None:
         factors: list = []
         blocks = sensitivity_blocks(model, trials, free, p, noise_std, stride, max_step_s, initial_state,
-                                    residual_noise, factors)
+                                    residual_noise, factors, method=sensitivity_method)
         for k, (lg, rho) in enumerate(zip(trials, factors)):
             big = {ch: r for ch, r in rho.items() if r > RESIDUAL_MARGIN}
             if big:

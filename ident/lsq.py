@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from .data import TrialData
 from .errors import IdentificationError
@@ -62,6 +61,7 @@ def smoothed_motion(trial: TrialData, window_s: float = 1.0, polyorder: int = 3)
                                   f"{2 * win + 5} with a {window_s:g} s smoothing window)", trial=trial.name)
 
     def sg(a, d=0):
+        from scipy.signal import savgol_filter      # here: scipy.signal takes a second to import
         return savgol_filter(a, win, polyorder, deriv=d, delta=h, mode="interp")
 
     ch = trial.channels

@@ -19,7 +19,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData, body_velocity_from_positions, start_fit
 from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
@@ -308,6 +307,7 @@ def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_
     r0, _ = evaluate(p0)
     if np.any(np.abs(r0[:n_data]) >= 1e6):
         raise _StartDiverges()
+    from scipy.optimize import least_squares        # here: not imported by the commands that do not fit
     sol = least_squares(lambda p: evaluate(p)[0], p0, jac=lambda p: evaluate(p)[1], max_nfev=max_nfev,
                         method="trf", x_scale=1.0)
     res, J = evaluate(sol.x)
