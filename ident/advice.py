@@ -58,7 +58,11 @@ def with_sensors(log: TrialLog, sensors: dict) -> TrialLog:
 
 
 def candidate_trials(model, wind_speed_mps: float = 10.0) -> list:
-    """(name, TrialLog) of the candidate extra trials."""
+    """(name, TrialLog) of the candidate extra trials, flown with the model (by the compiled
+    loop of ident.compiled where numba is installed: the simulator's steps, 1e-13 apart)."""
+    from .compiled import Flight, functions
+    if functions(model) is not None:
+        model = Flight(model)
     out = []
     for d in (0.0, 90.0, 180.0):
         w = WindScenario(speed_mps=wind_speed_mps, from_deg=d)

@@ -261,40 +261,48 @@ COMPILED = True
 
 
 def _stages_function(model):
-    """(step, coefficients) of ident.ekf's generated RK4 step with its stages: compiled
-    (ident.compiled; coefficients an array) where numba is installed, else the Python code."""
+    """(step, coefficients, loop) of ident.ekf's generated RK4 step with its stages: compiled
+    (ident.compiled; coefficients an array; ``loop`` runs all sub-steps) where numba is
+    installed, else the Python code (loop None)."""
     if COMPILED:
         from . import compiled
         fns = compiled.functions(model)
         if fns is not None:
-            return fns["stages"], np.ascontiguousarray(model.theta, dtype=float)
+            return fns["stages"], np.ascontiguousarray(model.theta, dtype=float), fns["resimulate"]
     from .ekf import make_rk4_stages
-    return make_rk4_stages(model), model.theta.tolist()
+    return make_rk4_stages(model), model.theta.tolist(), None
 
 
 def _nominal_stages(model, x0, h, ctrl, wind, last, t_out):
     """RK4 through the sub-steps with the model's generated step (ident.ekf.rk4_stages_source:
     the scheme of ``simulate_log``, one call a sub-step): the states at the four stage points
     of every sub-step (S, 4, 6) and the states at the output rows (K, 6), CHANNELS order."""
-    step, th = _stages_function(model)
+    step, th, loop = _stages_function(model)
     S = len(h)
     x = tuple(float(x0[i]) for i in _TO_EKF)
-    C0, C1, C2 = (tuple(map(tuple, c.tolist())) for c in ctrl)
-    Wl = list(map(tuple, wind.tolist()))
-    hl = h.tolist()
-    xs, k1s, k2s, k3s = [x], [], [], []
-    for s in range(S):
-        x, k1, k2, k3 = step(x, C0[s], C1[s], C2[s], Wl[s], th, hl[s])
-        xs.append(x)
-        k1s.append(k1)
-        k2s.append(k2)
-        k3s.append(k3)
-    X = np.array(xs)[:, _FROM_EKF]                   # (S + 1, 6): start of every sub-step, and the end
+    if loop is not None:
+        X, K1, K2, K3 = np.empty((S + 1, 6)), np.empty((S, 6)), np.empty((S, 6)), np.empty((S, 6))
+        c = [np.ascontiguousarray(a) for a in ctrl]
+        loop(np.array(x), c[0], c[1], c[2], np.ascontiguousarray(wind, dtype=float), np.ascontiguousarray(h),
+             th, X, K1, K2, K3)
+        X, K1, K2, K3 = (a[:, _FROM_EKF] for a in (X, K1, K2, K3))
+    else:
+        C0, C1, C2 = (tuple(map(tuple, c.tolist())) for c in ctrl)
+        Wl = list(map(tuple, wind.tolist()))
+        hl = h.tolist()
+        xs, k1s, k2s, k3s = [x], [], [], []
+        for s in range(S):
+            x, k1, k2, k3 = step(x, C0[s], C1[s], C2[s], Wl[s], th, hl[s])
+            xs.append(x)
+            k1s.append(k1)
+            k2s.append(k2)
+            k3s.append(k3)
+        X = np.array(xs)[:, _FROM_EKF]               # (S + 1, 6): start of every sub-step, and the end
+        K1, K2, K3 = (np.array(k)[:, _FROM_EKF] for k in (k1s, k2s, k3s))
     if not np.all(np.isfinite(X)):
         bad = int(np.argmax(~np.all(np.isfinite(X[1:]), axis=1)))
         k = last[bad:][last[bad:] >= 0]
         raise IdentifiabilityError(f"re-simulation diverged at t = {t_out[k[0] if len(k) else -1]:.1f} s")
-    K1, K2, K3 = (np.array(k)[:, _FROM_EKF] for k in (k1s, k2s, k3s))
     X1 = X[:-1]
     hh = (0.5 * h)[:, None]
     stages = np.stack([X1, X1 + hh * K1, X1 + hh * K2, X1 + h[:, None] * K3], axis=1)

@@ -95,7 +95,13 @@ def simulate(model, x0: Sequence[float], control: Control, t_end: float, dt: flo
              meta: dict | None = None) -> Trajectory:
     """Integrate ``model`` from x0 for t_end seconds with fixed step dt; sample every log_dt.
 
-    The actuators start at ``u0`` (default: the command at t = 0, clipped)."""
+    The actuators start at ``u0`` (default: the command at t = 0, clipped).  A model with a
+    ``fly`` method (ident.compiled.Flight: the same loop compiled) runs that where it can."""
+    fly = getattr(model, "fly", None)
+    if fly is not None:
+        tr = fly(x0, control, t_end, dt, wind, log_dt, actuators, u0, meta)
+        if tr is not None:
+            return tr
     if not (dt > 0 and math.isfinite(dt)) or not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError("dt and t_end must be positive and finite")
     log_dt = dt if log_dt is None else log_dt
