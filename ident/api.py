@@ -294,6 +294,28 @@ def is_linear(term) -> bool:
     return degree <= 1
 
 
+# What each stage costs, measured (python -m bench.ident_stage_costs: CPU seconds on the project's
+# 2-core machine, compiled EKF; the standard zig-zags, default model): the progress of identify is
+# the fraction of this predicted time that is done, so the bar moves in proportion to the time.
+STAGE_COST_S = {
+    "start": 1.0,                # loading the compiled code and the first calls (once a process)
+    "ekf_sample_pass": 76e-6,    # one EKF step (a sample, a pass)
+    "ls_sample": 48e-6,          # equation-error least squares, per sample
+    "oe_sample_eval": 331e-6,    # output error, per sample and evaluation (residuals and Jacobian)
+    "analysis_sample": 41e-6,    # the identifiability analysis, per sample
+}
+
+
+def stage_work(samples: int, method: str, opts, use_ekf: bool, use_ls: bool) -> dict:
+    """Predicted seconds of each stage of ``identify`` (STAGE_COST_S): the weights of its progress."""
+    c = STAGE_COST_S
+    ekf = samples * opts.passes * c["ekf_sample_pass"] if use_ekf else 0.0
+    start = c["start"] if use_ekf else 0.0
+    return {"start": start, "ekf": ekf, "ls": samples * c["ls_sample"] if use_ls else 0.0,
+            "oe": samples * opts.oe_max_nfev * c["oe_sample_eval"] if method == "oe" else 0.0,
+            "analysis": samples * c["analysis_sample"] if opts.identifiability else 0.0}
+
+
 class _Progress:
     """Monotone progress in 0..1 over ``total`` units of work; checks cancel on every call."""
 
@@ -396,12 +418,11 @@ def _identify(trials, method, options, progress, cancel, base_model) -> Identifi
                                   f"{'...' if len(lateral) > 4 else ''} cannot be identified; add a zig-zag "
                                   "or a turning circle, or free only surge (X) terms")
     samples = sum(len(tr) for tr in data)
-    ekf_work = samples * opts.passes if method == "ekf" or (method == "oe" and opts.oe_start == "ekf") else 0
+    use_ekf = method == "ekf" or (method == "oe" and opts.oe_start == "ekf")
     use_ls = method == "ls" or (method == "oe" and opts.oe_start == "ls") or opts.initial == "ls"
-    ident_work = samples * 0.3 if opts.identifiability else 0.0
-    work = (ekf_work + (samples * 0.1 if use_ls else 0.0) + (samples * 3.0 if method == "oe" else 0.0)
-            + ident_work)
-    prog = _Progress(progress, cancel, work)
+    w = stage_work(samples, method, opts, use_ekf, use_ls)
+    prog = _Progress(progress, cancel, sum(w.values()))
+    ekf_work, ident_work = w["ekf"], w["analysis"]
     prog.report(0.0, f"{method}: {len(data)} trial(s), {samples} samples, {len(free)} free coefficients")
 
     history = []
@@ -415,12 +436,12 @@ def _identify(trials, method, options, progress, cancel, base_model) -> Identifi
             warnings.append(f"least squares: the design matrix has rank {r.rank} < {len(free)} free "
                             f"coefficients (condition number {r.cond:.3g}): some are confounded and keep "
                             "their prior split")
-        prog.report(prog.done + samples * 0.1, "least squares done")
+        prog.report(prog.done + w["ls"], "least squares done")
     else:
         theta = base.copy()
     if method == "ekf" or (method == "oe" and opts.oe_start == "ekf"):
         theta, cov_f, history, smoothed = _run_ekf(base_model, data, free, theta, prior_std, opts, prog,
-                                                   warnings)
+                                                   warnings, w["start"], ekf_work)
         if smoothed:
             extra["smoothed"] = smoothed
         warnings += nis_warnings(history)
@@ -428,7 +449,7 @@ def _identify(trials, method, options, progress, cancel, base_model) -> Identifi
         done0 = prog.done
 
         def oe_prog(f, msg):
-            prog.report(done0 + f * samples * 3.0, msg)
+            prog.report(done0 + f * w["oe"], msg)
 
         theta, cov_f, info = output_error.fit(base_model.with_coefficients(theta), data, free, theta,
                                               base[free], prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std},
@@ -518,17 +539,28 @@ def _stages(model, data, free, opts, warnings):
     return [("linear", lin, [mild]), ("all", free, rest)]
 
 
-def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
+def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings, start_work=0.0, pass_work=None):
+    """The EKF stages and passes; progress: ``start_work`` once the filter's code is loaded, then
+    ``pass_work`` spread over the samples of every pass (default: one unit a sample)."""
     settings = opts.filter_settings()
     stages = _stages(model, data, free, opts, warnings)
     names = model.coefficient_names
+    samples_all = sum(len(tr) for _, _, trs in stages for tr in trs) * opts.passes
+    per = (pass_work / samples_all) if pass_work else 1.0
     total_done = prog.done
+    loaded = False
     history, smoothed = [], {}
     cov_prev, idx_prev = None, None
     for si, (stage, sfree, strials) in enumerate(stages):
         pos = {int(i): j for j, i in enumerate(free)}
         scale = prior_std[[pos[int(i)] for i in sfree]]
         ekf = AugmentedEKF(model, sfree, theta, scale, settings)
+        if not loaded:
+            prog.report(total_done, "EKF: loading the compiled filter")
+            ekf.warm()
+            total_done += start_work
+            prog.report(total_done, "EKF: compiled filter loaded")
+            loaded = True
         Pzz0 = np.eye(len(sfree))
         if cov_prev is not None:         # coefficients estimated before: their posterior as prior
             where = {int(i): j for j, i in enumerate(idx_prev)}
@@ -544,11 +576,11 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
             rec = {"stage": stage, "pass": p + 1, "trials": []}
             for tr in strials:
                 base_done = total_done
-                every = max(1, int(prog.total / 200))
+                every = max(1, int(prog.total / per / 200))
                 msg = f"EKF {stage} stage, pass {p + 1}/{opts.passes}, {tr.name}"
 
                 def tick(k, base_done=base_done, msg=msg):
-                    prog.report(base_done + k, msg)
+                    prog.report(base_done + k * per, msg)
 
                 try:
                     run = ekf.run_trial(tr, tick=tick, tick_every=every, smoother=last and opts.smoother,
@@ -561,7 +593,7 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings):
                 if not np.all(np.isfinite(ekf.theta)):
                     raise IdentificationError("the filter diverged: the coefficient estimates are not finite after "
                                               "this trial", trial=tr.name)
-                total_done += len(tr)
+                total_done += len(tr) * per
                 prog.report(total_done, msg)
                 ev = max(1, len(tr) // 100)
                 rec["trials"].append({

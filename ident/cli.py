@@ -11,16 +11,25 @@ service load it.  Exit status: 0 done, 1 bad input or identification error, 130 
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from pathlib import Path
+import os
 
-from sim.modelfile import ModelFileError, load_model
-from sim.triallog import TrialLogError, read_trial_log
+# One BLAS thread unless the environment says otherwise (set before numpy loads): the matrices
+# here have at most a few dozen columns, where threads gain nothing and, on a machine whose cores
+# are busy, make every product wait for a core (measured: the identifiability analysis 10x slower
+# with two threads under load, docs/benchmarks.md, ident-issue14).
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
-from .errors import Cancelled, IdentificationError
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from sim.modelfile import ModelFileError, load_model  # noqa: E402
+from sim.triallog import TrialLogError, read_trial_log  # noqa: E402
+
+from .errors import Cancelled, IdentificationError  # noqa: E402
 
 
 PLAIN_MIN_GAP_S = 2.0       # not a terminal: at most one progress line this often (a new stage) ...

@@ -471,6 +471,20 @@ class AugmentedEKF:
         self._theta = self.theta0.copy()
         self._all_free = np.array_equal(self.free, np.arange(len(self.theta0)))
 
+    def warm(self) -> None:
+        """Load the compiled code (numba's cache) with one call of each function the filter runs."""
+        if not self.compiled:
+            return
+        from . import ekf_kernel
+        ekf_kernel.warm()
+        cm = self._compiled_model
+        if cm is not None:
+            th = np.ascontiguousarray(self.theta0, dtype=float)
+            c, w, s = (0.0, 0.5, 0.5, 0.0), (0.0, 0.0), (10.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            for nd in (4, 6):
+                f, _, _ = cm[f"lin{nd}"](10.0, 0.0, 0.0, 0.0, c, w, th)
+            cm["step"](s, c, c, c, w, w, w, th, 0.1, f)
+
     # -- coefficients ---------------------------------------------------------------------
     @property
     def theta(self) -> np.ndarray:
