@@ -3,6 +3,8 @@ block-wise against dense covariance prediction.
 
     python bench/bench_ident.py [--quick]      # speed (section ident-speed)
     python bench/bench_ident.py --checks       # noise-free recovery and coverage (ident-ekf-checks)
+    python -m bench.bench_ident --issue14      # issue 14's goals: the CLI, the analysis, advice, imports,
+                                               # the EKF step against filterpy (ident-issue14)
 
 Standard set: 5/5, 15/15 and 25/25 zig-zags at 30 kn, 10 Hz logs, generated with the seed's
 MMG structure (mmg-3dof-v1) carrying the default model's values, default measurement noise (sim.noise.NoiseModel()), all 30 non-zero coefficients
@@ -288,8 +290,91 @@ def checks(seeds=5):
     return body
 
 
+def _best(fn, repeat):
+    out = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out = min(out, time.perf_counter() - t0)
+    return out
+
+
+def issue14(repeat=3):
+    """Issue 14's goals: the acv-ident command on three 10 Hz zig-zags (whole process), the
+    identifiability analysis alone, advice on the four trials, the start-up imports, the EKF
+    step against filterpy (best of ``repeat``; load average with every figure)."""
+    import subprocess
+    import tempfile
+
+    from ident import identifiability
+    from ident.advice import advise_result
+    from ident.trials import fit_set
+    from sim.triallog import write_trial_log
+    root = Path(__file__).resolve().parent.parent
+    dm = default_model()
+    rows = []
+
+    def load():
+        return f"{os.getloadavg()[0]:.2f}"
+
+    with tempfile.TemporaryDirectory() as d:
+        paths = []
+        for k, a in enumerate((5, 15, 25)):
+            lg = NoiseModel(seed=k).apply(TrialLog.from_trajectory(zigzag(dm, a), meta={"name": f"z{a}"}))
+            paths.append(str(Path(d) / f"z{a}.csv"))
+            write_trial_log(lg, paths[-1])
+        nrows = sum(len(read) for read in (Path(p).read_text().splitlines()[1:] for p in paths))
+        cmd = [sys.executable, "-m", "ident.cli", "fit", *paths, "--method", "ekf", "--out", str(Path(d) / "m.json"),
+               "--no-progress"]
+        env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}   # the CLI's own default
+        subprocess.run(cmd, cwd=root, env=env, capture_output=True, check=True)          # compiled code cached
+        l0 = load()
+        t_cli = _best(lambda: subprocess.run(cmd, cwd=root, env=env, capture_output=True, check=True), repeat)
+        rows.append(("`acv-ident fit z5.csv z15.csv z25.csv --method ekf --out m.json` (defaults, analysis "
+                     f"included; whole process, {nrows} rows)", t_cli, 3.0, l0))
+        imp = [sys.executable, "-c", "import ident.api"]
+        l0 = load()
+        t_imp = _best(lambda: subprocess.run(imp, cwd=root, env=env, check=True), repeat)
+        t_py = _best(lambda: subprocess.run([sys.executable, "-c", "pass"], cwd=root, check=True), repeat)
+        rows.append(("`python -c 'import ident.api'` (the interpreter alone: "
+                     f"{t_py:.2f} s)", t_imp, None, l0))
+        from ident.cli import _read_logs
+        logs = _read_logs(paths)
+    res = identify(logs, "ekf", {"identifiability": False})
+    free = list(res.free)
+    l0 = load()
+    t_an = _best(lambda: identifiability.analyse(res.model, logs, free, None, res), repeat)
+    rows.append(("identifiability analysis alone (the three zig-zags, 38 free)", t_an, 0.5, l0))
+    four = fit_set(dm, noise=NoiseModel(), seed=0)
+    r4 = identify(four, "ekf", {"identifiability": False})
+    advise_result(r4, four[:1])                   # first calls
+    l0 = load()
+    t_adv = _best(lambda: advise_result(r4, four), repeat)
+    rows.append(("experiment advice on ident.trials.fit_set's four trials (7 candidates flown and analysed)",
+                 t_adv, 3.0, l0))
+    lines = ["Issue 14's goals (best of %d; load average when each figure was taken, 2 cores; above about 0.3 "
+             "other work was running)." % repeat, "",
+             "| what | time [s] | goal [s] | load |", "|---|---|---|---|"]
+    for what, t, goal, ld in rows:
+        lines.append(f"| {what} | {t:.2f} | {'' if goal is None else f'< {goal:g}'} | {ld} |")
+    return "\n".join(lines), rows
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if "--issue14" in argv:
+        body, _ = issue14(repeat=1 if "--quick" in argv else 3)
+        res, nsteps = per_step(seed_model(), standard_set(seed_model())[1], reps=1 if "--quick" in argv else 3)
+        ours = res.get("compiled", res["block"])
+        body += (f"\n\nEKF step, 15/15 zig-zag, 35 states (u, v, r, psi + 31 coefficients), 4 measurements: "
+                 f"{ours[0]:.1f} us (compiled, the default) against filterpy's {res['filterpy'][0]:.1f} us on the "
+                 f"same problem: {res['filterpy'][0] / ours[0]:.1f}x (goal: at least 5x); load "
+                 f"{os.getloadavg()[0]:.2f}.")
+        print(body)
+        if "--quick" not in argv:
+            from bench._record import record
+            record("ident-issue14", body, "python -m bench.bench_ident --issue14")
+        return 0
     if "--checks" in argv:
         body = checks()
         from bench._record import record

@@ -26,7 +26,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-NAMES = ("lin4", "lin6", "step", "stages", "fly", "resimulate")
+NAMES = ("lin4", "lin6", "step", "stages", "fly", "resimulate", "predict4", "predict6")
 _LOADED: dict = {}
 _BY_MODEL: dict = {}
 _HEADER = "from math import cos, sin, atan2, exp, log, sqrt\nimport numba\nimport numpy as np\n"
@@ -63,6 +63,10 @@ def numba_source(model) -> str:
         s = s.replace("return ([u0_", "return ((u0_")
         parts.append(s + f"\n{name} = numba.njit(cache=True, nogil=True)({name})\n")
     parts.append(_FLY)
+    kernel = Path(__file__).with_name("ekf_kernel.py").read_bytes()
+    parts.append(f"# ident.ekf_kernel {hashlib.sha256(kernel).hexdigest()[:16]} (its functions are compiled in here)\n"
+                 "from ident.ekf_kernel import predict as _kn_predict, transition as _kn_transition\n")
+    parts += [_PREDICT.replace("NDV", str(nd)) for nd in (4, 6)]
     return "\n".join(parts)
 
 
@@ -113,6 +117,26 @@ def functions(model):
     out = {k: getattr(mod, k) for k in NAMES}
     _LOADED[key] = _BY_MODEL[mkey] = out
     return out
+
+
+# The EKF's prediction over one sample interval of one sub-step (ident.ekf.AugmentedEKF.run_trial):
+# the same calls as its compiled path, made from compiled code: the linearisation at the start
+# (f, A, phi), the top block row [F | G] of Phi (ident.ekf_kernel.transition, seed eq. 16), the
+# RK4 step of the state and P(k+1|k) = Phi P Phi^T + Q (ident.ekf_kernel.predict, eq. 15)
+_PREDICT = """
+@numba.njit(cache=True, nogil=True)
+def predictNDV(sa, ca, cm, cb, wa, wm, wb, th, hs, h2, Ftot, Atop, Fsub, Abuf, phibuf, WsM, free, P, Mbuf, qsh, qzh):
+    f, A, phi = linNDV(sa[0], sa[1], sa[2], sa[3], ca, wa, th)
+    for i in range(len(A)):
+        Abuf[i] = A[i]
+    for i in range(len(phi)):
+        phibuf[i] = phi[i]
+    _kn_transition(Ftot, Atop, Fsub, Abuf, phibuf, WsM, free, hs, h2, True)
+    s = step((sa[0], sa[1], sa[2], sa[3], sa[4], sa[5]), ca, cm, cb, wa, wm, wb, th, hs, f)
+    for i in range(6):
+        sa[i] = s[i]
+    _kn_predict(P, Ftot, Mbuf, qsh, qzh)
+"""
 
 
 # sim.integrate.simulate for the control laws of sim.manoeuvres (Hold, ZigZag, Schedule),

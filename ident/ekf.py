@@ -604,8 +604,10 @@ class AugmentedEKF:
         over = 0
         rk4s, lin, all_free = self._step, self._lin[nd], self._all_free
         cm_ = self._compiled_model if self.compiled else None
+        fused = None
         if cm_ is not None:             # the same generated code compiled (ident.compiled); th: the array
             lin, step_c = cm_[f"lin{nd}"], cm_["step"]
+            fused = cm_[f"predict{nd}"] if not smoother else None
 
             def rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f):
                 return list(step_c(tuple(s), ca, cm, cb, wa, wmm, wb, th, hs, f))
@@ -653,7 +655,14 @@ class AugmentedEKF:
                 nsub = nsubs[k]
                 h = tl[k] - tl[k - 1]
                 hs = h / nsub
-                for j in range(nsub):
+                in_sa = fused is not None and nsub == 1
+                if in_sa:       # the predict below in one compiled call (ident.compiled.predict4/6)
+                    if h_last is None or abs(h - h_last) > 1e-12 * h:
+                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
+                        qsh = qs * h
+                    fused(sa, ctrl[k - 1], cmid[k - 1], cend[k - 1], wind[k - 1], wmid[k - 1], wend[k - 1], thv, hs, h2,
+                          Ftot, Atop, Ftop_sub, Abuf, phibuf, WsM, free, P, Mbuf, qsh, qz * h)
+                for j in range(0 if in_sa else nsub):
                     if nsub == 1:
                         ca, cm, cb = ctrl[k - 1], cmid[k - 1], cend[k - 1]
                         wa, wmm, wb = wind[k - 1], wmid[k - 1], wend[k - 1]
@@ -692,7 +701,9 @@ class AugmentedEKF:
                     s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
                 if store:
                     Fs[k - 1] = Ftot
-                if compiled:
+                if in_sa:
+                    pass                # done by the fused call above
+                elif compiled:
                     kn_predict(P, Ftot, Mbuf, qsh, qz * h)
                 elif dense:
                     # Phi = [[F, G], [0, I]];  P = Phi P Phi^T + Q  (eq. 15, dense product)
@@ -714,7 +725,8 @@ class AugmentedEKF:
                     xs_p[k, :nd] = s[:nd]; xs_p[k, nd:] = z; Ps_p[k] = P
             # ---- update (eq. 15: K = P C^T [C P C^T + R]^-1; X += K (y - h(X)))
             if compiled:        # the same update in ident.ekf_kernel (y, x, z and theta too)
-                sa[:] = s
+                if not (k > 0 and in_sa):
+                    sa[:] = s
                 e, info, mk = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z,
                                         thv, theta0, scale, free, csum, ccount)
                 if info:
