@@ -127,3 +127,42 @@ def test_chi_square_table_is_scipys():
     from ident.ekf import chi2_999
     for d in range(1, 12):
         assert chi2_999(d) == pytest.approx(float(chi2.ppf(0.999, d)), rel=1e-12)
+
+
+def test_compiled_flight_is_the_simulators(model):
+    """ident.compiled.Flight flies sim.manoeuvres' laws (zig-zag, hold, schedule) with the
+    simulator's steps: the logs agree to rounding; another law falls back to sim's own loop."""
+    from ident.compiled import Flight, functions
+    from ident.trials import identification_input_trial
+    from sim.integrate import simulate
+    if functions(model) is None:
+        pytest.skip("numba not installed")
+    fm = Flight(model)
+    for make in (lambda m: zigzag_trial(m, 15.0, wind=STEADY_WIND, duration_s=80.0),
+                 lambda m: turning_trial(m, 25.0, duration_s=60.0),
+                 lambda m: identification_input_trial(m, duration_s=60.0)):
+        a, b = make(fm), make(model)
+        assert a.meta == b.meta
+        for ch in ("x", "y", "psi", "u", "v", "r", "rudder", "pitch_p", "pitch_s", "bow", "wind_speed", "wind_from"):
+            assert np.max(np.abs(getattr(a, ch) - getattr(b, ch))) < 1e-9, ch
+    law = lambda t, x, prev: (0.1, 0.5, 0.5, 0.0)          # noqa: E731 - not a sim.manoeuvres law
+    tr = simulate(fm, (0, 0, 0, 15.0, 0, 0), law, 5.0)
+    assert np.array_equal(tr.x, simulate(model, (0, 0, 0, 15.0, 0, 0), law, 5.0).x)
+
+
+def test_progress_follows_the_predicted_stage_costs(model, logs):
+    """identify's progress: monotone, ends at 1, and the EKF's passes take the share of the total
+    that ident.api.STAGE_COST_S predicts for them."""
+    from ident import identify
+    from ident.api import STAGE_COST_S
+    rec = []
+    identify(logs, "ekf", {"passes": 2}, base_model=model, progress=lambda f, m: rec.append((f, m)))
+    fr = [f for f, _ in rec]
+    assert fr == sorted(fr) and fr[-1] == 1.0
+    n = sum(len(lg.t) for lg in logs)
+    c = STAGE_COST_S
+    total = c["start"] + 2 * n * c["ekf_sample_pass"] + n * c["analysis_sample"]
+    before_analysis = max(f for f, m in rec if m.startswith("EKF"))
+    assert before_analysis == pytest.approx((c["start"] + 2 * n * c["ekf_sample_pass"]) / total, abs=0.01)
+    loaded = min(f for f, m in rec if m == "EKF: compiled filter loaded")
+    assert loaded == pytest.approx(c["start"] / total, abs=0.01)

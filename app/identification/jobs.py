@@ -153,6 +153,12 @@ def data_error_text(e, job: dict) -> str:
 WORKER_NICE = 10   # identification workers run at a lower CPU priority than the server
 
 
+# Where each stage of a job starts on the progress bar: the fractions of a job's time measured
+# by bench/bench_ident_service.py (three trials, one held out; docs/benchmarks.md, ident-service):
+# identify() 40 %, the validation 19 %, the experiment advice 19 %, the report and its figures 21 %.
+JOB_PROGRESS = {"identify": 0.40, "validation": 0.60, "advice": 0.79}
+
+
 def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job (child process).  ``job``: id, method, options, trials
     [(trial_id, path, filename)], held_out (the same, validated on but not fitted; may be
@@ -177,7 +183,7 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
             f = min(1.0, max(0.0, float(fraction)))
             if now - last[0] >= 0.1 or f >= 1.0 or f - last[1] >= 0.05:
                 last[0], last[1] = now, f
-                out.send((jid, "progress", {"fraction": 0.9 * f, "message": str(message)[:300]}))
+                out.send((jid, "progress", {"fraction": JOB_PROGRESS["identify"] * f, "message": str(message)[:300]}))
 
         try:
             logs = [read_trial_log(Path(p).read_bytes(), name=name) for _, p, name in job["trials"]]
@@ -206,7 +212,7 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         if cancel.is_set():
             out.send((jid, "cancelled", {}))
             return
-        out.send((jid, "progress", {"fraction": 0.9, "message": "validating and writing the report"}))
+        out.send((jid, "progress", {"fraction": JOB_PROGRESS["identify"], "message": "validating the model"}))
         mid = model_id_for(jid)
         models_dir = Path(job["models_dir"])
         tmp = models_dir / f".tmp-{mid}"
@@ -225,7 +231,8 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
             raise
         except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
             notes.append(f"validation failed: {type(e).__name__}: {e}")
-        out.send((jid, "progress", {"fraction": 0.93, "message": "experiment advice (which trial to run next)"}))
+        out.send((jid, "progress", {"fraction": JOB_PROGRESS["validation"],
+                                    "message": "experiment advice (which trial to run next)"}))
         advice = None
         try:
             from ident.advice import advise_result
@@ -235,7 +242,7 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         if cancel.is_set():
             out.send((jid, "cancelled", {}))
             return
-        out.send((jid, "progress", {"fraction": 0.98, "message": "writing the report"}))
+        out.send((jid, "progress", {"fraction": JOB_PROGRESS["advice"], "message": "writing the report"}))
         from ident.report import write_report
         write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
                      advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes)
