@@ -52,13 +52,14 @@ RUN --mount=type=secret,id=pipconf --mount=type=secret,id=pipca \
     pip install "$@" --no-deps -e .
 # The pages are plain files, read from here (not part of the Python package).
 ENV ACV_STATIC_DIR=/opt/acv/static ACV_HOST=0.0.0.0 ACV_PORT=8000 ACV_VISER_PORT=8081 ACV_DATA_DIR=/data \
-    NUMBA_CACHE_DIR=/opt/acv/numba-cache
+    NUMBA_CACHE_DIR=/opt/acv/numba-cache ACV_IDENT_CACHE=/opt/acv/numba-cache/ident
 
 USER acv
 # Compile the EKF's numba kernel now, as the user that runs the service, into a cache directory
 # it may write (numba skips a cache directory it cannot write, and would compile again on the
-# first identification); the image ships the cache.
-RUN python -m ident.ekf_kernel
+# first identification); the image ships the cache.  Also the default model's code
+# (ident.compiled: the generated model code, compiled per structure and constants).
+RUN python -m ident.ekf_kernel && python -m ident.compiled
 VOLUME ["/data"]
 EXPOSE 8000 8081
 HEALTHCHECK --interval=30s --timeout=5s CMD python -c "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/api/health' % os.environ.get('ACV_PORT', '8000'))"

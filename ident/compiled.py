@@ -312,3 +312,40 @@ class Flight:
 
     def fly(self, *a, **k):
         return fly(self._model, *a, **k)
+
+
+def warm(model=None) -> bool:
+    """Compile (or load from the cache) the model code of ``model`` (default: sim's default
+    model) with one call of each function; True if compiled code is available.
+    ``python -m ident.compiled`` runs it (the Dockerfile does, so the image ships the cache)."""
+    import numpy as np
+    if model is None:
+        from sim.modelfile import default_model
+        model = default_model()
+    fns = functions(model)
+    if fns is None:
+        return False
+    th = np.ascontiguousarray(model.theta, dtype=float)
+    c, w, s = (0.0, 0.5, 0.5, 0.0), (0.0, 0.0), (10.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    f, _, _ = fns["lin4"](10.0, 0.0, 0.0, 0.0, c, w, th)
+    fns["lin6"](10.0, 0.0, 0.0, 0.0, c, w, th)
+    fns["step"](s, c, c, c, w, w, w, th, 0.1, f)
+    fns["stages"](s, c, c, c, w, th, 0.1)
+    from sim.manoeuvres import Hold, Schedule, ZigZag
+    for law in (Hold(0.1, 0.5, 0.5), ZigZag(0.1, 0.1, 0.0, 0.5), Schedule((0.0,), ((0.1, 0.5, 0.5, 0.0),))):
+        fly(model, (0.0, 0.0, 0.0, 10.0, 0.0, 0.0), law, 0.2)
+    X, K = np.empty((2, 6)), np.empty((1, 6))
+    C = np.zeros((1, 4))
+    fns["resimulate"](np.zeros(6), C, C, C, np.zeros((1, 2)), np.full(1, 0.1), th, X, K, K.copy(), K.copy())
+    for nd in (4, 6):
+        n = nd + 1
+        Ftot, Atop, Fsub, Mbuf = (np.zeros((nd, n)) for _ in range(4))
+        fns[f"predict{nd}"](np.array(s), c, c, c, w, w, w, th, 0.1, 0.005, Ftot, Atop, Fsub, np.zeros(nd * nd),
+                            np.zeros(len(th)), np.zeros((3, 1)), np.zeros(1, dtype=np.int64), np.eye(n), Mbuf,
+                            np.zeros(nd), 0.0)
+    return True
+
+
+if __name__ == "__main__":
+    print("ident.compiled:", f"model code compiled, in {_cache_dir()}" if warm()
+          else "numba not installed (or no cache directory): the Python code runs")
