@@ -1,11 +1,18 @@
 """What the data actually given can and cannot tell about the MMG coefficients.
 
 Output sensitivities.  Each trial is re-simulated with the model through its logged controls
-and wind (RK4; controls interpolated linearly between log samples, wind held over a step),
-for the model's coefficients and for each free coefficient perturbed by +-h (central finite
-differences of whole-trial simulations, all 2n+1 runs in one batch, so a trial costs one pass
-of ``regressor_batch`` over 2n+1 columns).  The measured channels' sensitivities are whitened
-by the measurement noise and scaled by each coefficient's prior standard deviation:
+and wind (RK4; controls interpolated linearly between log samples, wind held over a step) and
+differentiated with respect to the free coefficients and the initial state in the same pass:
+the forward sensitivity equations of the discrete RK4 scheme (``forward_sensitivities``), with
+the Jacobians d f / d x and d f / d theta from the model's generated term table (sim.mmg
+regressor_grad) at every stage point of the trial in one vectorised call, and the state and
+tangent recursions compiled (ident.compiled, ident.ekf_kernel.tangent_rk4) where numba is
+installed.  ``sensitivity(..., method="fd")`` keeps the original path, central finite
+differences of 2n+1 whole-trial re-simulations; tests/test_ident_sensitivity.py checks that the
+two give the same information (posterior standard deviations within 1e-4; central differences
+are only first-order accurate where a trajectory crosses a kink of |v| or sgn).  The measured
+channels' sensitivities are whitened by the measurement noise and scaled by each coefficient's
+prior standard deviation:
 
     S_z[k, j] = d y_k / d theta_j * prior_std_j / sigma_k,
 

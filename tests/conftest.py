@@ -54,3 +54,16 @@ def wait_for(pred, timeout=30.0, step=0.2):
             return v
         time.sleep(step)
     raise AssertionError("condition not met in time")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_model_code():
+    """The default model's compiled code (ident.compiled) in the cache before any server starts:
+    the first run on a machine compiles it (seconds; minutes on a loaded machine), which would
+    otherwise fall inside the first identification job's timeout.  Later sessions load it."""
+    try:
+        from ident import compiled
+        compiled.warm()
+    except Exception:  # noqa: BLE001 - without numba or a cache directory the Python code runs
+        pass
+    yield
