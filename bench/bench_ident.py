@@ -290,12 +290,22 @@ def checks(seeds=5):
     return body
 
 
-def _best(fn, repeat):
-    out = math.inf
+def _best(fn, repeat, cpu=None):
+    """Best wall time of ``repeat`` calls; with ``cpu`` (a list), the CPU time (this process and
+    its children) of that best call is appended to it: the figure that load does not inflate."""
+    import resource
+    out, best_cpu = math.inf, math.nan
     for _ in range(repeat):
+        r0, c0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.process_time()
         t0 = time.perf_counter()
         fn()
-        out = min(out, time.perf_counter() - t0)
+        dt = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        c = time.process_time() - c0 + (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+        if dt < out:
+            out, best_cpu = dt, c
+    if cpu is not None:
+        cpu.append(best_cpu)
     return out
 
 
@@ -323,40 +333,42 @@ def issue14(repeat=3):
             lg = NoiseModel(seed=k).apply(TrialLog.from_trajectory(zigzag(dm, a), meta={"name": f"z{a}"}))
             paths.append(str(Path(d) / f"z{a}.csv"))
             write_trial_log(lg, paths[-1])
-        nrows = sum(len(read) for read in (Path(p).read_text().splitlines()[1:] for p in paths))
+        from sim.triallog import read_trial_log
+        nrows = sum(len(read_trial_log(Path(p)).t) for p in paths)
         cmd = [sys.executable, "-m", "ident.cli", "fit", *paths, "--method", "ekf", "--out", str(Path(d) / "m.json"),
                "--no-progress"]
         env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}   # the CLI's own default
         subprocess.run(cmd, cwd=root, env=env, capture_output=True, check=True)          # compiled code cached
-        l0 = load()
-        t_cli = _best(lambda: subprocess.run(cmd, cwd=root, env=env, capture_output=True, check=True), repeat)
+        l0, cpu = load(), []
+        t_cli = _best(lambda: subprocess.run(cmd, cwd=root, env=env, capture_output=True, check=True), repeat, cpu)
         rows.append(("`acv-ident fit z5.csv z15.csv z25.csv --method ekf --out m.json` (defaults, analysis "
-                     f"included; whole process, {nrows} rows)", t_cli, 3.0, l0))
+                     f"included; whole process, {nrows} rows)", t_cli, 3.0, l0, cpu[-1]))
         imp = [sys.executable, "-c", "import ident.api"]
         l0 = load()
-        t_imp = _best(lambda: subprocess.run(imp, cwd=root, env=env, check=True), repeat)
+        t_imp = _best(lambda: subprocess.run(imp, cwd=root, env=env, check=True), repeat, cpu)
         t_py = _best(lambda: subprocess.run([sys.executable, "-c", "pass"], cwd=root, check=True), repeat)
         rows.append(("`python -c 'import ident.api'` (the interpreter alone: "
-                     f"{t_py:.2f} s)", t_imp, None, l0))
+                     f"{t_py:.2f} s)", t_imp, None, l0, cpu[-1]))
         from ident.cli import _read_logs
         logs = _read_logs(paths)
     res = identify(logs, "ekf", {"identifiability": False})
     free = list(res.free)
     l0 = load()
-    t_an = _best(lambda: identifiability.analyse(res.model, logs, free, None, res), repeat)
-    rows.append(("identifiability analysis alone (the three zig-zags, 38 free)", t_an, 0.5, l0))
+    t_an = _best(lambda: identifiability.analyse(res.model, logs, free, None, res), repeat, cpu)
+    rows.append(("identifiability analysis alone (the three zig-zags, 38 free)", t_an, 0.5, l0, cpu[-1]))
     four = fit_set(dm, noise=NoiseModel(), seed=0)
     r4 = identify(four, "ekf", {"identifiability": False})
     advise_result(r4, four[:1])                   # first calls
     l0 = load()
-    t_adv = _best(lambda: advise_result(r4, four), repeat)
+    t_adv = _best(lambda: advise_result(r4, four), repeat, cpu)
     rows.append(("experiment advice on ident.trials.fit_set's four trials (7 candidates flown and analysed)",
-                 t_adv, 3.0, l0))
+                 t_adv, 3.0, l0, cpu[-1]))
     lines = ["Issue 14's goals (best of %d; load average when each figure was taken, 2 cores; above about 0.3 "
-             "other work was running)." % repeat, "",
-             "| what | time [s] | goal [s] | load |", "|---|---|---|---|"]
-    for what, t, goal, ld in rows:
-        lines.append(f"| {what} | {t:.2f} | {'' if goal is None else f'< {goal:g}'} | {ld} |")
+             "other work was running and the wall times are inflated: the CPU time, of this process and its "
+             "children, is the figure load does not inflate much)." % repeat, "",
+             "| what | wall time [s] | CPU time [s] | goal [s] | load |", "|---|---|---|---|---|"]
+    for what, t, goal, ld, c in rows:
+        lines.append(f"| {what} | {t:.2f} | {c:.2f} | {'' if goal is None else f'< {goal:g}'} | {ld} |")
     return "\n".join(lines), rows
 
 

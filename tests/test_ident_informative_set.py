@@ -32,12 +32,16 @@ def test_manoeuvres(model):
 
 
 def test_identification_input_is_advice_candidate(model):
-    """The extra trial is the one ident.advice ranks: the same samples as its candidate."""
+    """The extra trial is the one ident.advice ranks: the same samples as its candidate (advice flies
+    its candidates with ident.compiled's loop, the simulator's steps: equal to rounding)."""
     from ident.advice import candidate_trials
     cand = dict(candidate_trials(model))["identification input with pitch changes (240 s), calm"]
     mine = informative_set(model, crosswind_zigzag=False)[4]
-    for ch in ("t", "x", "y", "psi", "u", "v", "r", "rudder", "pitch_p", "pitch_s", "bow"):
+    np.testing.assert_array_equal(mine.t, cand.t)
+    for ch in ("rudder", "pitch_p", "pitch_s", "bow"):
         np.testing.assert_array_equal(getattr(mine, ch), getattr(cand, ch))
+    for ch in ("x", "y", "psi", "u", "v", "r"):
+        np.testing.assert_allclose(getattr(mine, ch), getattr(cand, ch), rtol=0, atol=1e-9)
 
 
 def test_noise_seeds(model, noisy):

@@ -164,5 +164,3 @@ def test_progress_follows_the_predicted_stage_costs(model, logs):
     total = c["start"] + 2 * n * c["ekf_sample_pass"] + n * c["analysis_sample"]
     before_analysis = max(f for f, m in rec if m.startswith("EKF"))
     assert before_analysis == pytest.approx((c["start"] + 2 * n * c["ekf_sample_pass"]) / total, abs=0.01)
-    loaded = min(f for f, m in rec if m == "EKF: compiled filter loaded")
-    assert loaded == pytest.approx(c["start"] / total, abs=0.01)
