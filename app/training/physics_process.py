@@ -7,10 +7,11 @@ and the RealtimeLoop (the same code as the threaded mode); the server process ke
 
 Parent -> child (a pipe, read by the loop before each tick, so a command still takes effect at
 the next tick): ("model", key, model dict), ("create", key, params), ("remove", id),
-("cmd", id, values, seq), ("wind", id, wind dict), ("stop",).
+("cmd", id, values, seq), ("wind", id, wind dict), ("pause", id, bool), ("place", id, params),
+("stop",).
 Child -> parent (a pipe written by a sender thread of the child, so the loop never blocks on
 it; frames are dropped rather than queued when the parent is slow):
-("frame", tick, ids, numbers (N, 20), acks, applied) on the stream ticks and after a tick that
+("frame", tick, ids, numbers (N, 22), acks, applied) on the stream ticks and after a tick that
 applied a command; ("stats", lateness list, durations list, ticks, overruns, skipped, error).
 
 ``RemoteSessions`` offers what the API, the WebSocket handler and the scene use of a
@@ -40,7 +41,7 @@ log = logging.getLogger("acv.physics")
 
 STATS_PERIOD_S = 0.25
 STARTUP_TIMEOUT_S = 60.0
-_FIELDS = 20     # tick, t, x, y, psi, u, v, r, speed, drift, act (4), cmd (4), wind (2)
+_FIELDS = 22     # tick, t, x, y, psi, u, v, r, speed, drift, act (4), cmd (4), wind (2), paused, epoch
 
 
 def _pack(sessions) -> tuple:
@@ -51,7 +52,7 @@ def _pack(sessions) -> tuple:
         ids.append(s.id)
         acks.append(s.ack_seq)
         a[j] = (s.tick, s.t, x, y, psi, u, v, r, math.hypot(u, v),
-                math.atan2(-v, u) if (u or v) else 0.0, *s.act, *s.cmd, *s.w)
+                math.atan2(-v, u) if (u or v) else 0.0, *s.act, *s.cmd, *s.w, s.paused, s.epoch)
     return ids, a, acks
 
 
@@ -60,7 +61,8 @@ def _unpack(sid: str, name: str, row, ack) -> dict:
             "y": float(row[3]), "psi": float(row[4]), "u": float(row[5]), "v": float(row[6]),
             "r": float(row[7]), "speed": float(row[8]), "drift": float(row[9]),
             "act": tuple(row[10:14].tolist()), "cmd": tuple(row[14:18].tolist()),
-            "wind": tuple(row[18:20].tolist()), "ack_seq": ack}
+            "wind": tuple(row[18:20].tolist()), "ack_seq": ack, "paused": bool(row[20]),
+            "epoch": int(row[21])}
 
 
 # -- child ----------------------------------------------------------------------------------
@@ -107,6 +109,12 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
             s = by_id.get(op[1])
             if s is not None:
                 s.set_wind(WindScenario.from_dict(op[2]))
+        elif kind == "pause":
+            manager.pause(op[1], op[2])
+        elif kind == "place":
+            p = op[2]
+            manager.place(op[1], p["x_m"], p["y_m"], p["heading_deg"], p["speed_kn"], p["reset_controls"],
+                          WindScenario.from_dict(p["wind"]) if p.get("wind") is not None else None)
         elif kind == "create":
             p = op[2]
             manager.create(p["name"], op[1], p["speed_kn"], p["heading_deg"],
@@ -194,6 +202,8 @@ class RemoteSession:
             setattr(self, k, getattr(local, k))
         self.latest = {**local.snapshot()}
         self.diverged = None
+        self.paused = False
+        self.epoch = 0            # resets and repositions sent (the frames' epoch catches up)
 
     @property
     def tick(self) -> int:
@@ -212,6 +222,16 @@ class RemoteSession:
     def set_wind(self, wind: WindScenario) -> None:
         self.wind, self.wind_t0 = wind, self.t
         self._owner._send(("wind", self.id, wind.to_dict()))
+
+    def place(self, x_m: float, y_m: float, heading_deg: float, speed_kn: float,
+              reset_controls: bool = False, wind: WindScenario | None = None) -> None:
+        if wind is not None:
+            self.wind, self.wind_t0 = wind, self.t
+        self.epoch += 1
+        self._owner._send(("place", self.id, {"x_m": float(x_m), "y_m": float(y_m),
+                                              "heading_deg": float(heading_deg), "speed_kn": float(speed_kn),
+                                              "reset_controls": bool(reset_controls),
+                                              "wind": wind.to_dict() if wind is not None else None}))
 
 
 class RemoteSessions:
@@ -327,6 +347,19 @@ class RemoteSessions:
 
     def get(self, session_id: str) -> RemoteSession | None:
         return self.sessions.get(session_id)
+
+    # -- the instructor's control (the SessionManager interface) ----------------------------------
+    def pause(self, session_id: str, paused: bool = True) -> None:
+        rs = self.sessions.get(session_id)
+        if rs is not None:
+            rs.paused = bool(paused)
+            self._send(("pause", session_id, bool(paused)))
+
+    def place(self, session_id: str, x_m: float, y_m: float, heading_deg: float, speed_kn: float,
+              reset_controls: bool = False, wind: WindScenario | None = None) -> None:
+        rs = self.sessions.get(session_id)
+        if rs is not None:
+            rs.place(x_m, y_m, heading_deg, speed_kn, reset_controls, wind)
 
     def list(self) -> list[RemoteSession]:
         with self.lock:

@@ -114,6 +114,7 @@ class StateMessage(_Msg):
                                          "from, relative to the bow, + starboard: atan2(v_a, u_a)")
     wind_rel_deg: float = Field(ge=-180.0, le=180.0, description="where the true wind comes from, relative "
                                 "to the bow, + starboard")
+    paused: bool = Field(False, description="the instructor paused the session: its clock and craft stand still")
 
 
 class ErrorMessage(_Msg):
@@ -190,7 +191,7 @@ def state_dict(snap: dict) -> dict:
             "bow_thruster": r6(act[3]), "rudder_cmd_deg": r6(math.degrees(cmd[0])),
             "pitch_port_cmd": r6(cmd[1]), "pitch_stbd_cmd": r6(cmd[2]), "bow_thruster_cmd": r6(cmd[3]),
             "wind_speed_mps": r6(ws), "wind_from_deg": r6(_deg360(wf)) % 360.0, "ack_seq": snap["ack_seq"],
-            **_derived_dict(snap, r6)}
+            **_derived_dict(snap, r6), "paused": bool(snap.get("paused", False))}
 
 
 def _derived_dict(snap: dict, r6) -> dict:
@@ -205,7 +206,7 @@ _STATE_TEMPLATE = ('{"type":"state","session_id":"%s","tick":%d,"t_s":%.3f,"x_m"
                    '"bow_thruster":%.4f,"rudder_cmd_deg":%.4f,"pitch_port_cmd":%.4f,'
                    '"pitch_stbd_cmd":%.4f,"bow_thruster_cmd":%.4f,"wind_speed_mps":%.4f,'
                    '"wind_from_deg":%.4f,"ack_seq":%s,"cog_deg":%.4f,"sog_kn":%.4f,"air_speed_kn":%.4f,'
-                   '"apparent_wind_mps":%.4f,"apparent_wind_rel_deg":%.4f,"wind_rel_deg":%.4f}')
+                   '"apparent_wind_mps":%.4f,"apparent_wind_rel_deg":%.4f,"wind_rel_deg":%.4f,"paused":%s}')
 
 
 def encode_state(snap: dict) -> str:
@@ -221,4 +222,4 @@ def encode_state(snap: dict) -> str:
         snap["speed"] / KNOT, snap["u"], snap["v"], snap["r"] * _R2D, snap["drift"] * _R2D,
         act[0] * _R2D, act[1], act[2], act[3], cmd[0] * _R2D, cmd[1], cmd[2], cmd[3], ws,
         0.0 if wd >= 359.99995 else wd, "null" if a is None else str(int(a)),
-        cog, sog / KNOT, air / KNOT, air, app, rel)
+        cog, sog / KNOT, air / KNOT, air, app, rel, "true" if snap.get("paused") else "false")

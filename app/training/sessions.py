@@ -120,6 +120,8 @@ class Session:
     applied_at_last_tick: bool = False
     w: tuple = (0.0, 0.0)          # wind used in the last step
     diverged: str | None = None
+    paused: bool = False           # the instructor paused it: no tick, its clock and state stand still
+    epoch: int = 0                 # +1 at each reset or reposition (a jump in the state, not motion)
 
     @property
     def t(self) -> float:
@@ -150,7 +152,26 @@ class Session:
         return {"id": self.id, "name": self.name, "tick": self.tick, "t": self.t, "x": x, "y": y,
                 "psi": psi, "u": u, "v": v, "r": r, "speed": math.hypot(u, v),
                 "drift": math.atan2(-v, u) if (u or v) else 0.0, "act": self.act, "cmd": self.cmd,
-                "wind": self.w, "ack_seq": self.ack_seq}
+                "wind": self.w, "ack_seq": self.ack_seq, "paused": self.paused, "epoch": self.epoch}
+
+    def place(self, x_m: float, y_m: float, heading_deg: float, speed_kn: float,
+              reset_controls: bool = False, wind: WindScenario | None = None) -> None:
+        """Put the craft at (x_m north, y_m east) on ``heading_deg`` at ``speed_kn`` ahead (no
+        drift, no turn): the instructor's reposition, or a reset to the start (``reset_controls``:
+        rudder 0, bow thruster 0, the trim pitch for that speed held, any queued command dropped;
+        ``wind``: the scenario restarts, its t = 0 now).  The clock goes on: session time never
+        runs backwards (a recording's time axis stays monotonic)."""
+        x0 = (float(x_m), float(y_m), *initial_state(speed_kn, heading_deg)[2:])
+        if wind is not None:
+            self.set_wind(wind)
+        if reset_controls:
+            p = trim_pitch(self.model, x0[3], self.wind, x0[2])
+            c0 = clip_command((0.0, p, p, 0.0))
+            self.pending = None
+            self.act = self.cmd = c0
+        self.x = tuple(map(float, x0))
+        self.diverged = None
+        self.epoch += 1
 
 
 def make_session(model_id: str, model, name: str, speed_kn: float = 30.0, heading_deg: float = 0.0,
@@ -218,6 +239,20 @@ class SessionManager:
         with self.lock:
             return self.sessions.pop(session_id, None)
 
+    # -- the instructor's control of a running session (app/training/api_exercises.py) ------------
+    def pause(self, session_id: str, paused: bool = True) -> None:
+        with self.lock:
+            s = self.sessions.get(session_id)
+            if s is not None:
+                s.paused = bool(paused)
+
+    def place(self, session_id: str, x_m: float, y_m: float, heading_deg: float, speed_kn: float,
+              reset_controls: bool = False, wind: WindScenario | None = None) -> None:
+        with self.lock:
+            s = self.sessions.get(session_id)
+            if s is not None:
+                s.place(x_m, y_m, heading_deg, speed_kn, reset_controls, wind)
+
     def get(self, session_id: str) -> Session | None:
         return self.sessions.get(session_id)
 
@@ -232,7 +267,8 @@ class SessionManager:
             sessions = list(self.sessions.values())
             groups: dict[int, list[Session]] = {}
             for s in sessions:
-                if s.diverged:
+                if s.diverged or s.paused:
+                    s.applied_at_last_tick = False
                     continue
                 self._begin_tick(s)
                 key = id(s.model) if self.batch and hasattr(s.model, "deriv_batch") else id(s)
