@@ -189,6 +189,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         predictor = Predictor(manager, hub, settings.predictor_hz)
         app.state.predictor = predictor
         restored = restore_sessions(store, manager)
+        from .training.exercises.service import ExerciseService
+        exercises = app.state.exercises = ExerciseService(app.state)     # issue 13: exercises and scores
+        exercises.restore()
         scene = reaper = None
         try:
             if settings.viser:
@@ -198,6 +201,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene = scene
             loop.start()
             predictor.start()
+            exercises.start()
             reaper = asyncio.create_task(end_idle_sessions(app)) if settings.session_idle_s > 0 else None
             jobs.start()
             print_banner(settings, tokens, scene.port if scene else None, restored)
@@ -206,6 +210,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if reaper is not None:
                 reaper.cancel()
             predictor.stop()
+            exercises.stop()
             jobs.stop()
             loop.stop()
             if scene is not None:
@@ -231,9 +236,10 @@ def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
     from .core import api_health, pages
     from .identification import api_identifications, api_models, api_trials
-    from .training import api_sessions, ws
+    from .training import api_exercises, api_sessions, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
+    app.include_router(api_exercises.router)
     app.include_router(api_trials.router)
     app.include_router(api_identifications.router)
     app.include_router(api_models.router)

@@ -23,6 +23,7 @@ from sim.wind import WindEvent, WindScenario
 
 from ..core.auth import Role, optional_role, require_any, require_instructor
 from ..core.paging import PAGE_HEADERS, Page, page, paged_list
+from .exercises.service import notify
 from .protocol import state_dict
 from .sessions import Session
 
@@ -52,11 +53,17 @@ class SessionCreate(_Body):
                        description="start position north of the origin [m]")
     y_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,
                        description="start position east of the origin [m]")
+    exercise: str | None = Field(None, min_length=1, max_length=40,
+                                 description="an exercise id (GET /api/exercises): its start, wind and model; "
+                                             "then leave out model_id, speed_kn, heading_deg, x_m and y_m")
 
     @model_validator(mode="after")
     def _near_enough(self):
         if math.hypot(self.x_m, self.y_m) > MAX_START_M:
             raise ValueError(f"the start position (x_m, y_m) must be at most {MAX_START_M:g} m from the origin")
+        clash = sorted({"model_id", "speed_kn", "heading_deg", "x_m", "y_m"} & self.model_fields_set)
+        if self.exercise is not None and clash:
+            raise ValueError(f"exercise: the exercise gives the start, wind and model; leave out {', '.join(clash)}")
         return self
 
 
@@ -131,10 +138,17 @@ def session_out(s: Session, request: Request, role: Role | None, with_token: boo
            "clients": hub.watchers(s.id), "controllers": hub.controllers(s.id),
            "idle_s": round(hub.idle_s(s.id, since=s.created_at), 1),
            "diverged": s.diverged, "state": state_dict(s.snapshot()),
-           "ws_path": f"/ws/sessions/{s.id}"}
+           "ws_path": f"/ws/sessions/{s.id}", "paused": bool(getattr(s, "paused", False)),
+           "exercise": _exercise_id(request, s.id)}
     if with_token or role is Role.instructor:
         out["control_token"] = s.control_token
     return out
+
+
+def _exercise_id(request: Request, session_id: str) -> str | None:
+    svc = getattr(request.app.state, "exercises", None)
+    ex = svc.exercise_of(session_id) if svc is not None else None
+    return ex.id if ex is not None else None
 
 
 def _session(request: Request, session_id: str) -> Session:
@@ -166,16 +180,32 @@ async def create_session(body: SessionCreate, request: Request, role: Role = Dep
     all trainees) at most ``max_sessions_per_trainee_token`` at once, and none in the last
     ``instructor_reserved_sessions`` slots (429)."""
     mgr = request.app.state.sessions
+    ex = None
+    if body.exercise is not None:           # the exercise's start, wind and model (app/training/exercises)
+        found = request.app.state.exercises.get(body.exercise)
+        if found is None:
+            raise HTTPException(404, f"no exercise with id {body.exercise!r} (GET /api/exercises lists them)")
+        ex = found[0]
+        st = ex.start
+        start = dict(model_id=ex.model_id, speed_kn=st.speed_kn, heading_deg=st.heading_deg, x_m=st.x_m,
+                     y_m=st.y_m, wind=WindScenario.from_dict(ex.wind.model_dump()))
+    else:
+        start = dict(model_id=body.model_id, speed_kn=body.speed_kn, heading_deg=body.heading_deg,
+                     x_m=body.x_m, y_m=body.y_m, wind=WindScenario())
     # Resolving a stored model and finding its trim may read files: keep it off the event loop.
-    s = await asyncio.to_thread(lambda: mgr.create(body.name, body.model_id, body.speed_kn, body.heading_deg,
-                                                   created_by=role.value, x_m=body.x_m, y_m=body.y_m))
+    s = await asyncio.to_thread(lambda: mgr.create(body.name, start["model_id"], start["speed_kn"],
+                                                   start["heading_deg"], start["wind"], created_by=role.value,
+                                                   x_m=start["x_m"], y_m=start["y_m"]))
     try:
         request.app.state.store.insert_session(
             {"id": s.id, "name": s.name, "model_id": s.model_id, "control_token": s.control_token,
              "speed_kn": s.speed_kn, "heading_deg": s.heading_deg, "wind": s.wind.to_dict(),
              "created_at": s.created_at, "created_by": s.created_by, "x_m": s.x0_m, "y_m": s.y0_m})
+        if ex is not None:
+            request.app.state.exercises.attach(s, ex)
     except Exception:
         mgr.remove(s.id)
+        request.app.state.store.delete_session(s.id)
         raise
     return session_out(s, request, role, with_token=True)
 
@@ -272,6 +302,13 @@ def delete_session(session_id: str, request: Request, role: Role = Depends(requi
     return Response(status_code=204)
 
 
+def _wind_text(w: WindScenario) -> str:
+    t = f"{w.speed_mps:g} m/s from {w.from_deg:03.0f}°" if w.speed_mps > 0 else "calm"
+    if w.events:
+        t += f", then {len(w.events)} change(s) to come"
+    return t
+
+
 def _apply(request: Request, sessions: list[Session], make) -> list[dict]:
     store = request.app.state.store
     out = []
@@ -282,6 +319,7 @@ def _apply(request: Request, sessions: list[Session], make) -> list[dict]:
             out.append((s, w))
     for s, w in out:
         store.update_session_wind(s.id, w.to_dict())
+        notify(request.app.state, s.id, "wind", f"the instructor changed the wind: {_wind_text(w)}")
     return [{"id": s.id, "wind": w.to_dict(), "applied_at_t_s": round(s.wind_t0, 6)} for s, w in out]
 
 
