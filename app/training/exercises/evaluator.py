@@ -135,33 +135,50 @@ class Ship:
         return (smp.vn - self.V * self.f[0]) * self.f[0] + (smp.ve - self.V * self.f[1]) * self.f[1]
 
     def collision(self, t: float, smp: Sample, length: float, beam: float) -> str | None:
-        """What the craft's outline touches, or None (the hull is solid, the well deck open)."""
+        """What the craft's outline touches, or None (the hull is solid, the well deck open).  The
+        outline is tested at its corners and at points along its edges (every quarter of its
+        length and beam), so that a ship's edge cannot slip between two corners."""
         sp = self.spec
         L2, B2 = sp.length_m / 2, sp.beam_m / 2
+        centre_al, centre_ac = self.frame(t, smp.x, smp.y)
+        reach = math.hypot(length, beam) / 2
+        if abs(centre_al) > L2 + reach or abs(centre_ac) > B2 + reach:
+            return None                                       # far from the ship
         wd = sp.well_deck
         c, s = math.cos(smp.psi), math.sin(smp.psi)
-        centre_al, _ = self.frame(t, smp.x, smp.y)
-        for fa in (length / 2, -length / 2):
-            for fs in (beam / 2, -beam / 2):
-                px = smp.x + fa * c - fs * s
-                py = smp.y + fa * s + fs * c
-                al, ac = self.frame(t, px, py)
-                if abs(al) > L2 or abs(ac) > B2:
-                    continue                                  # outside the hull
-                side = "starboard" if ac > 0 else "port"
-                if wd is None:
-                    return f"the {sp.name}'s {side} side"
-                in_wd_along = al <= -L2 + wd.length_m
-                if in_wd_along and abs(ac) <= wd.width_m / 2:
-                    continue                                  # in the well deck: open water
-                if in_wd_along:
-                    if centre_al > -L2:
-                        return f"the well deck's {side} wall"
-                    return f"the {sp.name}'s stern, {side} of the well-deck gate"
-                if abs(ac) <= wd.width_m / 2 and centre_al > -L2:
-                    return "the forward end of the well deck"
+        for fa, fs in _outline(length, beam):
+            px = smp.x + fa * c - fs * s
+            py = smp.y + fa * s + fs * c
+            al, ac = self.frame(t, px, py)
+            if abs(al) > L2 or abs(ac) > B2:
+                continue                                  # outside the hull
+            side = "starboard" if ac > 0 else "port"
+            if wd is None:
                 return f"the {sp.name}'s {side} side"
+            in_wd_along = al <= -L2 + wd.length_m
+            if in_wd_along and abs(ac) <= wd.width_m / 2:
+                continue                                  # in the well deck: open water
+            if in_wd_along:
+                if centre_al > -L2:
+                    return f"the well deck's {side} wall"
+                return f"the {sp.name}'s stern, {side} of the well-deck gate"
+            if abs(ac) <= wd.width_m / 2 and centre_al > -L2:
+                return "the forward end of the well deck"
+            return f"the {sp.name}'s {side} side"
         return None
+
+
+_OUTLINES: dict = {}
+
+
+def _outline(length: float, beam: float) -> list:
+    """Points of the craft's outline (ahead, to starboard of its centre) [m]: corners and edges."""
+    key = (length, beam)
+    if key not in _OUTLINES:
+        fr = (-0.5, -0.25, 0.0, 0.25, 0.5)
+        pts = {(a * length, b * beam) for a in fr for b in fr if abs(a) == 0.5 or abs(b) == 0.5}
+        _OUTLINES[key] = sorted(pts, key=lambda p: (-p[0], p[1]))
+    return _OUTLINES[key]
 
 
 class Evaluator:
@@ -479,6 +496,9 @@ def _side(dx, dy, cx, cy, px, py) -> str:
 
 
 def _default_label(o, n_gate: int) -> str:
-    return {"gate": f"gate {n_gate}", "speed": f"reach {getattr(o, 'min_kn', 0):g} kn",
-            "heading_hold": "hold the heading", "stop_in_box": "stop in the box",
+    if o.type == "gate":
+        return f"gate {n_gate}"
+    if o.type == "speed":
+        return f"reach {o.min_kn:g} kn"
+    return {"heading_hold": "hold the heading", "stop_in_box": "stop in the box",
             "beach_landing": "land on the beach", "well_deck": "enter the well deck"}[o.type]
