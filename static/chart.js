@@ -16,10 +16,12 @@ const ACVChart = (() => {
   }
   function fmtDist(m) { return m >= 1000 ? `${m / 1000} km` : `${m} m`; }
 
+  const instances = [];        // every chart made (static/exercise.js gives them the exercise's scenery)
+
   function create(canvas, opts = {}) {
     const ctx = canvas.getContext("2d");
     const st = { own: opts.own || null, last: null, pred: null, track: [], tAdd: -1e9, others: new Map(),
-      zoom: 3, headingUp: false, dirty: true };
+      zoom: 3, headingUp: false, dirty: true, scenery: null };
     const OTHERS_MS = 2000;
 
     function setOwn(id) { if (id !== st.own) { st.own = id; st.track = []; st.pred = null; st.dirty = true; } }
@@ -98,6 +100,7 @@ const ACVChart = (() => {
       ctx.save(); ctx.translate(W - 26 * d, 44 * d); ctx.rotate(rot);
       ctx.fillStyle = "#f88"; ctx.beginPath(); ctx.moveTo(0, -14 * d); ctx.lineTo(-6 * d, 6 * d); ctx.lineTo(6 * d, 6 * d); ctx.fill();
       ctx.fillText("N", -4 * d, 20 * d); ctx.restore();
+      if (st.scenery) drawScenery(ctx, toPx, st.scenery, d, px, rot);
       const line = (pts, colour, width) => {
         if (pts.length < 2) return;
         ctx.strokeStyle = colour; ctx.lineWidth = width * d; ctx.beginPath();
@@ -156,9 +159,79 @@ const ACVChart = (() => {
       if (canvas.hidden || ev.target.tagName === "INPUT") return;
       if (ev.key === "+" || ev.key === "=") zoom(-1); else if (ev.key === "-") zoom(1);
     });
-    return { state, predictor, setOwn, resize, zoom, info: () => ({ range: RANGES[st.zoom], headingUp: st.headingUp,
-      track: st.track.length, others: st.others.size, pred: st.pred ? st.pred.points.length : 0 }) };
+    // the exercise's scenery (static/exercise.js): {definition, t_s (exercise time, for the moving ship), current}
+    function setScenery(sc) { st.scenery = sc; st.dirty = true; }
+    const chart = { state, predictor, setOwn, resize, zoom, setScenery,
+      info: () => ({ range: RANGES[st.zoom], headingUp: st.headingUp, track: st.track.length, others: st.others.size,
+                     pred: st.pred ? st.pred.points.length : 0, scenery: !!st.scenery }) };
+    instances.push(chart);
+    return chart;
   }
-  return { create };
+
+  // An exercise's scenery on the chart (docs/exercises.md): the lane, the beach, markers, gates (the
+  // current one highlighted), the stop box, the landing zone, the ship with its well deck at the
+  // exercise time.  Positions [x_m north, y_m east].
+  function drawScenery(ctx, toPx, sc, d, px, rot) {
+    const def = sc.definition || {}, scn = def.scenery || {};
+    const path = (pts, close) => {
+      ctx.beginPath();
+      pts.forEach(([x, y], i) => { const [u, v] = toPx(x, y); if (i) ctx.lineTo(u, v); else ctx.moveTo(u, v); });
+      if (close) ctx.closePath();
+    };
+    const rect = (cx, cy, hdgDeg, along0, along1, half) => {      // a rectangle along a heading
+      const h = hdgDeg * Math.PI / 180, f = [Math.cos(h), Math.sin(h)], s = [-Math.sin(h), Math.cos(h)];
+      const p = (a, c) => [cx + a * f[0] + c * s[0], cy + a * f[1] + c * s[1]];
+      return [p(along0, -half), p(along1, -half), p(along1, half), p(along0, half)];
+    };
+    ctx.save();
+    ctx.lineWidth = 1.5 * d;
+    if (scn.lane) {
+      const c = scn.lane.centerline, w = scn.lane.width_m / 2;
+      ctx.strokeStyle = "rgba(120, 200, 255, 0.25)"; ctx.lineWidth = Math.max(2 * d, 2 * w * px); path(c); ctx.stroke();
+      ctx.lineWidth = d; ctx.setLineDash([8 * d, 6 * d]); ctx.strokeStyle = "rgba(160, 220, 255, 0.7)"; path(c); ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    if (scn.beach) {
+      ctx.strokeStyle = "#e8d28a"; ctx.lineWidth = 4 * d; path(scn.beach.line); ctx.stroke();
+    }
+    ctx.lineWidth = 1.5 * d;
+    (def.objectives || []).forEach((o) => {
+      const cur = o.id === sc.current, done = (sc.status || {})[o.id];
+      const col = done === "passed" ? "#3ddc84" : done === "failed" ? "#ff6b6b" : cur ? "#ffffff" : "#ffb347";
+      ctx.strokeStyle = col; ctx.fillStyle = col;
+      if (o.type === "gate" || o.type === "beach_landing") {
+        ctx.lineWidth = (cur ? 4 : 2.5) * d; path([o.a, o.b]); ctx.stroke();
+        for (const p of [o.a, o.b]) { const [u, v] = toPx(...p); ctx.beginPath(); ctx.arc(u, v, 4 * d, 0, 2 * Math.PI); ctx.fill(); }
+        const [u, v] = toPx((o.a[0] + o.b[0]) / 2, (o.a[1] + o.b[1]) / 2);
+        ctx.fillText(o.label || o.id, u + 8 * d, v - 6 * d);
+      } else if (o.type === "stop_in_box") {
+        ctx.lineWidth = (cur ? 3 : 2) * d; ctx.setLineDash([5 * d, 4 * d]);
+        path(rect(o.center[0], o.center[1], o.heading_deg, -o.length_m / 2, o.length_m / 2, o.width_m / 2), true); ctx.stroke();
+        ctx.setLineDash([]);
+        const [u, v] = toPx(...o.center); ctx.fillText(o.label || "stop box", u + 8 * d, v);
+      }
+    });
+    for (const m of scn.markers || []) {
+      const [u, v] = toPx(...m.at);
+      ctx.fillStyle = "#ffd84a"; ctx.beginPath(); ctx.moveTo(u, v - 7 * d); ctx.lineTo(u + 5 * d, v); ctx.lineTo(u, v + 7 * d);
+      ctx.lineTo(u - 5 * d, v); ctx.closePath(); ctx.fill(); ctx.fillText(m.name, u + 8 * d, v + 4 * d);
+    }
+    if (scn.ship) {
+      const sh = scn.ship, h = sh.heading_deg * Math.PI / 180, run = sh.speed_kn * 0.514444 * Math.max(0, sc.t_s || 0);
+      const cx = sh.start[0] + run * Math.cos(h), cy = sh.start[1] + run * Math.sin(h), L2 = sh.length_m / 2;
+      ctx.fillStyle = "#8a96a3"; ctx.strokeStyle = "#20262c"; ctx.lineWidth = d;
+      path(rect(cx, cy, sh.heading_deg, -L2, L2 - 0.12 * sh.length_m, sh.beam_m / 2).slice(0, 2).concat(
+        [[cx + L2 * Math.cos(h), cy + L2 * Math.sin(h)]], rect(cx, cy, sh.heading_deg, -L2, L2 - 0.12 * sh.length_m, sh.beam_m / 2).slice(2)), true);
+      ctx.fill(); ctx.stroke();
+      if (sh.well_deck) {
+        ctx.fillStyle = "#0a2438";
+        path(rect(cx, cy, sh.heading_deg, -L2 - 1, -L2 + sh.well_deck.length_m, sh.well_deck.width_m / 2), true); ctx.fill();
+      }
+      const [u, v] = toPx(cx, cy); ctx.fillStyle = "#cfd8e0"; ctx.fillText(sh.name || "ship", u + 10 * d, v);
+    }
+    ctx.restore();
+  }
+  function setSceneryAll(sc) { for (const c of instances) c.setScenery(sc); }
+  return { create, drawScenery, setSceneryAll, instances };
 })();
 window.ACVChart = ACVChart;

@@ -464,6 +464,8 @@
     ws.onopen = () => { ws.send(JSON.stringify({ type: "auth", token: control })); };
     ws.onmessage = (ev) => {
       const m = JSON.parse(ev.data);
+      if (window.ACVExercise) ACVExercise.onMessage(m, { sessionId, control, token });   // static/exercise.js
+      if (m.type === "notice" && (m.kind === "reset" || m.kind === "reposition")) haveCmd = false;  // take the command from the state again
       if (m.type === "state") showState(m);
       else if (m.type === "predictor") { lastPred = m; if (chart) chart.predictor(m); }
       else if (m.type === "hello") { retry = 0; haveCmd = false; setStatus(m.role === "control" ? "connected" : "watching", true); $("craft").textContent = m.name; message(""); }

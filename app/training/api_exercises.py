@@ -81,6 +81,8 @@ def delete_exercise(exercise_id: str, request: Request, role: Role = Depends(req
             responses={401: {"description": "no valid role token and not the session's control token"}})
 def get_score(session_id: str, request: Request,
               control: str | None = Query(None, max_length=200, description="the session's control token (the trainee page)"),
+              definition: bool = Query(False, description="add the exercise's definition (the trainee page draws its "
+                                                          "scenery with it)"),
               role: Role | None = Depends(optional_role)) -> dict:
     """The exercise's score: ``total`` 0..100 (a running total until ``finished``, then final),
     ``finished``, ``objectives`` [{id, type, label, status: pending|passed|failed, score, detail}]
@@ -97,7 +99,13 @@ def get_score(session_id: str, request: Request,
         if s is None:
             _session(request, session_id)       # the 404 of an unknown or ended session
         raise HTTPException(404, f"session {session_id!r} runs no exercise: it has no score")
-    return {"session_id": session_id, **sc}
+    out = {"session_id": session_id, **sc}
+    ex = svc.exercise_of(session_id)
+    if ex is not None:
+        out["name"], out["briefing"] = ex.name, ex.briefing
+        if definition:
+            out["definition"] = ex.model_dump(mode="json")
+    return out
 
 
 # -- the instructor's control of a running session ---------------------------------------------
