@@ -197,6 +197,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if settings.viser:
                 from .training.scene import Scene
                 scene = Scene(manager, settings)
+                scene.exercises = exercises           # their scenery in the 3D view
                 scene.start()
                 app.state.scene = scene
             loop.start()

@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 from servers import start_server  # noqa: E402
 
 COMMAND_PERIOD_S = 0.5
+OBJECTIVE_MSGS = [0]                # exercise "objective" messages received (--exercise)
 PHYSICS_NICE_SEEN: set = set()      # niceness of the physics process, as /api/health reports it
 
 
@@ -69,6 +70,8 @@ async def client(url: str, token: str, stop: asyncio.Event, lat: list, counts: l
                     continue
                 now = time.perf_counter()
                 m = json.loads(raw)
+                if m.get("type") == "objective":
+                    OBJECTIVE_MSGS[0] += 1
                 if m.get("type") != "state":
                     continue
                 counts[idx] += 1
@@ -92,12 +95,14 @@ async def phase(srv, sessions: list[dict], seconds: float) -> dict:
         h0 = (await hc.get(srv.url("/api/health"))).json()["loop"]
         lat.clear()
         c0 = sum(counts)
+        o0 = OBJECTIVE_MSGS[0]
         t0 = time.perf_counter()
         await asyncio.sleep(seconds)
         elapsed = time.perf_counter() - t0
         h1 = (await hc.get(srv.url("/api/health"), params={"last_s": seconds})).json()
         PHYSICS_NICE_SEEN.add(f'{h1["loop"].get("process_nice")}, scheduling {h1["loop"].get("process_policy")}')
     c1 = sum(counts)
+    o1 = OBJECTIVE_MSGS[0]
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
     loop = h1["loop"]
@@ -108,7 +113,8 @@ async def phase(srv, sessions: list[dict], seconds: float) -> dict:
             "lat_p50": float(np.percentile(L, 50)) if len(L) else float("nan"),
             "lat_p99": float(np.percentile(L, 99)) if len(L) else float("nan"),
             "n_lat": len(L), "states_per_s": (c1 - c0) / elapsed,
-            "scene_ms": (h1.get("viser") or {}).get("update_ms_mean")}
+            "scene_ms": (h1.get("viser") or {}).get("update_ms_mean"),
+            "exercises": h1.get("exercises"), "objective_per_s": (o1 - o0) / elapsed}
 
 
 JOB_NICE = 10
@@ -175,7 +181,8 @@ class IdentJobs:
 
 
 def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
-        job_kind: str = "ident", physics_nice: int | None = None, track_s: float | None = None) -> list[tuple]:
+        job_kind: str = "ident", physics_nice: int | None = None, track_s: float | None = None,
+        exercise: str | None = None) -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
@@ -189,7 +196,8 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                 job = ident = None
                 try:
                     hdr = srv.headers("instructor")
-                    sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"b{i}"}, headers=hdr,
+                    body = (lambda i: {"name": f"b{i}", **({"exercise": exercise} if exercise else {})})
+                    sessions = [httpx.post(srv.url("/api/sessions"), json=body(i), headers=hdr,
                                            timeout=30).json() for i in range(n)]
                     if with_job and job_kind == "busy":
                         job = busy_job(job_nice)
@@ -261,6 +269,16 @@ def markdown(rows, phase_s, job_nice, server_nice=0, job_kind="ident", load0=flo
         lines.append(f"| {n} | {r.get('jobs', 'yes') if job else 'no'} | {r['lateness_p50']:.3f} / {r['lateness_p99']:.3f} / "
                      f"{r['lateness_max']:.2f} | {r['overruns']} | {r['skipped']} | {r['tick_p99']:.2f} | "
                      f"{r['lat_p50']:.1f} / {r['lat_p99']:.1f} | {r['states_per_s']:.0f} |")
+    ex = [(n, job, r) for n, job, r in rows if (r.get("exercises") or {}).get("running")]
+    if ex:
+        lines += ["", "Exercise scoring (every session runs the exercise; the server's scoring thread, 10 Hz, "
+                      "from /api/health at the end of the phase; objective messages received by the clients):", "",
+                  "| N | identification running | sessions scored | scoring round mean / max [ms] | objective messages/s |",
+                  "|---|---|---|---|---|"]
+        for n, job, r in ex:
+            e = r["exercises"]
+            lines.append(f"| {n} | {r.get('jobs', 'yes') if job else 'no'} | {e['running']} | "
+                         f"{e['round_ms_mean']} / {e['round_ms_max']} | {r['objective_per_s']:.0f} |")
     return "\n".join(lines)
 
 
@@ -278,6 +296,9 @@ def main(argv=None) -> int:
                    help="the server's --physics-nice (default: the server's default, -10 when allowed)")
     p.add_argument("--track-s", type=float, default=None,
                    help="the server's --track-s (session-track recording; default: the server's, 1800; 0: off)")
+    p.add_argument("--exercise", default=None,
+                   help="every session runs this exercise (e.g. lane): scored in the server at 10 Hz, "
+                        "objective messages to every client at 2 Hz")
     p.add_argument("--record-name", default="service-load", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
@@ -289,7 +310,7 @@ def main(argv=None) -> int:
         p.error("sizes must be within 1..500")
     load0 = os.getloadavg()[0]
     steps = step_table(sorted(set(sizes + job_sizes)))
-    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice, a.track_s)
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice, a.track_s, a.exercise)
     if not a.no_record:
         from bench._record import record
         record(a.record_name, markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))

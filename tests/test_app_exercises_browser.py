@@ -13,7 +13,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from conftest import CHROMIUM, wait_for
+from conftest import CHROMIUM, publish_screenshot, wait_for
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -84,6 +84,7 @@ def test_trainee_sees_briefing_objective_notices_and_score(browser, srv, artifac
     assert "far gate" in table and "failed" in table and "passed" in table
     shot = artifacts_dir / "exercise-trainee-score.png"
     page.screenshot(path=str(shot))
+    publish_screenshot(shot, "exercise-trainee.png")
     assert not errors, errors
     page.close()
 
@@ -130,6 +131,7 @@ def test_instructor_starts_pauses_resets_repositions(browser, srv, artifacts_dir
     assert abs(st["y_m"] + 2000) < 50 and abs(st["heading_deg"] - 270) < 5
     shot = artifacts_dir / "exercise-instructor.png"
     page.screenshot(path=str(shot))
+    publish_screenshot(shot, "exercise-instructor.png")
     row.locator("button[data-action=reset]").click()
     wait_for(lambda: (lambda st: abs(st["x_m"]) < 100 and abs(st["y_m"]) < 50)(
         api(srv, "GET", f"/api/sessions/{sid}").json()["state"]), timeout=10)

@@ -27,4 +27,5 @@ def health(request: Request,
                      "process_nice": getattr(loop, "nice", None),
                      "process_policy": getattr(loop, "policy", None),
                      "error": repr(loop.error) if loop.error else None},
-            "viser": scene.info() if scene else None}
+            "viser": scene.info() if scene else None,
+            "exercises": st.exercises.info() if getattr(st, "exercises", None) else None}

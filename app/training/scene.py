@@ -172,6 +172,8 @@ class Scene:
         s.scene.add_label("/north", "N", position=(0.0, 300.0, 1.0))
         s.initial_camera.position = (0.0, -250.0, 180.0)
         s.initial_camera.look_at = (0.0, 100.0, 0.0)
+        from .scene_exercises import SceneryLayer     # the exercises' scenery (issue 13)
+        self._scenery = SceneryLayer(s.scene)
         s.on_client_connect(self._on_connect)
         s.on_client_disconnect(self._on_disconnect)
         self._thread = threading.Thread(target=self._run, name="acv-scene", daemon=True)
@@ -274,6 +276,9 @@ class Scene:
             try:
                 snaps = [s.snapshot() for s in self.manager.list()]
                 self.update(snaps)
+                if getattr(self, "exercises", None) is not None:      # set by app/main.py
+                    with self.server.atomic():
+                        self._scenery.update(self.exercises)
                 opts = self._options()
                 if opts != known_options:
                     known_options = opts

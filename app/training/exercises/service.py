@@ -98,6 +98,13 @@ class ExerciseService:
         self.rounds = 0
         self.round_s: list[float] = []          # duration of the last rounds (health, benchmarks)
 
+    def info(self) -> dict:
+        """For /api/health: sessions scored, scoring rounds, the last 100 rounds' duration."""
+        r = sorted(self.round_s)
+        return {"running": len(self.runs), "rounds": self.rounds, "period_s": self.period_s,
+                "round_ms_mean": round(1e3 * sum(r) / len(r), 3) if r else None,
+                "round_ms_max": round(1e3 * r[-1], 3) if r else None}
+
     # -- definitions ----------------------------------------------------------------------------
     def list(self) -> list[dict]:
         out = [{"id": e.id, "name": e.name, "briefing": e.briefing, "source": "shipped"}
