@@ -1,6 +1,6 @@
 // Trainee page: the own session (created once, then found again), steered over the WebSocket like
 // a helm, with a conning display drawn in SVG, the 3D view (viser, in an iframe) or a chart.
-// URL: /trainee?token=<trainee token>  or  /trainee?session=<id>&control=<control token>
+// URL: /trainee?token=<trainee token>[&exercise=<id>]  or  /trainee?session=<id>&control=<control token>
 "use strict";
 (() => {
   const P = ACV.params;
@@ -66,7 +66,8 @@
     if (sessionId && control) { remember(); return; }
     if (!token) throw new Error("open the trainee link the server printed (it carries ?token=...)");
     const name = P.get("name") || localStorage.getItem("acv-name") || undefined;
-    const s = await ACV.api("/api/sessions", { method: "POST", token, body: name ? { name } : {} });
+    const exercise = P.get("exercise") || undefined;       // /trainee?token=...&exercise=lane (docs/exercises.md)
+    const s = await ACV.api("/api/sessions", { method: "POST", token, body: { ...(name ? { name } : {}), ...(exercise ? { exercise } : {}) } });
     sessionId = s.id; control = s.control_token;
     remember();
   }

@@ -113,6 +113,7 @@ def physics_main(conn, hz: float, stream_hz: float, max_catchup: int, switch_int
             manager.pause(op[1], op[2])
         elif kind == "place":
             p = op[2]
+            reported.discard(op[1])           # a diverged craft placed anew steps again
             manager.place(op[1], p["x_m"], p["y_m"], p["heading_deg"], p["speed_kn"], p["reset_controls"],
                           WindScenario.from_dict(p["wind"]) if p.get("wind") is not None else None)
         elif kind == "create":
@@ -228,6 +229,7 @@ class RemoteSession:
         if wind is not None:
             self.wind, self.wind_t0 = wind, self.t
         self.epoch += 1
+        self.diverged = None
         self._owner._send(("place", self.id, {"x_m": float(x_m), "y_m": float(y_m),
                                               "heading_deg": float(heading_deg), "speed_kn": float(speed_kn),
                                               "reset_controls": bool(reset_controls),
