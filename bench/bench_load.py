@@ -192,7 +192,8 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                                                *(("--physics-nice", str(physics_nice))
                                                  if physics_nice is not None else ()),
                                                *(("--track-s", str(track_s)) if track_s is not None else ())),
-                                   prefix=("nice", "-n", str(server_nice)) if server_nice else ())
+                                   prefix=("nice", "-n", str(server_nice)) if server_nice else (),
+                                   timeout=180.0)
                 job = ident = None
                 try:
                     hdr = srv.headers("instructor")
