@@ -24,6 +24,9 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--physics-nice", type=int,
                    help="niceness change of the physics process (default -10: a higher priority "
                         "when allowed (CAP_SYS_NICE); 0 to keep the priority)")
+    p.add_argument("--server-nice", type=int,
+                   help="niceness change of the server process at start (default -10: a higher priority "
+                        "than the browser's renderer when allowed (CAP_SYS_NICE); 0 to keep the priority)")
     p.add_argument("--no-physics-realtime", dest="physics_realtime", action="store_const", const=False,
                    help="do not ask for real-time (SCHED_FIFO) scheduling of the physics process")
     p.add_argument("--data-dir", help="data directory (default ./data)")
@@ -31,8 +34,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--stream-hz", type=float, help="state stream rate (default 20)")
     p.add_argument("--scene-hz", type=float, help="3D scene update rate (default 20)")
     p.add_argument("--max-sessions", type=int, help="most sessions at once (default 500)")
-    p.add_argument("--track-s", type=float, help="seconds of each session's track kept for "
-                                                 "GET /api/sessions/{id}/track.csv (default 1800; 0: none)")
+    p.add_argument("--track-s", type=float, help="the longest a session's recording takes rows "
+                                                 "[s of session time] (default 14400; 0: no recording)")
     p.add_argument("--predictor-hz", type=float, help="rate of the predictor messages (default 1; 0: none)")
     p.add_argument("--session-idle-s", type=float, help="end a session without clients for this long "
                                                         "(default 1800; 0: never); its track stays")
@@ -55,6 +58,19 @@ def port_free(host: str, port: int) -> bool:
     return True
 
 
+def raise_priority(nice: int) -> None:
+    """The server's niceness change (settings.server_nice), before any thread or process starts
+    (they inherit it).  Without CAP_SYS_NICE a negative change is refused: a note, and on."""
+    import os
+    if not nice:
+        return
+    try:
+        os.nice(nice)
+    except OSError as e:
+        print(f"  (the server keeps its priority: niceness {nice} needs CAP_SYS_NICE: {e.strerror})",
+              file=sys.stderr)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     log_level = args.pop("log_level")
@@ -69,6 +85,7 @@ def main(argv=None) -> int:
             print(f"acv-server: {what} {port} on {host} is busy; choose another with "
                   f"--{what.replace(' ', '-')}", file=sys.stderr)
             return 1
+    raise_priority(settings.server_nice)
     import uvicorn
     from .core import redact
     from .main import create_app

@@ -43,6 +43,14 @@ class Settings(BaseModel):
                               description="niceness change of the physics process (negative: a higher "
                                           "priority, granted only with CAP_SYS_NICE, e.g. as root; "
                                           "without it the process keeps its priority)")
+    server_nice: int = Field(-10, ge=-20, le=19,
+                             description="niceness change of the server process (its WebSocket and HTTP "
+                                         "handling), at start; negative: a higher priority, granted only "
+                                         "with CAP_SYS_NICE. Chromium raises its own GPU process (where "
+                                         "software WebGL renders the 3D view) to niceness -8 when it may: "
+                                         "a server at 0 then waits behind the renderer on a shared machine. "
+                                         "The processes it starts inherit it (the identification workers "
+                                         "add their +10 to it)")
     physics_realtime: bool = Field(True, description="ask for real-time scheduling (SCHED_FIFO, priority 10) "
                                                      "of the physics process; granted only with CAP_SYS_NICE, "
                                                      "else it keeps normal scheduling")
@@ -72,9 +80,12 @@ class Settings(BaseModel):
         10, ge=0, le=10000,
         description="sessions only the instructor may create: the trainee token gets 429 when fewer "
                     "than this many slots of max_sessions are left (at most half of max_sessions)")
-    track_s: float = Field(1800.0, ge=0.0, le=86400.0,
-                           description="seconds of each session's track kept in memory at 10 Hz for "
-                                       "GET /api/sessions/{id}/track.csv (0: no recording)")
+    track_s: float = Field(14400.0, ge=0.0, le=7 * 86400.0,
+                           description="the longest a session's recording takes rows, in session time [s] "
+                                       "(recorded to the store at 10 Hz; 0: no recording)")
+    recordings_max_mb: float = Field(4096.0, gt=0.0, le=1 << 20,
+                                     description="disk budget of all recordings [MiB]: beyond it no recording "
+                                                 "takes more rows (each says so); delete recordings to free it")
     ws_max_message_bytes: int = Field(4096, ge=256, le=1 << 20,
                                       description="larger WebSocket messages close the connection (1009)")
     ws_max_rate_hz: float = Field(100.0, ge=1.0, le=10000.0,

@@ -68,6 +68,18 @@ def recording_event(app_state, session_id: str, t_s: float, kind: str, payload: 
         log.exception("recording event %s of %s failed", kind, session_id)
 
 
+def recording_score(app_state, session_id: str, score: dict) -> None:
+    """The score so far to the session's recording (Recordings.set_score), when there is one."""
+    rec = getattr(app_state, "recordings", None)
+    fn = getattr(rec, "set_score", None)
+    if fn is None:
+        return
+    try:
+        fn(session_id, score)
+    except Exception:       # noqa: BLE001
+        log.exception("recording score of %s failed", session_id)
+
+
 class _Run:
     """One session's exercise: its definition and evaluator, and the session time its t = 0 is."""
 
@@ -79,6 +91,7 @@ class _Run:
         self.last_epoch = epoch
         self.last_t: float | None = None
         self.finished_sent = False
+        self.rounds_since_score = 10
         self.lock = threading.Lock()
 
 
@@ -226,6 +239,11 @@ class ExerciseService:
             decided = self.feed(run, s.snapshot())
             for d in decided:
                 recording_event(self.st, sid, s.t, "objective", d)
+            if decided or run.rounds_since_score >= 10:      # the recording keeps the score (1 Hz, and at once)
+                run.rounds_since_score = 0
+                with run.lock:
+                    recording_score(self.st, sid, run.ev.score())
+            run.rounds_since_score += 1
             if run.ev.finished and not run.finished_sent:
                 run.finished_sent = True
                 sc = run.ev.score()
