@@ -196,15 +196,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.predictor = predictor
         restored = restore_sessions(store, manager, recordings)
         recordings.start_writer()
+        from .training.exercises.service import ExerciseService
+        exercises = app.state.exercises = ExerciseService(app.state)     # issue 13: exercises and scores
+        exercises.restore()
         scene = reaper = None
         try:
             if settings.viser:
                 from .training.scene import Scene
                 scene = Scene(manager, settings)
+                scene.exercises = exercises           # their scenery in the 3D view
                 scene.start()
                 app.state.scene = scene
             loop.start()
             predictor.start()
+            exercises.start()
             reaper = asyncio.create_task(end_idle_sessions(app)) if settings.session_idle_s > 0 else None
             jobs.start()
             print_banner(settings, tokens, scene.port if scene else None, restored)
@@ -213,6 +218,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if reaper is not None:
                 reaper.cancel()
             predictor.stop()
+            exercises.stop()
             jobs.stop()
             loop.stop()
             recordings.stop()
@@ -240,9 +246,10 @@ def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
     from .core import api_health, pages
     from .identification import api_identifications, api_models, api_trials
-    from .training import api_recordings, api_sessions, ws
+    from .training import api_exercises, api_recordings, api_sessions, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
+    app.include_router(api_exercises.router)
     app.include_router(api_recordings.router)
     app.include_router(api_trials.router)
     app.include_router(api_identifications.router)

@@ -113,6 +113,8 @@ def _exercise_definition(request: Request, exercise_id: str | None) -> dict | No
         return None
     try:
         d = lib.get(exercise_id)
+        if isinstance(d, tuple):            # ExerciseService.get: (definition, "shipped" | "uploaded")
+            d = d[0]
     except Exception:       # noqa: BLE001 -- an exercise deleted since: the debrief without scenery
         return None
     return d.model_dump() if hasattr(d, "model_dump") else d if isinstance(d, dict) else None
