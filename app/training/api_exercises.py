@@ -128,23 +128,24 @@ def _control_out(s, request: Request, **extra) -> dict:
             "exercise": ex.id if ex is not None else None, **extra}
 
 
+def _pause(request: Request, session_id: str, paused: bool) -> dict:
+    s = _session(request, session_id)
+    request.app.state.sessions.pause(s.id, paused)
+    kind = "pause" if paused else "resume"
+    notify(request.app.state, s.id, kind, f"the instructor {kind}d the exercise")
+    recording_event(request.app.state, s.id, s.t, kind, {})
+    return _control_out(s, request)
+
+
 @router.post("/sessions/{session_id}/pause")
 def pause_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
     """Stop the session's physics and clock (its state stands still; commands wait for the resume)."""
-    s = _session(request, session_id)
-    request.app.state.sessions.pause(s.id, True)
-    notify(request.app.state, s.id, "pause", "the instructor paused the exercise")
-    recording_event(request.app.state, s.id, s.t, "pause", {})
-    return _control_out(s, request)
+    return _pause(request, session_id, True)
 
 
 @router.post("/sessions/{session_id}/resume")
 def resume_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
-    s = _session(request, session_id)
-    request.app.state.sessions.pause(s.id, False)
-    notify(request.app.state, s.id, "resume", "the instructor resumed the exercise")
-    recording_event(request.app.state, s.id, s.t, "resume", {})
-    return _control_out(s, request)
+    return _pause(request, session_id, False)
 
 
 @router.post("/sessions/{session_id}/reset")

@@ -19,7 +19,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from sim.triallog import trial_log_to_csv
 
 from ..core.auth import Role, require_any, require_instructor, require_reader
-from ..core.paging import PAGE_HEADERS, Page, page, paged_query
+from ..core.paging import PAGE_HEADERS, Page, page, set_headers
 from .recorder import COLUMNS
 
 router = APIRouter(prefix="/api", tags=["recordings"])
@@ -38,10 +38,9 @@ def list_recordings(request: Request, response: Response, role: Role = Depends(r
                     session_id: str | None = Query(None, min_length=1, max_length=64),
                     exercise: str | None = Query(None, min_length=1, max_length=64)) -> list[dict]:
     """Every recording, oldest first (running ones too: they grow as their session runs)."""
-    rec = request.app.state.recordings
-    _, total = rec.list(1, 0, session_id, exercise)
-    return paged_query(lambda limit, offset: rec.list(limit, offset, session_id, exercise)[0],
-                       total, p, request, response)
+    items, total = request.app.state.recordings.list(p.limit, p.offset, session_id, exercise)
+    set_headers(response, request, p, total)
+    return items
 
 
 @router.get("/recordings/{recording_id}")
@@ -59,10 +58,9 @@ def get_recording_events(recording_id: str, request: Request, response: Response
     """The recording's events in order: {t_s (session time), wall, kind, data}; commands are
     coalesced to one event per 0.1 s (``data.n`` commands merged, the last values kept)."""
     _recording(request, recording_id)
-    rec = request.app.state.recordings
-    _, total = rec.events(recording_id, 1, 0, kind, exclude)
-    return paged_query(lambda limit, offset: rec.events(recording_id, limit, offset, kind, exclude)[0],
-                       total, p, request, response)
+    items, total = request.app.state.recordings.events(recording_id, p.limit, p.offset, kind, exclude)
+    set_headers(response, request, p, total)
+    return items
 
 
 def _meta(r: dict) -> dict:

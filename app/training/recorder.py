@@ -47,7 +47,3 @@ class TrackSampler:
         act, wind = snap["act"], snap["wind"]
         return (t, snap["x"], snap["y"], psi + self.psi_turns, snap["u"], snap["v"], snap["r"],
                 act[0], act[1], act[2], act[3], wind[0], wind[1])
-
-    def reset(self) -> None:
-        """The session's clock went back (reset to the start): sample from its new time."""
-        self.due, self.started = -math.inf, False
