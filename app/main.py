@@ -93,7 +93,7 @@ def restore_sessions(store: Store, manager: SessionManager, recordings: Recordin
                                x_m=rec.get("x_m", 0.0), y_m=rec.get("y_m", 0.0))
             s.created_by = rec.get("created_by") or "instructor"
             if recordings is not None:
-                recordings.start(s, meta={"restored": True})
+                recordings.start(s, rec.get("exercise"), meta={"restored": True})
             n += 1
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)
@@ -246,7 +246,7 @@ def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
     from .core import api_health, pages
     from .identification import api_identifications, api_models, api_trials
-    from .training import api_exercises, api_recordings, api_sessions, ws
+    from .training import api_exercises, api_recordings, api_sessions, viewer, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
     app.include_router(api_exercises.router)
@@ -256,6 +256,7 @@ def include_routers(app: FastAPI) -> None:
     app.include_router(api_models.router)
     app.include_router(ws.router)
     app.include_router(pages.router)
+    app.include_router(viewer.router)
 
 
 def _printable(text: str) -> str:

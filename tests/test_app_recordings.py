@@ -22,13 +22,13 @@ def _recordings(srv, **q):
 def test_recording_survives_sigkill_and_session_deletion(tmp_path):
     srv = start_server(tmp_path, viser=False)
     try:
-        s = create(srv, name="rec")
+        s = create(srv, name="rec", exercise="lane")
         with ws_connect(srv, s["id"], s["control_token"]) as ws:
             until(ws, lambda m: m["type"] == "state")
             ws.send(json.dumps({"type": "command", "seq": 1, "rudder_deg": 15}))
             until(ws, lambda m: m["type"] == "state" and m.get("ack_seq") == 1)
         (r0,) = _recordings(srv, session_id=s["id"])
-        assert r0["running"] and r0["exercise"] is None
+        assert r0["running"] and r0["exercise"] == "lane"
         time.sleep(2.5)
         grown = _recordings(srv, session_id=s["id"])[0]
         assert grown["rows"] > r0["rows"] and grown["duration_s"] > 1.5     # it grows while it runs
@@ -43,6 +43,7 @@ def test_recording_survives_sigkill_and_session_deletion(tmp_path):
         old, new = _recordings(srv2, session_id=s["id"])    # the old one closed, the restored session's new one
         assert not old["running"] and old["end_reason"] == "the server stopped" and new["running"]
         assert old["id"] == r0["id"] and new["meta"]["restored"] is True
+        assert new["exercise"] == "lane"                # the restored session is still on its exercise
         tr = httpx.get(srv2.url(f"/api/recordings/{old['id']}/track.csv"), headers=srv2.headers("trainee"))
         log = read_trial_log(tr.content, name="rec.csv")
         assert log.t[-1] >= t_kill - 1.0, (log.t[-1], t_kill)             # at most the last second lost

@@ -123,9 +123,20 @@ MIGRATIONS: list[tuple[str, str]] = [
             PRIMARY KEY (recording_id, seq)
         );
     """),
+    # a session's start position (a session without a row starts at the origin), the uploaded
+    # exercises and the exercise each session runs (app/training/exercises/service.py).  IF NOT
+    # EXISTS: before this migration the tables were made when first used.
+    ("session starts and exercises", """
+        CREATE TABLE IF NOT EXISTS session_starts (id TEXT PRIMARY KEY, x_m REAL NOT NULL, y_m REAL NOT NULL);
+        CREATE TABLE IF NOT EXISTS exercises (id TEXT PRIMARY KEY, definition_json TEXT NOT NULL,
+                                              created_at REAL NOT NULL);
+        CREATE TABLE IF NOT EXISTS session_exercises (session_id TEXT PRIMARY KEY, exercise_id TEXT NOT NULL,
+                                                      definition_json TEXT NOT NULL);
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
-trials' per-channel sample counts, then the sessions' creator, then the recordings."""
+trials' per-channel sample counts, then the sessions' creator, then the recordings, then the
+sessions' start positions and exercises."""
 
 
 class StoreError(RuntimeError):
@@ -199,11 +210,8 @@ class Store:
             self._db.close()
 
     # -- session records ------------------------------------------------------------------
-    # A session's start position lives in a table of its own, made when missing (not a numbered
-    # migration, so that it cannot collide with the identification service's schema versions;
-    # a session without a row starts at the origin, as every session did before).
-    _SESSION_STARTS = ("CREATE TABLE IF NOT EXISTS session_starts (id TEXT PRIMARY KEY, "
-                       "x_m REAL NOT NULL, y_m REAL NOT NULL)")
+    # A session's start position is in session_starts (no row: the origin), its exercise in
+    # session_exercises (app/training/exercises/service.py; no row: none).
 
     def insert_session(self, rec: dict[str, Any]) -> None:
         r = dict(rec)
@@ -216,7 +224,6 @@ class Store:
                        "wind_json, created_at, created_by) VALUES (:id, :name, :model_id, :control_token, "
                        ":speed_kn, :heading_deg, :wind_json, :created_at, :created_by)", r)
             if x_m or y_m:
-                db.execute(self._SESSION_STARTS)
                 db.execute("INSERT OR REPLACE INTO session_starts (id, x_m, y_m) VALUES (?, ?, ?)",
                            (r["id"], x_m, y_m))
 
@@ -225,16 +232,15 @@ class Store:
 
     def delete_session(self, session_id: str) -> bool:
         with self.transaction() as db:
-            db.execute(self._SESSION_STARTS)
             db.execute("DELETE FROM session_starts WHERE id = ?", (session_id,))
             return db.execute("DELETE FROM sessions WHERE id = ?", (session_id,)).rowcount > 0
 
     def list_sessions(self) -> list[dict]:
-        with self._lock:
-            self.execute(self._SESSION_STARTS)
-            rows = self.query("SELECT s.*, COALESCE(p.x_m, 0.0) AS x_m, COALESCE(p.y_m, 0.0) AS y_m "
-                              "FROM sessions s LEFT JOIN session_starts p ON p.id = s.id "
-                              "ORDER BY s.created_at, s.id")
+        rows = self.query("SELECT s.*, COALESCE(p.x_m, 0.0) AS x_m, COALESCE(p.y_m, 0.0) AS y_m, "
+                          "e.exercise_id AS exercise FROM sessions s "
+                          "LEFT JOIN session_starts p ON p.id = s.id "
+                          "LEFT JOIN session_exercises e ON e.session_id = s.id "
+                          "ORDER BY s.created_at, s.id")
         for r in rows:
             r["wind"] = json.loads(r.pop("wind_json"))
         return rows

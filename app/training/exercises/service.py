@@ -36,12 +36,6 @@ log = logging.getLogger("acv.exercises")
 LIBRARY = Path(__file__).parent / "library"
 ENDED_SCORES_KEPT = 200
 
-_TABLES = ("CREATE TABLE IF NOT EXISTS exercises (id TEXT PRIMARY KEY, definition_json TEXT NOT NULL, "
-           "created_at REAL NOT NULL)",
-           "CREATE TABLE IF NOT EXISTS session_exercises (session_id TEXT PRIMARY KEY, "
-           "exercise_id TEXT NOT NULL, definition_json TEXT NOT NULL)")
-
-
 class ExerciseExists(ValueError):
     pass
 
@@ -100,9 +94,7 @@ class ExerciseService:
         self.st = app_state
         self.period_s, self.publish_every = period_s, publish_every
         self.library = load_library()
-        self.store = app_state.store
-        for sql in _TABLES:
-            self.store.execute(sql)
+        self.store = app_state.store             # its tables: migration "session starts and exercises"
         self.runs: dict[str, _Run] = {}
         self.ended: OrderedDict[str, dict] = OrderedDict()     # session id -> final score of a gone session
         self._lock = threading.Lock()
