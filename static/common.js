@@ -21,12 +21,31 @@ const ACV = (() => {
     return data;
   }
 
-  function viewerUrl(viserPort, follow) {
+  // The 3D view's address: /viewer of this app (viser's client behind a frame-rate cap,
+  // app/training/viewer.py) connected to the viser server's socket. It is loaded from the other
+  // name of this host (127.0.0.1 <-> localhost), another site, so that Chromium renders it in a
+  // process of its own and its slow software rendering cannot hold up the page's keys, socket and
+  // gauges (a key after a click in a same-process view was not acknowledged within 20 s on a
+  // loaded 2-core machine: tests/test_app_bridge_browser.py). The page's query may set
+  // ?isolate=0 (same site, same process: headless Chromium with software WebGL composites a
+  // cross-site viewer washed out in screenshots, so the colour tests use it), ?viewfps=N (the
+  // viewer's most frames a second, default 15) and ?viewdpr=X (its pixel ratio, viser's fixedDpr).
+  function viewerUrl(viserPort, { follow = null, view = null } = {}) {
     const host = location.hostname;
+    const isolate = params.get("isolate") !== "0";
+    const alt = !isolate ? host : host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
     const wsProto = location.protocol === "https:" ? "wss" : "ws";
-    let ws = `${wsProto}://${host}:${viserPort}/`;
-    if (follow) ws += `?follow=${encodeURIComponent(follow)}`;
-    return `${location.protocol}//${host}:${viserPort}/?websocket=${encodeURIComponent(ws)}`;
+    const q = [];
+    if (follow) q.push(`follow=${encodeURIComponent(follow)}`);
+    if (view) q.push(`view=${encodeURIComponent(view)}`);
+    const ws = `${wsProto}://${alt}:${viserPort}/` + (q.length ? "?" + q.join("&") : "");
+    const port = location.port ? ":" + location.port : "";
+    let url = `${location.protocol}//${alt}${port}/viewer?websocket=${encodeURIComponent(ws)}`;
+    for (const [mine, theirs] of [["viewfps", "fps"], ["viewdpr", "fixedDpr"]]) {
+      const v = params.get(mine);
+      if (v) url += `&${theirs}=${encodeURIComponent(v)}`;
+    }
+    return url;
   }
 
   function wsUrl(path) {

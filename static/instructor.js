@@ -212,7 +212,7 @@
     await checkRole();
     try {
       const cfg = await ACV.api("/api/config");
-      if (cfg.viser_port) $("view").src = ACV.viewerUrl(cfg.viser_port, null);
+      if (cfg.viser_port) $("view").src = ACV.viewerUrl(cfg.viser_port);
     } catch (e) { showError(e.message); }
     refresh();
     setInterval(refresh, 1000);

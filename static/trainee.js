@@ -418,24 +418,7 @@
 
   // -- the view: 3D (own craft or all craft) or the chart -----------------------------------------
   let chart = null;
-  function viewerSrc(follow) {
-    // The 3D view from another site than the page (127.0.0.1 <-> localhost), so that Chromium
-    // renders it in a process of its own and its slow software rendering cannot hold up this
-    // page's keys, socket and gauges. On this loaded 2-core machine, with the viewer in the
-    // page's process a key after a click in the view was not acknowledged within 20 s; with it
-    // in its own process at once (tests/test_app_bridge_browser.py). ?isolate=0 keeps it in the
-    // page's process: headless Chromium with software WebGL composites a cross-site viewer
-    // washed out (nearly white) in screenshots, so the tests that measure the 3D view's colours
-    // use that; whether a headed browser shows the same is to be checked on a real display.
-    const host = location.hostname;
-    const isolate = P.get("isolate") !== "0";
-    const alt = !isolate ? host : host === "127.0.0.1" ? "localhost" : host === "localhost" ? "127.0.0.1" : host;
-    const wsProto = location.protocol === "https:" ? "wss" : "ws";
-    const w = `${wsProto}://${alt}:${viserPort}/?follow=${encodeURIComponent(follow)}&view=${viewId}`;
-    const dpr = P.get("viewdpr");          // the viewer's pixel ratio (viser's fixedDpr), e.g. 0.5
-    return `${location.protocol}//${alt}:${viserPort}/?websocket=${encodeURIComponent(w)}` +
-      (dpr ? `&fixedDpr=${encodeURIComponent(dpr)}` : "");
-  }
+  const viewerSrc = (follow) => ACV.viewerUrl(viserPort, { follow, view: viewId });
   // The viewer is loaded once; "3D" / "3D all" re-point its camera over REST (PUT /api/views/ID),
   // since reloading it is slow in software rendering (and in headless Chromium with software
   // WebGL a reloaded viser frame is composited washed out, nearly white).

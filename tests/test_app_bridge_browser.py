@@ -124,6 +124,27 @@ def test_keys_steer_after_a_click_in_the_3d_view(browser, srv, isolate="1"):
     page.close()
 
 
+def test_the_3d_view_draws_at_most_its_frame_cap(browser, srv):
+    """The viewer (/viewer of the app, on the other host name: its own process) runs viser's
+    client behind static/viewer-frames.js: with ?viewfps=8 it draws at most 8 frames a second
+    while the scene changes at 20 Hz (it would draw up to 60 without the cap)."""
+    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Frames&viewfps=8")
+    src = page.locator("#view").get_attribute("src")
+    assert f":{srv.port}/viewer?websocket=" in src and "fps=8" in src
+    assert ("localhost" in src) != ("localhost" in page.url), "the viewer is on the other host name"
+    wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
+    frame = next(f for f in page.frames if "/viewer?" in f.url)
+    page.keyboard.down("ArrowRight")                 # a turn: the scene changes all the time
+    n0, t0 = frame.evaluate("window.__viewerFrames.frames"), time.monotonic()
+    time.sleep(3.0)
+    n1, t1 = frame.evaluate("window.__viewerFrames.frames"), time.monotonic()
+    page.keyboard.up("ArrowRight")
+    assert frame.evaluate("window.__viewerFrames.fps") == 8
+    assert 3 <= n1 - n0 <= 8 * (t1 - t0) + 2, (n1 - n0, t1 - t0)
+    assert not errors, errors
+    page.close()
+
+
 def test_reloading_and_the_printed_link_keep_the_session(browser, srv):
     page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Keep")
     sid = sid_of(page)
