@@ -13,7 +13,7 @@ after the warm-up over their sample at the end of the warm-up.  Short-lived ones
 workers) are summarised by their count and largest memory before and after the warm-up.
 Bounded: it stops by itself after --minutes.
 
-    python -m bench.soak [--minutes 30] [--warmup-min 5] [--clients 100] [--no-record]
+    python -m bench.soak [--minutes 30] [--warmup-min 5] [--clients 100] [--exercise ID] [--record-name NAME] [--no-record]
 
 The clients run on the same 2-core machine as the server, so the figures include their CPU use.
 """
@@ -186,7 +186,7 @@ class Uploads:
 
 # --- the run ----------------------------------------------------------------------------------
 
-def run(minutes: float, warmup_min: float, n_clients: int) -> dict:
+def run(minutes: float, warmup_min: float, n_clients: int, exercise: str | None = None) -> dict:
     samples: list[tuple[float, dict[int, float]]] = []
     labels: dict[int, str] = {}
     with tempfile.TemporaryDirectory(prefix="acv-soak-") as d:
@@ -194,7 +194,7 @@ def run(minutes: float, warmup_min: float, n_clients: int) -> dict:
                            extra_args=("--max-sessions", str(max(n_clients + 10, 20))))
         try:
             hdr = srv.headers("instructor")
-            sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"soak{i}"}, headers=hdr,
+            sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"soak{i}", **({"exercise": exercise} if exercise else {})}, headers=hdr,
                                    timeout=60).json() for i in range(n_clients)]
             counts, ws_errors = [0, 0], []
             stop = asyncio.Event()
@@ -228,7 +228,7 @@ def run(minutes: float, warmup_min: float, n_clients: int) -> dict:
             "ws_errors": ws_errors, "jobs_started": len(jobs.jobs), "jobs_done": jobs.done,
             "job_errors": jobs.errors, "uploads": ups.n, "upload_errors": ups.errors,
             "health": health, "alive": alive, "minutes": minutes, "warmup_min": warmup_min,
-            "clients": n_clients, "recordings": len(recs), "rec_rows": sum(x["rows"] for x in recs),
+            "clients": n_clients, "exercise": exercise, "recordings": len(recs), "rec_rows": sum(x["rows"] for x in recs),
             "rec_bytes": sum(x["bytes"] for x in recs),
             "rec_hours": sum(x["duration_s"] for x in recs) / 3600.0, "db_bytes": disk}
 
@@ -254,7 +254,9 @@ def summarise(r: dict) -> tuple[str, bool]:
     after = [s[p] for t, s in samples for p in short if p in s and t > warm]
     loop = r["health"]["loop"]
     text = "\n".join([
-        f"{r['clients']} steering clients ({COMMANDS_PER_S:g} commands/s each), an EKF identification job "
+        f"{r['clients']} steering clients ({COMMANDS_PER_S:g} commands/s each"
+        + (f", every session on the exercise {r['exercise']!r}, scored by the server" if r.get("exercise") else "")
+        + f"), an EKF identification job "
         f"running all the time, a trial upload every {UPLOAD_PERIOD_S:g} s (and the one before deleted), "
         f"wind set on all sessions every {2 * UPLOAD_PERIOD_S:g} s; {r['minutes']:g} min, memory (VmRSS) of every "
         f"process of the server's tree every {SAMPLE_S:g} s; the warm-up is the first {r['warmup_min']:g} min.",
@@ -284,17 +286,20 @@ def main(argv=None) -> int:
     p.add_argument("--minutes", type=float, default=30.0)
     p.add_argument("--warmup-min", type=float, default=5.0)
     p.add_argument("--clients", type=int, default=100)
+    p.add_argument("--exercise", default=None, help="every session runs this exercise (e.g. lane)")
+    p.add_argument("--record-name", default="soak", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
     a = p.parse_args(argv)
     load0 = os.getloadavg()[0]
-    r = run(a.minutes, a.warmup_min, a.clients)
+    r = run(a.minutes, a.warmup_min, a.clients, a.exercise)
     body, ok = summarise(r)
     body = f"Load average before: {load0:.2f}.\n\n" + body
     print(body)
     if not a.no_record:
         from bench._record import record
-        record("soak", body, f"python -m bench.soak --minutes {a.minutes:g} --warmup-min {a.warmup_min:g} "
-                             f"--clients {a.clients}")
+        record(a.record_name, body, f"python -m bench.soak --minutes {a.minutes:g} --warmup-min {a.warmup_min:g} "
+                                    f"--clients {a.clients}" + (f" --exercise {a.exercise}" if a.exercise else "")
+                                    + (f" --record-name {a.record_name}" if a.record_name != "soak" else ""))
     return 0 if ok else 1
 
 
