@@ -1,7 +1,6 @@
 """Exercises, scores and the instructor's control of a running session against a real server
 (issue 13, items 1-3): the routes' contracts, 401/403, strict 422s; scripted helmsmen steering
-over WebSockets in real time on short exercises uploaded for the test (a lane of two gates in the
-10 m/s crosswind, a stop from 20 kn), all run at once; pause, resume, reposition and reset in both
+over WebSockets in real time on the shipped `lane` and `stop`, all run at once; pause, resume, reposition and reset in both
 loop modes (the physics process and --physics-thread)."""
 from __future__ import annotations
 
@@ -24,13 +23,6 @@ LANE_SHORT = {
     "scenery": {"lane": {"centerline": [[0, 0], [550, 0]], "width_m": 150}},
     "objectives": [{"id": "g1", "type": "gate", "a": [300, -75], "b": [300, 75], "min_kn": 25},
                    {"id": "g2", "type": "gate", "a": [500, -75], "b": [500, 75], "min_kn": 25}]}
-STOP_SHORT = {
-    "id": "stop-short", "name": "A stop from 20 kn", "briefing": "Full astern at the marker, for the tests.",
-    "start": {"x_m": 0, "y_m": 0, "heading_deg": 0, "speed_kn": 20}, "time_limit_s": 45,
-    "objectives": [{"id": "marker", "type": "gate", "a": [60, -40], "b": [60, 40], "min_kn": 15},
-                   {"id": "box", "type": "stop_in_box", "center": [202, 0], "heading_deg": 0,
-                    "length_m": 50, "width_m": 50}]}
-
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
@@ -220,43 +212,56 @@ def lane_helm():
 
 
 def stop_helm(astern_at_x: float):
+    """Full ahead, rudder amidships, until x_m reaches ``astern_at_x``; then full astern."""
     def helm(s, obj):
-        if s["x_m"] >= astern_at_x:
-            return {"pitch_port": -1.0, "pitch_stbd": -1.0, "rudder_deg": 0.0}
-        return None
+        p = -1.0 if s["x_m"] >= astern_at_x else 1.0
+        return {"pitch_port": p, "pitch_stbd": p, "rudder_deg": 0.0}
     return helm
 
 
 def test_helmsmen_scored_in_real_time(srv):
-    for body in (LANE_SHORT, STOP_SHORT):
-        assert api(srv, "POST", "/api/exercises", json=body).status_code in (201, 409)
-    runs = {"lane-good": ("lane-short", lane_helm()),
-            "lane-hard-over": ("lane-short", lambda s, o: {"rudder_deg": 30.0}),
-            "stop-good": ("stop-short", stop_helm(60.0)),
-            "stop-late": ("stop-short", stop_helm(140.0))}
+    """The shipped `lane` (five gates, 2.2 km, 10 m/s crosswind) and `stop` (from 35 kn, the box
+    500 yd past the marker), steered over WebSockets in real time (about 2.5 min, the four runs at
+    once): the lane helmsman passes every gate and beats the one holding the rudder hard over; full
+    astern at the marker stops in the box, 150 m later overruns it."""
+    lane = api(srv, "GET", "/api/exercises/lane", role="trainee").json()
+    marker = api(srv, "GET", "/api/exercises/stop", role="trainee").json()["objectives"][0]["a"][0]
+    runs = {"lane-good": ("lane", lane_helm()),
+            "lane-hard-over": ("lane", lambda s, o: {"rudder_deg": 30.0}),
+            "stop-good": ("stop", stop_helm(marker)),
+            "stop-late": ("stop", stop_helm(marker + 150.0))}
     helmsmen = {}
     for name, (ex, helm) in runs.items():
         s = new_session(srv, exercise=ex, name=name)
         helmsmen[name] = Helmsman(srv, s, helm)
     for h in helmsmen.values():
         h.start()
+
+    def score(name):
+        return api(srv, "GET", f"/api/sessions/{helmsmen[name].s['id']}/score", role="trainee").json()
+
     scores = {}
-    for name, h in helmsmen.items():
-        sid = h.s["id"]
-        scores[name] = wait_for(lambda: (lambda sc: sc if sc["finished"] else None)(
-            api(srv, "GET", f"/api/sessions/{sid}/score", role="trainee").json()), timeout=90, step=0.5)
-        h.stop.set()
+    for name in ("stop-good", "stop-late", "lane-good"):
+        scores[name] = wait_for(lambda: (lambda sc: sc if sc["finished"] else None)(score(name)),
+                                timeout=lane["time_limit_s"] + 30, step=0.5)
+        helmsmen[name].stop.set()
+    bad = score("lane-hard-over")          # a running total: its later gates wait for the time-out
+    helmsmen["lane-hard-over"].stop.set()
     for h in helmsmen.values():
         h.join(10)
         assert h.error is None, h.error
         assert h.states > 50
-    good, bad = scores["lane-good"], scores["lane-hard-over"]
-    assert [o["status"] for o in good["objectives"]] == ["passed", "passed"], good
-    assert all(o["status"] == "failed" for o in bad["objectives"]), bad["objectives"]
+    good = scores["lane-good"]
+    gates = [o["id"] for o in lane["objectives"] if o["type"] == "gate"]
+    assert len(gates) == 5 and [o["id"] for o in good["objectives"]] == [o["id"] for o in lane["objectives"]]
+    assert all(o["status"] == "passed" for o in good["objectives"]), good
+    # hard over, the craft circles short of gate 1: nothing passed (the gates fail at the time-out)
+    assert not bad["finished"] and not any(o["status"] == "passed" for o in bad["objectives"]), bad
     assert good["total"] > 60 > bad["total"] and good["total"] > bad["total"]
     ok, late = scores["stop-good"], scores["stop-late"]
     assert [o["status"] for o in ok["objectives"]] == ["passed", "passed"], ok
     assert late["objectives"][1]["status"] == "failed" and "past the box" in late["objectives"][1]["detail"], late
+    assert ok["total"] > late["total"]
     # the trainee's live numbers came over the WebSocket as objective messages
     assert helmsmen["lane-good"].objective is not None
     for h in helmsmen.values():
@@ -275,10 +280,14 @@ def test_pause_resume_reposition_reset(any_srv):
     assert r.status_code == 200 and r.json()["paused"] is True
     time.sleep(0.5)                                   # the frames in flight arrive
     a = state(srv, sid)
-    time.sleep(2.0)
-    b = state(srv, sid)
+    held = []
+    for _ in range(5):                                # 5 s paused: clock and place do not move
+        time.sleep(1.0)
+        held.append(state(srv, sid))
+    b = held[-1]
     assert a["paused"] and b["paused"] and api(srv, "GET", f"/api/sessions/{sid}").json()["paused"]
-    assert (b["t_s"], b["x_m"], b["y_m"], b["heading_deg"]) == (a["t_s"], a["x_m"], a["y_m"], a["heading_deg"])
+    for h in held:
+        assert (h["t_s"], h["x_m"], h["y_m"], h["heading_deg"]) == (a["t_s"], a["x_m"], a["y_m"], a["heading_deg"])
     assert api(srv, "POST", f"/api/sessions/{sid}/resume").json()["paused"] is False
     c = wait_for(lambda: (lambda st: st if st["t_s"] > a["t_s"] + 1.0 else None)(state(srv, sid)), timeout=20)
     assert not c["paused"]
