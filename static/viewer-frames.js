@@ -10,8 +10,11 @@
   let pending = new Map(), stats;
   let nextId = 1, armed = false, lastRun = -Infinity;
 
-  function run(ts) {
+  // Every real animation frame is answered (so that Chromium's compositor never waits for this
+  // frame), but the callbacks run only when 1/N s has passed since they last ran.
+  function tick(ts) {
     armed = false;
+    if (performance.now() - lastRun < interval - 2) { arm(); return; }
     lastRun = performance.now();
     const due = pending;
     pending = new Map();
@@ -21,11 +24,9 @@
     }
   }
   function arm() {
-    if (armed) return;
+    if (armed || !pending.size) return;
     armed = true;
-    const wait = lastRun + interval - performance.now();
-    if (wait <= 1) realRaf(run);
-    else setTimeout(() => realRaf(run), wait);
+    realRaf(tick);
   }
   window.requestAnimationFrame = (cb) => { const id = nextId++; pending.set(id, cb); arm(); return id; };
   window.cancelAnimationFrame = (id) => { pending.delete(id); };

@@ -117,5 +117,7 @@ def test_instructor_chart_shows_every_craft_and_highlights_the_selected_one(brow
     assert magenta_pixels(page) == 0                       # nothing selected: no craft in the own colour
     page.locator("#sessions tr", has_text="Bravo").locator("input[name=sel]").check()
     wait_for(lambda: page.evaluate("window.ACVInstructor.chart()")["highlight"] == ids["Bravo"], timeout=5)
-    wait_for(lambda: magenta_pixels(page) > 50, timeout=5)  # the selected craft (and its track) in magenta
+    # the selected craft (and its track) in magenta (generous: reading the canvas back waits for
+    # Chromium's GPU process, which on a loaded 2-core machine draws the 3D view for seconds)
+    wait_for(lambda: magenta_pixels(page) > 50, timeout=20)
     page.close()
