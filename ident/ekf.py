@@ -47,7 +47,7 @@ slices.  The update is the Joseph form (I - K C) P (I - K C)^T + K R K^T, expand
 selection C as P + K U^T + U K^T with U = K S / 2 - P C^T, which keeps P symmetric by
 construction.  A channel with no sample at a time (a log from sensors at different rates, an
 outlier left out: NaN in the trial data) drops out of that update: C and R keep the rows of the
-channels measured there (``update_subset``, and the same in ident.ekf_kernel.update); a sample
+channels measured there (ident.ekf_numpy.update / update_subset, and the same in ident.ekf_kernel.update); a sample
 with none is a pure prediction.  Each channel's mean of y_a^2 / S_aa over its updates is kept
 (``TrialRun.levels``: about 1 when model and noise fit; ident.api warns above 3 and names the
 channels).  Divergence detection: a NaN in the state or covariance, the state leaving the physical range,
@@ -59,10 +59,20 @@ the time and the reason.
 Implementation: the model's forces, the linearisation (f, A, phi) and the RK4 step are Python
 generated from sim.mmg's own pieces (``sim.mmg.source_pieces``: the same factors and terms as
 the model's regressor), fused so each term goes straight into its sum, with the coefficients
-as an argument.  The rest of a step -- [F | G], the block-wise prediction, the update -- runs
-either in numpy (below, line by line with the equations above) or compiled with numba
-(ident.ekf_kernel: the same equations; FilterSettings.kernel), which is the default where
-numba is installed (tests/test_ident_ekf_kernel.py: the two agree to 1e-9).
+as an argument.  The filter is recursive, one sample at a time (``TrialFilter``: ``start``
+with the first sample, ``step`` with each later one, ``finish``; ``AugmentedEKF.run_trial``
+loops over a stored trial with it, ident.online over a live stream), and a step is
+
+    predict   RK4 of the state over the interval's sub-steps; per sub-step ``transition``
+              ([F | G], eq. 16); then ``predict`` (P = Phi P Phi^T + Q, eq. 15);
+    update    ``update`` (K, x += K y, Joseph-form P, NIS, theta = theta0 + scale z, eq. 15, 18);
+    record    the pass's bookkeeping: NIS history, divergence checks, state and coefficient
+              history, the smoother's inputs.
+
+``transition``, ``predict`` and ``update`` are three functions with one signature in two
+modules: ident.ekf_numpy (numpy, line by line with the equations above) and ident.ekf_kernel
+(compiled with numba, the same equations; FilterSettings.kernel), the default where numba is
+installed (tests/test_ident_ekf_kernel.py: the two agree to 1e-9).
 """
 from __future__ import annotations
 
@@ -521,364 +531,335 @@ class AugmentedEKF:
         return np.array(f[:nd]), np.array(A).reshape(nd, nd), B
 
     # -- one trial ------------------------------------------------------------------------
+    def trial_filter(self, name: str, channels, *, delay: float = 0.0, hold_step: float | None = None,
+                     dfr: float = 0.0, smoother: bool = False, hist_every: int = 10) -> "TrialFilter":
+        """A pass of the filter over one trial, fed one sample at a time (``TrialFilter``):
+        ``run_trial`` loops over it for a stored trial, ident.online for a live stream."""
+        return TrialFilter(self, name, channels, delay=delay, hold_step=hold_step, dfr=dfr, smoother=smoother,
+                           hist_every=hist_every)
+
     def run_trial(self, trial: TrialData, tick=None, tick_every: int = 0, smoother: bool = False,
                   hist_every: int = 10) -> TrialRun:
-        """One pass of the filter over one trial (predict with eq. 15-16, update with the
-        Joseph form); updates self.z and self.Pzz.  ``tick(k)`` is called every tick_every
+        """One pass of the filter over one trial: ``TrialFilter.start`` with its first sample,
+        ``step`` with each of the others (predict with eq. 15-16, update with the Joseph form),
+        ``finish``; updates self.z and self.Pzz.  ``tick(k)`` is called every tick_every
         samples (progress and cancellation; it may raise)."""
         st = self.settings
-        nd = 6 if trial.has_positions else 4
-        nf, n = self.nf, nd + self.nf
+        nsubs = substeps(trial, st.hold, st.max_substep)    # validates the whole time base first
         t = trial.t
-        N = len(t)
-        idx = np.array([STATE_INDEX[c] for c in trial.channels], dtype=int)
-        m = len(idx)
-        idl = idx.tolist()
-        tl = t.tolist()
-        ipsi = trial.channels.index("psi") if "psi" in trial.channels else -1
-        meas = trial.meas.tolist()
-        Rm = np.diag([st.meas_std[c] ** 2 for c in trial.channels])
-        if np.any(np.diag(Rm) <= 0):
-            raise IdentificationError("measurement noise std must be positive for every channel "
-                                      f"({dict((c, st.meas_std[c]) for c in trial.channels)})",
-                                      trial=trial.name)
-        qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])
-        qz = st.theta_q ** 2
-        # divergence limit by the number of channels in an update (fewer where a sample is missing)
-        nis_limits = [0.0] + [st.nis_factor * chi2_999(d) for d in range(1, m + 1)]
-        gaps = not trial.complete
-        full = trial.observed.all(axis=1).tolist() if gaps else None
-        limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
-
-        # controls and wind at the start, middle and end of each interval (ident.ekf.hold_inputs)
         delay = trial_delay(trial, st.control_delay_s) if st.hold == "linear" else 0.0
-        ctrl, cmid, cend, wind, wmid, wend = hold_inputs(trial, st.hold, delay)
-        C, Wd = trial.controls, trial.wind
-        dfr = delay / max(float(np.median(np.diff(t))), 1e-9)
-
-        # initial state and covariance: dynamic block from the first samples, z block carried
-        s, var = initial_dynamic_state(trial, nd)
-        s = s + [0.0] * (6 - nd)
-        P = np.zeros((n, n))
-        for i in range(nd):
-            P[i, i] = var[i] if var[i] is not None else Rm[list(idx).index(i), list(idx).index(i)]
-        P[nd:, nd:] = self.Pzz
-        z = self.z.copy()
-
-        # preallocated work arrays (no allocation in the loop beyond small tuples)
-        Atop = np.zeros((nd, n))          # [A | B], continuous time
-        AtopA = Atop[:, :nd]
-        Hd = np.empty((nd, nd))           # h I + h^2/2 A
-        h_last, hI = None, None
-        Ftot = np.empty((nd, n))
-        E = np.zeros((nd, n))
-        E[:, :nd] = np.eye(nd)
-        Mbuf = np.empty((nd, n))
-        Pss = np.empty((nd, nd))
-        PCt = np.empty((n, m))
-        S = np.empty((m, m))
-        U = np.empty((n, m))
-        V = np.empty((n, n))
-        dx = np.empty(n)
-        yv = np.empty(m)
-        phif = np.empty(nf)
-        WsM, free = self._WsM, self.free
-        Gview = Atop[:3, nd:]
-        diag_z = np.arange(nd, n) * (n + 1)
-        dense = st.covariance == "dense"
-        if dense:
-            Phi = np.eye(n)
-            Qd = np.zeros((n, n))
-        store = smoother
-        if store:
-            xs_f = np.empty((N, n)); xs_p = np.empty((N, n))
-            Ps_f = np.empty((N, n, n)); Ps_p = np.empty((N, n, n)); Fs = np.empty((N, nd, n))
-
-        nis = np.empty(N - 1)
-        dof = np.full(N - 1, m, dtype=np.int64)     # channels in each update
-        csum = np.zeros(m)                          # per channel: sum of y_a^2 / S_aa, and the count
-        ccount = np.zeros(m, dtype=np.int64)
-        hist_k = list(range(0, N, max(1, hist_every)))
-        z_hist = np.empty((len(hist_k), nf))
-        hi = 0
-        over = 0
-        rk4s, lin, all_free = self._step, self._lin[nd], self._all_free
-        cm_ = self._compiled_model if self.compiled else None
-        fused = None
-        if cm_ is not None:             # the same generated code compiled (ident.compiled); th: the array
-            lin, step_c = cm_[f"lin{nd}"], cm_["step"]
-            fused = cm_[f"predict{nd}"] if not smoother else None
-
-            def rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f):
-                return list(step_c(tuple(s), ca, cm, cb, wa, wmm, wb, th, hs, f))
+        tf = self.trial_filter(trial.name, trial.channels, delay=delay, hold_step=_hold_step(trial, st),
+                               dfr=delay / max(float(np.median(np.diff(t))), 1e-9), smoother=smoother,
+                               hist_every=hist_every)
+        tl, C, W = t.tolist(), trial.controls.tolist(), trial.wind.tolist()
+        meas = np.ascontiguousarray(trial.meas, dtype=float)
+        # each interval's controls and wind, vectorised over the trial: the numbers interval_inputs
+        # gives one interval at a time (a live stream's step), at a fraction of the cost
+        inputs = list(zip(*hold_inputs(trial, st.hold, delay)))
+        N = len(tl)
         tick_every = tick_every or N
-        name = trial.name
-
-        def fail(reason, k):
-            raise IdentificationError(reason, trial=name, time_s=float(t[k]))
-
-        # per-interval sub-steps, measurement layout, scalar constants hoisted out of the loop
-        nsubs = substeps(trial, st.hold, st.max_substep)
-        contiguous = idl == list(range(m))        # channels are the first m states: use views
-        if contiguous:
-            PCt = P[:, :m]
-        rdiag = [float(Rm[i, i]) for i in range(m)]
-        lu, lv, lr = limits
-        check_every = st.check_every
-        theta0, scale = self.theta0, self.scale
-        thv = self._theta
-        Ftop_sub = np.empty((nd, n))
-        compiled = self.compiled
-        if not compiled:
-            from scipy.linalg.lapack import dpotrf, dpotrs     # the numpy path's Cholesky
-        if compiled:
-            from .ekf_kernel import predict as kn_predict, transition as kn_transition, update as kn_update
-            Abuf, phibuf = np.empty(nd * nd), np.empty(len(self.theta0))
-            PCt_c, KTbuf, UTbuf = np.empty((n, m)), np.empty((m, n)), np.empty((m, n))
-            rdiag_a = np.array(rdiag)
-            sa = np.empty(6)
-            measa = np.ascontiguousarray(trial.meas, dtype=float)
-            free = np.ascontiguousarray(self.free, dtype=np.int64)
-            idx = np.ascontiguousarray(idx, dtype=np.int64)
-        # views used every step (slicing once here, not in the loop)
-        Pss_v, Psz_v, Pzs_v, Pmm_v = P[:nd, :nd], P[:nd, nd:], P[nd:, :nd], P[:m, :m]
-        Mz, MzT, dz = Mbuf[:, nd:], Mbuf[:, nd:].T, dx[nd:]
-        FtotT, UT, VT, PCtT = Ftot.T, U.T, V.T, PCt.T
-        slist = []
-
-        th = self._set_theta(z)
-        if cm_ is not None:
-            th = thv
-        for k in range(N):
-            if k > 0:
-                # ---- predict (eq. 15: X(k+1|k) = phi[X(k), U(k)], P(k+1|k) = Phi P Phi^T + Q)
-                nsub = nsubs[k]
-                h = tl[k] - tl[k - 1]
-                hs = h / nsub
-                in_sa = fused is not None and nsub == 1
-                if in_sa:       # the predict below in one compiled call (ident.compiled.predict4/6)
-                    if h_last is None or abs(h - h_last) > 1e-12 * h:
-                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
-                        qsh = qs * h
-                    fused(sa, ctrl[k - 1], cmid[k - 1], cend[k - 1], wind[k - 1], wmid[k - 1], wend[k - 1], thv, hs, h2,
-                          Ftot, Atop, Ftop_sub, Abuf, phibuf, WsM, free, P, Mbuf, qsh, qz * h)
-                for j in range(0 if in_sa else nsub):
-                    if nsub == 1:
-                        ca, cm, cb = ctrl[k - 1], cmid[k - 1], cend[k - 1]
-                        wa, wmm, wb = wind[k - 1], wmid[k - 1], wend[k - 1]
-                    else:
-                        ca, cm, cb, wa, wmm, wb = _sub_inputs(C[k - 1], C[k], Wd[k - 1], Wd[k], j, nsub,
-                                                               st.hold, dfr, C[max(0, k - 2)], h)
-                    f, A, phi = lin(s[0], s[1], s[2], s[3], ca, wa, th)
-                    if h_last is None or abs(h - h_last) > 1e-12 * h:      # new interval length
-                        h_last, hI, Qss, h2 = h, hs * np.eye(nd), np.diag(qs * h), 0.5 * hs * hs
-                        qsh = qs * h
-                    if compiled:        # the same [F | G] in ident.ekf_kernel
-                        Abuf[:] = A
-                        phibuf[:] = phi
-                        kn_transition(Ftot, Atop, Ftop_sub, Abuf, phibuf, WsM, free, hs, h2, j == 0)
-                        s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
-                        continue
-                    # continuous [A | B] (eq. 11/16), then the top block row of Phi (eq. 16):
-                    # [F | G] = [I 0] + h [A B] + h^2/2 A [A B] = [I 0] + (h I + h^2/2 A) [A B]
-                    AtopA.flat[:] = A
-                    if all_free:
-                        np.multiply(WsM, phi, out=Gview)
-                    else:
-                        np.array(phi).take(free, out=phif)
-                        np.multiply(WsM, phif, out=Gview)
-                    np.multiply(AtopA, h2, out=Hd)
-                    Hd += hI
-                    if j == 0:
-                        np.dot(Hd, Atop, out=Ftot)
-                        Ftot += E
-                    else:   # compose sub-steps: [F2 F1, F2 G1 + G2]
-                        np.matmul(Hd, Atop, out=Ftop_sub)
-                        Ftop_sub += E
-                        np.matmul(Ftop_sub[:, :nd], Ftot, out=Mbuf)
-                        Mbuf[:, nd:] += Ftop_sub[:, nd:]
-                        Ftot[...] = Mbuf
-                    s = rk4s(s, ca, cm, cb, wa, wmm, wb, th, hs, f)
-                if store:
-                    Fs[k - 1] = Ftot
-                if in_sa:
-                    pass                # done by the fused call above
-                elif compiled:
-                    kn_predict(P, Ftot, Mbuf, qsh, qz * h)
-                elif dense:
-                    # Phi = [[F, G], [0, I]];  P = Phi P Phi^T + Q  (eq. 15, dense product)
-                    Phi[:nd, :] = Ftot
-                    Qd[:nd, :nd].flat[::nd + 1] = qs * h
-                    Qd.flat[diag_z] = qz * h
-                    P[...] = Phi @ P @ Phi.T + Qd
-                else:
-                    # block-wise: M = [F G] P;  Pss = M [F G]^T + Qss;  Psz = M[:, nd:];  Pzz += Qzz
-                    np.dot(Ftot, P, out=Mbuf)
-                    np.dot(Mbuf, FtotT, out=Pss)
-                    Pss += Qss
-                    Pss_v[...] = Pss
-                    Psz_v[...] = Mz
-                    Pzs_v[...] = MzT
-                    if qz:
-                        P.flat[diag_z] += qz * h
-                if store:
-                    xs_p[k, :nd] = s[:nd]; xs_p[k, nd:] = z; Ps_p[k] = P
-            # ---- update (eq. 15: K = P C^T [C P C^T + R]^-1; X += K (y - h(X)))
-            if compiled:        # the same update in ident.ekf_kernel (y, x, z and theta too)
-                if not (k > 0 and in_sa):
-                    sa[:] = s
-                e, info, mk = kn_update(P, sa, measa, k, ipsi, idx, rdiag_a, PCt_c, S, KTbuf, UTbuf, dx, z,
-                                        thv, theta0, scale, free, csum, ccount)
-                if info:
-                    fail("the innovation covariance C P C^T + R is not positive definite", k)
-                s = sa.tolist()
-                if k > 0:
-                    nis[k - 1], dof[k - 1] = e, mk
-                    if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
-                        fail("the filter produced NaN or infinity (state or covariance)", k)
-                    if mk == 0:
-                        pass
-                    elif e > nis_limits[mk]:
-                        over += 1
-                        if over >= st.nis_steps:
-                            fail(_nis_reason(nis_limits[mk], over, e), k)
-                    else:
-                        over = 0
-                if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
-                    _check_state(s, limits, fail, k)
-                if k % check_every == 0 or k == N - 1:
-                    _check_pd(P, fail, k)
-                th = thv if cm_ is not None else thv.tolist()
-                slist.append(s[:nd])
-                if hi < len(hist_k) and hist_k[hi] == k:
-                    z_hist[hi] = z
-                    hi += 1
-                if store:
-                    xs_f[k, :nd] = s[:nd]; xs_f[k, nd:] = z; Ps_f[k] = P
-                if tick is not None and (k + 1) % tick_every == 0:
-                    tick(k + 1)
-                continue
-            if gaps and not full[k]:                    # some channels not measured at k
-                e, mk = update_subset(P, s, z, trial.meas[k], idx, rdiag, ipsi, csum, ccount)
-                if math.isnan(e):
-                    fail("the innovation covariance C P C^T + R is not positive definite", k)
-            else:
-                mk = m
-                zk = meas[k]
-                yl = [zk[i] - s[idl[i]] for i in range(m)]
-                if ipsi >= 0:
-                    yl[ipsi] = wrap(yl[ipsi])
-                yv[:] = yl
-                if contiguous:                              # P C^T is the view P[:, :m]
-                    np.add(Pmm_v, Rm, out=S)
-                else:
-                    P.take(idx, axis=1, out=PCt)            # P C^T (C selects the channels)
-                    PCt.take(idx, axis=0, out=S)            # C P C^T
-                    S += Rm
-                for i in range(m):                          # innovation levels, y_a^2 / S_aa per channel
-                    csum[i] += yl[i] * yl[i] / S[i, i]
-                ccount += 1
-                L, info = dpotrf(S, lower=1)                # S = L L^T (fails if S is not PD)
-                if info != 0:
-                    fail("the innovation covariance C P C^T + R is not positive definite", k)
-                Kt, info = dpotrs(L, PCtT, lower=1)         # K^T = S^-1 (P C^T)^T
-                K = Kt.T
-                np.dot(K, yv, out=dx)
-                dxl = dx.tolist()
-                # Joseph form (I-KC) P (I-KC)^T + K R K^T = P + K U^T + U K^T, U = K S/2 - P C^T
-                np.dot(K, S, out=U)
-                U *= 0.5
-                U -= PCt
-                np.dot(K, UT, out=V)
-                P += V
-                P += VT
-                for i in range(nd):
-                    s[i] += dxl[i]
-                z += dz
-                # NIS = y^T S^-1 y, with S^-1 y = R^-1 (y - C K y) (C K = I - R S^-1; R diagonal)
-                e = 0.0
-                for i in range(m):
-                    e += yl[i] * (yl[i] - dxl[idl[i]]) / rdiag[i]
-            if k > 0:
-                nis[k - 1], dof[k - 1] = e, mk
-                if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
-                    fail("the filter produced NaN or infinity (state or covariance)", k)
-                if mk == 0:
-                    pass
-                elif e > nis_limits[mk]:
-                    over += 1
-                    if over >= st.nis_steps:
-                        fail(_nis_reason(nis_limits[mk], over, e), k)
-                else:
-                    over = 0
-            if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
-                _check_state(s, limits, fail, k)
-            if k % check_every == 0 or k == N - 1:
-                _check_pd(P, fail, k)
-            # theta = theta0 + scale z (eq. 18: the coefficients themselves do not move)
-            if all_free:
-                np.multiply(scale, z, out=thv)
-                thv += theta0
-            else:
-                thv[free] = theta0[free] + scale * z
-            th = thv.tolist()
-            slist.append(s[:nd])
-            if hi < len(hist_k) and hist_k[hi] == k:
-                z_hist[hi] = z
-                hi += 1
-            if store:
-                xs_f[k, :nd] = s[:nd]; xs_f[k, nd:] = z; Ps_f[k] = P
+        tf.start(tl[0], meas[0], C[0], W[0], initial_dynamic_state(trial, tf.nd))
+        if tick is not None and 1 % tick_every == 0:
+            tick(1)
+        for k in range(1, N):
+            tf.step(tl[k], meas[k], C[k], W[k], nsub=nsubs[k], inputs=inputs[k - 1])
             if tick is not None and (k + 1) % tick_every == 0:
                 tick(k + 1)
-        states = np.array(slist)
-        self.z = z
-        self.Pzz = 0.5 * (P[nd:, nd:] + P[nd:, nd:].T)
-        levels = {c: float(csum[i] / ccount[i]) for i, c in enumerate(trial.channels) if ccount[i]}
-        run = TrialRun(name=name, t=t, channels=trial.channels, nis=nis, dof=dof, levels=levels, z_hist=z_hist,
-                       t_hist=t[hist_k], states=states)
-        if store:
-            xs, Pd = rts_smooth(xs_f, Ps_f, xs_p, Ps_p, Fs, nd)
+        return tf.finish()
+
+
+class TrialFilter:
+    """One pass of the augmented EKF over one trial, one sample at a time: the recursive filter.
+
+        tf = ekf.trial_filter(name, channels)       # or AugmentedEKF.run_trial for a stored trial
+        tf.start(t0, y0, c0, w0, initial)           # first sample; initial = (x0, var0)
+        tf.step(t, y, c, w)                         # each later sample: predict, update, record
+        run = tf.finish()                           # TrialRun; the coefficients go back to ekf
+
+    A sample is its time t [s], the measured channels y (``channels``, SI, heading unwrapped,
+    NaN: not measured at t), the actual controls c (rudder, pitch_p, pitch_s, bow) and the
+    wind w (speed, from-direction), SI.  ``step`` is
+
+        predict(h, ...)    X(k|k-1) = phi[X(k-1), U], P(k|k-1) = Phi P Phi^T + Q   (eq. 15-16)
+        update(y)          K = P C^T (C P C^T + R)^-1, X += K (y - C X), Joseph P   (eq. 15)
+        record(k, ...)     history, divergence checks, smoother inputs
+
+    each calling the same three functions, ``transition``, ``predict`` and ``update``, of
+    ident.ekf_kernel (compiled) or ident.ekf_numpy (FilterSettings.kernel).  The coefficient
+    block starts from the ekf's (z, Pzz) and goes back to it at ``finish``; ``theta`` and
+    ``theta_std`` give the estimate so far (a live stream's)."""
+
+    def __init__(self, ekf: AugmentedEKF, name: str, channels, *, delay: float = 0.0,
+                 hold_step: float | None = None, dfr: float = 0.0, smoother: bool = False, hist_every: int = 10):
+        from . import ekf_kernel, ekf_numpy
+        st = self.settings = ekf.settings
+        self.ekf, self.name, self.channels = ekf, name, tuple(channels)
+        self.nd = nd = 6 if "x" in self.channels else 4
+        self.n = n = nd + ekf.nf
+        self.idx = np.ascontiguousarray([STATE_INDEX[c] for c in self.channels], dtype=np.int64)
+        m = len(self.idx)
+        self.ipsi = self.channels.index("psi") if "psi" in self.channels else -1
+        rdiag = [st.meas_std[c] ** 2 for c in self.channels]
+        if not all(r > 0 for r in rdiag):
+            raise IdentificationError("measurement noise std must be positive for every channel "
+                                      f"({dict((c, st.meas_std[c]) for c in self.channels)})", trial=name)
+        self.rdiag = np.array(rdiag)                                  # R = diag
+        self.qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])   # Q of the states per second
+        self.qz = st.theta_q ** 2                                     # Q of z per second
+        # divergence limit by the number of channels in an update (fewer where a sample is missing)
+        self.nis_limits = [0.0] + [st.nis_factor * chi2_999(d) for d in range(1, m + 1)]
+        self.limits = (STATE_LIMITS["u"], STATE_LIMITS["v"], STATE_LIMITS["r"])
+        self.delay, self.dfr = float(delay), float(dfr)
+        self.sub_step = float(hold_step if hold_step is not None else st.max_substep)
+        self.kern = ekf_kernel if ekf.compiled else ekf_numpy
+        self._state_array = ekf.compiled           # the compiled update works on the state as an array
+        self.dense = st.covariance == "dense"
+        cm = ekf._compiled_model if ekf.compiled else None
+        self._array_theta = cm is not None         # compiled model code takes theta as the array
+        self.lin, self._fused = ekf._lin[nd], None
+        rk4s = ekf._step
+        if cm is not None:                          # the same generated code compiled (ident.compiled)
+            self.lin, step_c = cm[f"lin{nd}"], cm["step"]
+            self._fused = cm[f"predict{nd}"] if not smoother else None
+
+            def rk4s(s, ca, cm_, cb, wa, wm, wb, th, hs, f):
+                return list(step_c(tuple(s), ca, cm_, cb, wa, wm, wb, th, hs, f))
+        self.rk4 = rk4s
+        # work arrays, allocated once: [F | G] and its composition, [A | B], M, the update's
+        self.Ftot, self.Atop, self.Fsub, self.Mbuf = (np.zeros((nd, n)) for _ in range(4))
+        self.Abuf, self.phibuf = np.empty(nd * nd), np.empty(len(ekf.theta0))
+        self.PCt, self.S, self.KT, self.UT = np.empty((n, m)), np.empty((m, m)), np.empty((m, n)), np.empty((m, n))
+        self.dx = np.empty(n)
+        self.sa = np.empty(6)
+        self.free = np.ascontiguousarray(ekf.free, dtype=np.int64)
+        self.WsM = ekf._WsM
+        self.smoother, self.hist_every = smoother, max(1, hist_every)
+        self._h_last = None
+        self.k = -1
+
+    # -- the estimate so far ----------------------------------------------------------------
+    @property
+    def theta(self) -> np.ndarray:
+        """All coefficients: theta0 with the free ones at theta0 + scale z (eq. 18)."""
+        return self.thv.copy()
+
+    @property
+    def Pzz(self) -> np.ndarray:
+        return 0.5 * (self.P[self.nd:, self.nd:] + self.P[self.nd:, self.nd:].T)
+
+    @property
+    def theta_std(self) -> np.ndarray:
+        """Std of the free coefficients."""
+        return self.ekf.scale * np.sqrt(np.clip(np.diag(self.Pzz), 0.0, None))
+
+    def levels(self) -> dict:
+        """Per channel, the mean of y_a^2 / S_aa over its updates so far (about 1 if consistent)."""
+        return {c: float(self.csum[i] / self.ccount[i]) for i, c in enumerate(self.channels) if self.ccount[i]}
+
+    # -- the pass ---------------------------------------------------------------------------
+    def start(self, t: float, y, c, w, initial) -> None:
+        """The first sample: the dynamic block from ``initial`` = (x0, var0) (ident.data.
+        initial_dynamic_state: a None variance is the channel's measurement noise), the
+        coefficient block (z, Pzz) from the ekf; then the update with y."""
+        ekf, nd, n = self.ekf, self.nd, self.n
+        x0, var = initial
+        self.s = list(x0[:nd]) + [0.0] * (6 - nd)
+        P = self.P = np.zeros((n, n))
+        idl = self.idx.tolist()
+        for i in range(nd):
+            P[i, i] = var[i] if var[i] is not None else self.rdiag[idl.index(i)]
+        P[nd:, nd:] = ekf.Pzz
+        self.z = ekf.z.copy()
+        self.thv = ekf.theta0.copy()
+        self.thv[ekf.free] = ekf.theta0[ekf.free] + ekf.scale * self.z     # theta = theta0 + scale z
+        self.th = self.thv if self._array_theta else self.thv.tolist()
+        m = len(self.idx)
+        self.csum, self.ccount = np.zeros(m), np.zeros(m, dtype=np.int64)
+        self._nis, self._dof, self._t, self._states = [], [], [], []
+        self._z_hist, self._t_hist = [], []
+        self._xs_f, self._Ps_f, self._xs_p, self._Ps_p, self._Fs = [], [], [], [], []
+        self._over = 0
+        self._in_sa = False
+        self.k = 0
+        self._c2 = c                      # the controls one sample before the previous ("staircase")
+        self._prev = (float(t), tuple(c), tuple(w))
+        self._t.append(float(t))
+        e, mk = self.update(y)
+        self.record(0, e, mk)
+
+    def step(self, t: float, y, c, w, nsub: int | None = None, inputs=None) -> tuple[float, int]:
+        """One more sample: predict from the previous one to t, update with y, record.
+        Returns (NIS, channels used).  IdentificationError (trial, time) on divergence or a
+        time not after the previous sample's.  nsub, inputs: the interval's sub-steps and
+        ``interval_inputs``, when the caller has them already (run_trial: for the whole trial)."""
+        if self.k < 0:
+            raise RuntimeError("TrialFilter.step before start")
+        t0, c0, w0 = self._prev
+        k = self.k + 1
+        if nsub is None:
+            nsub = interval_substeps(t - t0, self.sub_step, self.name, t0, k)
+        self.predict(t - t0, nsub, c0, c, w0, w, self._c2, inputs)
+        self._c2, self._prev, self.k = c0, (t, c, w), k
+        self._t.append(t)
+        e, mk = self.update(y)
+        self.record(k, e, mk)
+        return e, mk
+
+    def predict(self, h: float, nsub: int, c0, c1, w0, w1, cprev, inputs=None) -> None:
+        """X(k|k-1) by RK4 over nsub sub-steps of h (controls and wind c0 -> c1, w0 -> w1 as
+        the hold says), [F | G] composed over the sub-steps (eq. 16), P(k|k-1) (eq. 15)."""
+        st, nd, kern = self.settings, self.nd, self.kern
+        hs = h / nsub
+        if self._h_last is None or abs(h - self._h_last) > 1e-12 * h:     # a new interval length
+            self._h_last, self._h2, self._qsh = h, 0.5 * hs * hs, self.qs * h
+        h2, qsh, qzh = self._h2, self._qsh, self.qz * h
+        th, Ftot, Atop, Fsub, Mbuf, P = self.th, self.Ftot, self.Atop, self.Fsub, self.Mbuf, self.P
+        self._in_sa = self._fused is not None and nsub == 1
+        if nsub == 1 and inputs is None:
+            inputs = interval_inputs(c0, c1, w0, w1, h, st.hold, self.delay)
+        if self._in_sa:         # the whole prediction below in one compiled call (ident.compiled.predict4/6)
+            ca, cm, cb, wa, wm, wb = inputs
+            self._fused(self.sa, ca, cm, cb, wa, wm, wb, th, hs, h2, Ftot, Atop, Fsub, self.Abuf, self.phibuf,
+                        self.WsM, self.free, P, Mbuf, qsh, qzh)
+        else:
+            s = self.s
+            for j in range(nsub):
+                if nsub == 1:
+                    ca, cm, cb, wa, wm, wb = inputs
+                else:
+                    ca, cm, cb, wa, wm, wb = _sub_inputs(c0, c1, w0, w1, j, nsub, st.hold, self.dfr, cprev, h)
+                f, A, phi = self.lin(s[0], s[1], s[2], s[3], ca, wa, th)      # f, A = df/ds, phi at the start
+                if self._array_theta:
+                    self.Abuf[:] = A
+                    self.phibuf[:] = phi
+                    A, phi = self.Abuf, self.phibuf
+                kern.transition(Ftot, Atop, Fsub, A, phi, self.WsM, self.free, hs, h2, j == 0)   # [F | G]
+                s = self.rk4(s, ca, cm, cb, wa, wm, wb, th, hs, f)              # X(k|k-1)
+            self.s = s
+            if self.dense:
+                from .ekf_numpy import predict_dense
+                predict_dense(P, Ftot, self.qs * h, qzh)                      # P = Phi P Phi^T + Q
+            else:
+                kern.predict(P, Ftot, Mbuf, qsh, qzh)                         # the same, block-wise
+        if self.smoother:
+            self._Fs.append(Ftot.copy())
+            self._xs_p.append(np.concatenate([self.s[:nd], self.z]))
+            self._Ps_p.append(P.copy())
+
+    def update(self, y) -> tuple[float, int]:
+        """K = P C^T (C P C^T + R)^-1; X += K (y - C X); Joseph-form P (eq. 15), with the
+        channels measured in y; theta = theta0 + scale z.  Returns (NIS, channels used)."""
+        kern = self.kern
+        if type(y) is not np.ndarray:
+            y = np.asarray(y, dtype=float)
+        if self._state_array:
+            if not self._in_sa:
+                self.sa[:] = self.s
+            x = self.sa
+        else:
+            x = self.s
+        e, info, mk = kern.update(self.P, x, y, self.ipsi, self.idx, self.rdiag, self.PCt, self.S, self.KT, self.UT,
+                                  self.dx, self.z, self.thv, self.ekf.theta0, self.ekf.scale, self.free, self.csum,
+                                  self.ccount)
+        if info:
+            self._fail("the innovation covariance C P C^T + R is not positive definite")
+        if x is self.sa:
+            self.s = self.sa.tolist()
+        if not self._array_theta:
+            self.th = self.thv.tolist()
+        return e, mk
+
+    def record(self, k: int, e: float, mk: int) -> None:
+        """The pass's bookkeeping after sample k's update: NIS and channels, divergence checks
+        (NaN, NIS far out for nis_steps in a row, state out of range, P not positive definite
+        every check_every samples), the state and coefficient history, the smoother's inputs."""
+        st, s, nd = self.settings, self.s, self.nd
+        if k > 0:
+            self._nis.append(e)
+            self._dof.append(mk)
+            if not math.isfinite(e + s[0] + s[1] + s[2] + s[3]):
+                self._fail("the filter produced NaN or infinity (state or covariance)")
+            if mk == 0:
+                pass
+            elif e > self.nis_limits[mk]:
+                self._over += 1
+                if self._over >= st.nis_steps:
+                    self._fail(_nis_reason(self.nis_limits[mk], self._over, e))
+            else:
+                self._over = 0
+        lu, lv, lr = self.limits
+        if abs(s[0]) > lu or abs(s[1]) > lv or abs(s[2]) > lr:
+            _check_state(s, self.limits, lambda reason, _k: self._fail(reason), k)
+        if k % st.check_every == 0:
+            _check_pd(self.P, lambda reason, _k: self._fail(reason), k)
+        self._states.append(s[:nd])
+        if k % self.hist_every == 0:
+            self._z_hist.append(self.z.copy())
+            self._t_hist.append(self._t[-1])
+        if self.smoother:
+            self._xs_f.append(np.concatenate([s[:nd], self.z]))
+            self._Ps_f.append(self.P.copy())
+            if k == 0:
+                self._xs_p.append(None)
+                self._Ps_p.append(None)
+
+    def _fail(self, reason: str):
+        raise IdentificationError(reason, trial=self.name, time_s=self._t[-1])
+
+    def finish(self) -> TrialRun:
+        """End of the trial: P checked, the coefficient block (z, Pzz) handed back to the ekf,
+        the TrialRun (NIS, levels, history, states; smoothed states with the smoother)."""
+        if self.k < 0:
+            raise RuntimeError("TrialFilter.finish before start")
+        if self.k % self.settings.check_every != 0:
+            _check_pd(self.P, lambda reason, _k: self._fail(reason), self.k)
+        ekf, nd = self.ekf, self.nd
+        ekf.z = self.z
+        ekf.Pzz = self.Pzz
+        nf = ekf.nf
+        t = np.array(self._t)
+        run = TrialRun(name=self.name, t=t, channels=self.channels, nis=np.array(self._nis, dtype=float),
+                       dof=np.array(self._dof, dtype=np.int64), levels=self.levels(),
+                       z_hist=np.array(self._z_hist).reshape(-1, nf), t_hist=np.array(self._t_hist),
+                       states=np.array(self._states))
+        if self.smoother:
+            n = self.n
+            xs_p, Ps_p = list(self._xs_p), list(self._Ps_p)
+            xs_p[0], Ps_p[0] = np.zeros(n), np.zeros((n, n))
+            Fs = np.array(self._Fs).reshape(-1, nd, n)
+            xs, Pd = rts_smooth(np.array(self._xs_f), np.array(self._Ps_f), np.array(xs_p), np.array(Ps_p), Fs, nd)
             run.smoothed, run.smoothed_std = xs[:, :nd], np.sqrt(np.clip(Pd, 0, None))
         return run
 
 
-def update_subset(P, s, z, zk, idx, rdiag, ipsi, csum=None, ccount=None) -> tuple[float, int]:
-    """Measurement update (eq. 15) with only the channels measured at this sample (zk finite):
-    the same equations as the full update of ``AugmentedEKF.run_trial`` on the rows of C and R
-    that remain.  Updates P (Joseph form), the dynamic state list s and z in place; returns
-    (NIS, number of channels used); with no channel, nothing changes and NIS is 0; NIS is NaN
-    (and nothing changes) when C P C^T + R is not positive definite."""
-    from scipy.linalg.lapack import dpotrf, dpotrs
-    sel = np.nonzero(np.isfinite(zk))[0]
-    if sel.size == 0:
-        return 0.0, 0
-    nd = P.shape[0] - len(z)
-    ii = np.asarray(idx)[sel]
-    y = np.asarray(zk, dtype=float)[sel] - np.asarray(s, dtype=float)[ii]
-    if ipsi >= 0 and ipsi in sel:
-        j = int(np.nonzero(sel == ipsi)[0][0])
-        y[j] = wrap(y[j])
-    Rk = np.diag(np.asarray(rdiag, dtype=float)[sel])
-    PCt = P[:, ii]                                   # P C^T
-    S = PCt[ii, :] + Rk                              # C P C^T + R
-    if csum is not None:                             # innovation levels, y_a^2 / S_aa per channel
-        csum[sel] += y * y / np.diag(S)
-        ccount[sel] += 1
-    L, info = dpotrf(S, lower=1)
-    if info != 0:
-        return math.nan, int(sel.size)
-    Kt, _ = dpotrs(L, PCt.T, lower=1)                # K^T = S^-1 (P C^T)^T
-    K = Kt.T
-    dx = K @ y
-    U = 0.5 * K @ S - PCt                            # Joseph form: P + K U^T + U K^T
-    V = K @ U.T
-    P += V
-    P += V.T
-    for i in range(nd):
-        s[i] += float(dx[i])
-    z += dx[nd:]
-    w = np.linalg.solve(S, y)
-    return float(y @ w), int(sel.size)
+def _hold_step(trial: TrialData, st: FilterSettings) -> float:
+    """The propagation sub-step of a trial: max_substep, or its meta "dt" for the staircase hold."""
+    step = st.max_substep
+    if st.hold == "staircase":
+        try:
+            step = float((trial.meta or {}).get("dt", st.max_substep))
+        except (TypeError, ValueError):
+            step = st.max_substep
+    return step
+
+
+def interval_inputs(c0, c1, w0, w1, h: float, hold: str, delay: float = 0.0):
+    """Controls and wind (tuples) at the start, middle and end of the interval of length h
+    between two samples (c0, w0) -> (c1, w1): held at the first ("zoh", "staircase"), or on
+    the straight line between them shifted by ``delay`` ("linear"); the wind direction the
+    short way.  The same numbers as ``hold_inputs`` gives for that interval."""
+    if hold in ("zoh", "staircase"):
+        c, w = tuple(c0), tuple(w0)
+        return c, c, c, w, w, w
+    d = float(np.angle(np.exp(1j * (w1[1] - w0[1]))))          # as hold_inputs, to the last bit
+    out = []
+    for a in (0.0, 0.5, 1.0):
+        f = a - delay / h
+        out.append(tuple(p + f * (q - p) for p, q in zip(c0, c1)))
+        out.append((w0[0] + f * (w1[0] - w0[0]), w0[1] + f * d))
+    cs, ws, cm, wm, ce, we = out
+    return cs, cm, ce, ws, wm, we
+
 
 
 def trial_delay(trial: TrialData, delay: float | None) -> float:
@@ -916,25 +897,33 @@ def substeps(trial: TrialData, hold: str, max_substep: float) -> list:
             step = float((trial.meta or {}).get("dt", max_substep))
         except (TypeError, ValueError):
             step = max_substep
-    if not (math.isfinite(step) and step > 0):
-        raise IdentificationError(f"the propagation step must be a positive number of seconds, got {step!r} "
-                                  "(max_substep, or meta 'dt' with hold 'staircase')", trial=trial.name)
     out, total = [0], 0
     for k in range(1, len(tl)):
-        gap = tl[k] - tl[k - 1]
-        n = gap / step
-        if not n <= MAX_SUBSTEPS_PER_SAMPLE:        # also inf / nan (a gap too large for a float)
-            raise IdentificationError(
-                f"the {gap:.4g} s between samples {k - 1} and {k} would need {n:.3g} propagation sub-steps "
-                f"of {step:g} s (at most {MAX_SUBSTEPS_PER_SAMPLE} per sample): the time column is not a "
-                "plausible trial's (split the log at the gap)", trial=trial.name, time_s=tl[k - 1])
-        n = max(1, int(math.ceil(n - 1e-6)))
+        n = interval_substeps(tl[k] - tl[k - 1], step, trial.name, tl[k - 1], k)
         total += n
         out.append(n)
     if total > MAX_SUBSTEPS_PER_TRIAL:
         raise IdentificationError(f"the trial's {tl[-1] - tl[0]:.4g} s would need {total} propagation sub-steps "
                                   f"of {step:g} s (at most {MAX_SUBSTEPS_PER_TRIAL} per trial)", trial=trial.name)
     return out
+
+
+def interval_substeps(gap: float, step: float, name: str = "", t0: float | None = None, k: int = 0) -> int:
+    """Sub-steps of at most ``step`` over the ``gap`` seconds from sample k-1 (time t0) to k;
+    IdentificationError for a step that is not a positive number or a gap that would need
+    more than MAX_SUBSTEPS_PER_SAMPLE (or is not positive)."""
+    if not (math.isfinite(step) and step > 0):
+        raise IdentificationError(f"the propagation step must be a positive number of seconds, got {step!r} "
+                                  "(max_substep, or meta 'dt' with hold 'staircase')", trial=name or None)
+    if not gap > 0:
+        raise IdentificationError(f"time is not strictly increasing at sample {k}", trial=name or None, time_s=t0)
+    n = gap / step
+    if not n <= MAX_SUBSTEPS_PER_SAMPLE:        # also inf / nan (a gap too large for a float)
+        raise IdentificationError(
+            f"the {gap:.4g} s between samples {k - 1} and {k} would need {n:.3g} propagation sub-steps "
+            f"of {step:g} s (at most {MAX_SUBSTEPS_PER_SAMPLE} per sample): the time column is not a "
+            "plausible trial's (split the log at the gap)", trial=name or None, time_s=t0)
+    return max(1, int(math.ceil(n - 1e-6)))
 
 
 def hold_inputs(trial: TrialData, hold: str, delay: float = 0.0):
@@ -1041,3 +1030,6 @@ def rts_smooth(xf, Pf, xp, Pp, Fs, nd):
         Ps = Pf[k] + Ck @ (Ps - Pp[k + 1]) @ Ck.T
         dvar[k] = np.diag(Ps)
     return xs, dvar
+
+
+from .ekf_numpy import update_subset  # noqa: E402,F401  (the numpy path; here for its old callers)

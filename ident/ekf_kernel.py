@@ -3,9 +3,10 @@
 The filter's model code (the generated linearisation and RK4 of sim.mmg) stays Python; what
 is compiled here is the rest of a step, which in numpy is some thirty calls on small arrays
 whose call overhead, not arithmetic, dominates (35 states, 4 measurements).  Same equations,
-same names and same order as the numpy path of ``AugmentedEKF.run_trial`` (ident/ekf.py,
-whose module docstring derives them); tests/test_ident_ekf_kernel.py checks the two agree to
-1e-10 and the benchmark (bench/bench_ident.py) times both.
+same names, signatures and order as the numpy path (ident/ekf_numpy.py), both called by
+``ident.ekf.TrialFilter`` (ident/ekf.py, whose module docstring derives the equations);
+tests/test_ident_ekf_kernel.py checks the two agree to 1e-10 and the benchmark
+(bench/bench_ident.py) times both.
 
 Three functions, each one call from the filter's loop:
 
@@ -137,12 +138,13 @@ def wrap(a):
 
 
 @_jit
-def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, scale, free, csum, ccount):
-    """Measurement update (eq. 15) of sample k for C selecting the states ``idx``; R = diag(rdiag).
+def update(P, x, yk, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, scale, free, csum, ccount):
+    """Measurement update (eq. 15) of one sample yk (m,) for C selecting the states ``idx``;
+    R = diag(rdiag).
 
-    Only the channels with a sample at k take part (a NaN in meas[k] is a channel not measured
-    at that time: C and R shrink to the rest; with none, nothing changes).
-    x: the dynamic state (predicted in, updated out); the innovation y = meas[k] - C x, its
+    Only the channels with a sample take part (a NaN in yk is a channel not measured at that
+    time: C and R shrink to the rest; with none, nothing changes).
+    x: the dynamic state (predicted in, updated out); the innovation y = yk - C x, its
     heading component (channel ipsi, if >= 0) wrapped to (-pi, pi];
 
     S = C P C^T + R = L L^T (Cholesky; returns (nan, 1, mk) if S is not positive definite);
@@ -158,13 +160,13 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
     nd = n - nf
     if (PCt.shape[0] != n or PCt.shape[1] != m or S.shape[0] != m or KT.shape[0] != m or KT.shape[1] != n
             or UT.shape[0] != m or UT.shape[1] != n or dx.shape[0] != n or x.shape[0] < nd
-            or meas.shape[1] != m or rdiag.shape[0] != m or free.shape[0] != nf or csum.shape[0] != m
+            or yk.shape[0] != m or rdiag.shape[0] != m or free.shape[0] != nf or csum.shape[0] != m
             or ccount.shape[0] != m):
         raise ValueError("ekf_kernel.update: work array shapes do not match P and the measurement")
     sel = np.empty(m, dtype=np.int64)       # the channels measured at k
     mk = 0
     for a in range(m):
-        if np.isfinite(meas[k, a]):
+        if np.isfinite(yk[a]):
             sel[mk] = a
             mk += 1
     for i in range(n):
@@ -173,7 +175,7 @@ def update(P, x, meas, k, ipsi, idx, rdiag, PCt, S, KT, UT, dx, z, thv, theta0, 
         return 0.0, 0, 0
     y = np.empty(mk)
     for a in range(mk):
-        y[a] = meas[k, sel[a]] - x[idx[sel[a]]]
+        y[a] = yk[sel[a]] - x[idx[sel[a]]]
         if sel[a] == ipsi:
             y[a] = wrap(y[a])
     for i in range(n):
@@ -322,7 +324,7 @@ def warm() -> bool:
     transition(Ftot, Atop, Fsub, np.zeros(nd * nd), np.zeros(3), np.zeros((3, nf)), np.arange(nf), 0.1, 0.005, True)
     P = np.eye(n)
     predict(P, Ftot, Mbuf, np.zeros(nd), 0.0)
-    update(P, np.zeros(6), np.zeros((1, m)), 0, 3, np.arange(m), np.ones(m), np.empty((n, m)), np.empty((m, m)),
+    update(P, np.zeros(6), np.zeros(m), 3, np.arange(m), np.ones(m), np.empty((n, m)), np.empty((m, m)),
            np.empty((m, n)), np.empty((m, n)), np.empty(n), np.zeros(nf), np.zeros(3), np.zeros(3), np.ones(nf),
            np.arange(nf), np.zeros(m), np.zeros(m, dtype=np.int64))
     tangent_rk4(np.zeros((4, 1, 6, 6)), np.zeros((4, 1, 6, nf)), np.full(1, 0.1), np.ones(1, dtype=np.int64),

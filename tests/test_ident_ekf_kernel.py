@@ -93,7 +93,7 @@ def test_kernel_rejects_mismatched_work_arrays():
     n, nd, m = 10, 4, 4
     P = np.eye(n)
     with pytest.raises(ValueError, match="shapes"):
-        ekf_kernel.update(P, np.zeros(6), np.zeros((3, m)), 0, 3, np.arange(m), np.ones(m),
+        ekf_kernel.update(P, np.zeros(6), np.zeros(m), 3, np.arange(m), np.ones(m),
                           np.empty((n, m)), np.empty((m, m)), np.empty((n, m)),   # K^T given as (n, m)
                           np.empty((m, n)), np.empty(n), np.zeros(n - nd), np.zeros(6), np.zeros(6),
                           np.ones(n - nd), np.arange(n - nd), np.zeros(m), np.zeros(m, dtype=np.int64))

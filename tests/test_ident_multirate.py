@@ -161,7 +161,7 @@ def test_update_subset_is_the_textbook_update(zk):
         P2, xa, z2, th = P0.copy(), np.concatenate([x0[:nd], [0.0, 0.0]]), x0[nd:].copy(), np.zeros(nf)
         m = 4
         cs2, cc2 = np.zeros(m), np.zeros(m, dtype=np.int64)
-        e, info, mk2 = ekf_kernel.update(P2, xa, zk[None, :], 0, ipsi, idx.astype(np.int64), rdiag,
+        e, info, mk2 = ekf_kernel.update(P2, xa, zk, ipsi, idx.astype(np.int64), rdiag,
                                          np.empty((n, m)), np.empty((m, m)), np.empty((m, n)), np.empty((m, n)),
                                          np.empty(n), z2, th, np.zeros(nf), np.ones(nf), np.arange(nf), cs2, cc2)
         assert info == 0 and mk2 == me
