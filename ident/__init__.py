@@ -6,7 +6,7 @@ base_model=None) -> IdentificationResult``; errors ``IdentificationError``, ``Ca
 The names are imported on first use (PEP 562): ``import ident.identifiability`` or the CLI's
 ``validate`` do not load the options schema (pydantic) or the estimators.
 """
-_LAZY = {"identify": ".api", "IdentifyOptions": ".api", "IdentificationResult": ".result",
+_LAZY = {"identify": ".api", "IdentifyOptions": ".options", "IdentificationResult": ".result",
          "IdentificationError": ".errors", "Cancelled": ".errors"}
 
 __all__ = ["identify", "IdentifyOptions", "IdentificationResult", "IdentificationError", "Cancelled"]

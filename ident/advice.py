@@ -155,7 +155,7 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
 def advise_result(result, trials, candidates=None) -> dict:
     """``advise`` about an identification result: its model (the estimate), its free coefficients,
     prior standard deviations and measurement noise (the defaults with the result's meas_std)."""
-    from .ekf import DEFAULT_MEAS_STD
+    from .options import DEFAULT_MEAS_STD
     names = list(result.names)
     free = list(result.free)
     prior = {n: float(result.prior_std[names.index(n)]) for n in free}

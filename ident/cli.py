@@ -118,7 +118,8 @@ def _read_logs(paths):
 
 
 def cmd_fit(a) -> int:
-    from .api import IdentifyOptions, identify
+    from .api import identify
+    from .options import IdentifyOptions
     logs = _read_logs(a.trials)
     held_out = _read_logs(a.held_out or [])
     if held_out and not a.report:
@@ -226,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--calibrate", metavar="PARAMS",
                    help="with --method oe: sensor parameters fitted with the coefficients, comma-separated: "
                         "gnss_offset (the antenna's place, when the logs do not say), heading_bias (a compass error)")
-    f.add_argument("--options", help="JSON file of identify options (ident.api.IdentifyOptions)")
+    f.add_argument("--options", help="JSON file of identify options (ident.options.IdentifyOptions)")
     f.add_argument("--name", help="name of the identified model")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=cmd_fit)

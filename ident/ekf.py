@@ -86,6 +86,7 @@ from sim.units import DEG
 
 from .data import CHANNELS, STATE_INDEX, TrialData, initial_dynamic_state
 from .errors import IdentificationError
+from .options import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, HOLDS, KERNELS, FilterSettings  # noqa: F401 (ident.ekf's names)
 
 TWO_PI = 2.0 * math.pi
 # chi-square 99.9 % quantiles by degrees of freedom (scipy.stats.chi2.ppf(0.999, d); a table, so
@@ -101,20 +102,7 @@ def chi2_999(d: int) -> float:
     from scipy.stats import chi2
     return float(chi2.ppf(0.999, d))
 
-# Measurement noise standard deviations (SI) per channel: the defaults of sim.noise.NoiseModel.
-try:
-    from sim.noise import NoiseModel as _NM
-
-    _s = _NM().sigmas()          # (x, y, psi, u, v, r)
-    DEFAULT_MEAS_STD = {"x": _s[0], "y": _s[1], "psi": _s[2], "u": _s[3], "v": _s[4], "r": _s[5]}
-except ImportError:             # pragma: no cover - sim.noise is part of sim
-    DEFAULT_MEAS_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
-
-# Process noise (continuous, std per sqrt(s)) on the dynamic states: small, it stands for the
-# model's own discretisation error and keeps P well conditioned on noise-free data.
-DEFAULT_STATE_Q = {"u": 1e-3, "v": 1e-3, "r": 1e-5, "psi": 1e-6, "x": 1e-3, "y": 1e-3}
 STATE_LIMITS = {"u": 200.0, "v": 200.0, "r": 5.0}     # beyond these the filter has diverged
-HOLDS = ("linear", "zoh", "staircase")
 try:                            # actuator rates (1/s or rad/s) of the simulator, for "staircase"
     from sim.integrate import DEFAULT_ACTUATORS as _ACT
     RATES = tuple(float(r) for r in _ACT.rates())
@@ -361,37 +349,6 @@ def rk4(fp, s, c0, cm, c1, w0, wm, w1, th, h, k1=None):
 # Settings and per-trial record
 # ----------------------------------------------------------------------------------------
 
-@dataclass
-class FilterSettings:
-    """Tuning of the filter (SI).  meas_std: measurement noise std per channel (R = diag);
-    state_q: continuous process noise std per dynamic state (per sqrt s); theta_q: random walk
-    of the scaled coefficients z (per sqrt s; 0 = constant coefficients, eq. 18);
-    max_substep: longest RK4 / linearisation sub-step [s]; hold: "linear" or "zoh" for the
-    controls and wind between samples; control_delay_s: delay [s] of the interpolated controls
-    (None: half the simulator step when the log's meta has "dt", see trial_delay);
-    hold "staircase": sub-steps of the simulator's own step (meta "dt") with the controls held
-    over each at the position the rate-limited actuator had (sim.integrate.actuate rebuilt
-    from the samples: ``_rate_limited``) -- exactly the simulator's discretisation (for
-    consistency studies on simulated logs; about 5 times slower); covariance: "block" (default) or "dense" prediction;
-    nis_factor, nis_steps: divergence when NIS > nis_factor * chi2_0.999(m) for nis_steps
-    steps in a row; check_every: steps between Cholesky checks of P; kernel: "auto" (the
-    compiled ident.ekf_kernel where numba is installed, else numpy), "numba" or "numpy" --
-    the same equations either way (block-wise covariance; "dense" always runs numpy)."""
-
-    meas_std: dict = field(default_factory=lambda: dict(DEFAULT_MEAS_STD))
-    state_q: dict = field(default_factory=lambda: dict(DEFAULT_STATE_Q))
-    theta_q: float = 0.0
-    max_substep: float = 0.1
-    hold: str = "linear"
-    control_delay_s: float | None = None
-    covariance: str = "block"
-    nis_factor: float = 1000.0
-    nis_steps: int = 50
-    check_every: int = 100
-    kernel: str = "auto"
-
-
-KERNELS = ("auto", "numba", "numpy")
 
 
 def use_compiled(settings: FilterSettings) -> bool:
@@ -451,11 +408,7 @@ class AugmentedEKF:
 
     def __init__(self, model, free, theta0, scale, settings: FilterSettings | None = None):
         self.model = model
-        self.settings = settings or FilterSettings()
-        if self.settings.hold not in HOLDS:
-            raise ValueError(f"hold must be one of {HOLDS}")
-        if self.settings.covariance not in ("block", "dense"):
-            raise ValueError("covariance must be 'block' or 'dense'")
+        self.settings = FilterSettings.from_any(settings)     # the filter's own fields of any options
         self.compiled = use_compiled(self.settings)
         self.free = np.asarray(free, dtype=int)
         self.theta0 = np.asarray(theta0, dtype=float).copy()
@@ -599,12 +552,13 @@ class TrialFilter:
         self.idx = np.ascontiguousarray([STATE_INDEX[c] for c in self.channels], dtype=np.int64)
         m = len(self.idx)
         self.ipsi = self.channels.index("psi") if "psi" in self.channels else -1
-        rdiag = [st.meas_std[c] ** 2 for c in self.channels]
+        noise = st.noise_std
+        rdiag = [noise[c] ** 2 for c in self.channels]
         if not all(r > 0 for r in rdiag):
             raise IdentificationError("measurement noise std must be positive for every channel "
-                                      f"({dict((c, st.meas_std[c]) for c in self.channels)})", trial=name)
+                                      f"({dict((c, noise[c]) for c in self.channels)})", trial=name)
         self.rdiag = np.array(rdiag)                                  # R = diag
-        self.qs = np.array([st.state_q[c] ** 2 for c in CHANNELS[:nd]])   # Q of the states per second
+        self.qs = np.array([st.process_std[c] ** 2 for c in CHANNELS[:nd]])   # Q of the states per second
         self.qz = st.theta_q ** 2                                     # Q of z per second
         # divergence limit by the number of channels in an update (fewer where a sample is missing)
         self.nis_limits = [0.0] + [st.nis_factor * chi2_999(d) for d in range(1, m + 1)]

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from .data import INITIAL_STATE_STD_FACTOR, STATE_INDEX, TrialData, body_velocity_from_positions, start_fit
+from .options import CALIBRATION_NAMES
 from .ekf import DEFAULT_MEAS_STD, _sub_inputs, hold_inputs, make_param_deriv, rk4, substeps, trial_delay
 from .errors import Cancelled, IdentificationError
 
@@ -186,6 +187,8 @@ class _StartDiverges(Exception):
 
 CALIBRATIONS = {"gnss_offset": (("gnss_fwd_m", 10.0), ("gnss_stbd_m", 10.0)),
                 "heading_bias": (("heading_bias_rad", math.radians(2.0)),)}
+if tuple(CALIBRATIONS) != CALIBRATION_NAMES:       # the options' names (ident.options) are these
+    raise ImportError(f"ident.output_error.CALIBRATIONS {tuple(CALIBRATIONS)} != ident.options.CALIBRATION_NAMES")
 
 
 def _fit(model, trials, free, theta_start, prior_mean, prior_std, meas_std, max_nfev, hold, max_substep,

@@ -312,7 +312,7 @@ def _noise_md(result) -> list:
         if noise.get("given"):
             how += "; given: " + ", ".join(sorted(noise["given"]))
     else:
-        from .ekf import DEFAULT_MEAS_STD
+        from .options import DEFAULT_MEAS_STD
         used, how = {**DEFAULT_MEAS_STD, **(opts.get("meas_std") or {})}, "given (options meas_std, else the defaults)"
     logged = {c for tr in (getattr(result, "trials", None) or []) for c in (tr.get("channels") or [])}
     chans = [c for c in ("u", "v", "r", "psi", "x", "y") if c in used and (not logged or c in logged)]

@@ -291,21 +291,30 @@ def test_cancel_during_output_error(truth, logs):
     assert all(b >= a for a, b in zip(fr, fr[1:]))
 
 
-def test_options_and_filter_settings_share_names_and_defaults():
-    """IdentifyOptions carries the EKF's FilterSettings under the same names and defaults (the
-    two are one set of options seen from identify and from the filter)."""
-    import dataclasses
-
-    from ident.api import IdentifyOptions
-    from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, FilterSettings
-    fs = FilterSettings()
-    opts = IdentifyOptions()
-    shared = {f.name for f in dataclasses.fields(FilterSettings)} - {"check_every"}
-    missing = shared - set(IdentifyOptions.model_fields)
-    assert not missing, f"FilterSettings fields not settable through identify: {missing}"
-    for n in shared - {"meas_std", "state_q"}:
-        assert getattr(opts, n) == getattr(fs, n), n
+def test_options_and_filter_settings_are_one_definition():
+    """The filter's options are declared once (ident.options.FilterSettings): identify's options,
+    a stream's and the service's job options are subclasses with those very fields, and the
+    filter takes any of them (its own fields, meas_std and state_q completed with the defaults)."""
+    import ident.api
+    import ident.ekf
+    from app.identification.jobs import JobOptions
+    from ident.options import (DEFAULT_MEAS_STD, DEFAULT_STATE_Q, FilterSettings, IdentifyOptions, PriorOptions,
+                               StreamOptions)
+    assert ident.ekf.FilterSettings is FilterSettings and ident.api.IdentifyOptions is IdentifyOptions
+    for cls in (IdentifyOptions, StreamOptions, JobOptions):
+        assert issubclass(cls, FilterSettings) and issubclass(cls, PriorOptions)
+        for n, f in FilterSettings.model_fields.items():
+            assert cls.model_fields[n].annotation == f.annotation and cls.model_fields[n].default == f.default, n
+    assert set(StreamOptions.model_fields) == set(FilterSettings.model_fields) | set(PriorOptions.model_fields)
     built = IdentifyOptions(control_delay_s=0.01, kernel="numpy", theta_q=1e-3,
                             meas_std={"u": 0.2}).filter_settings()
+    assert type(built) is FilterSettings
     assert (built.control_delay_s, built.kernel, built.theta_q) == (0.01, "numpy", 1e-3)
     assert built.meas_std == {**DEFAULT_MEAS_STD, "u": 0.2} and built.state_q == DEFAULT_STATE_Q
+    assert FilterSettings().noise_std == DEFAULT_MEAS_STD     # channels left out: the defaults
+    with pytest.raises(ValueError, match="hold"):
+        FilterSettings(hold="cubic")
+    from sim.modelfile import default_model
+    m = default_model()
+    ekf = ident.ekf.AugmentedEKF(m, [0], m.theta, [1.0], IdentifyOptions(max_substep=0.05, passes=2))
+    assert type(ekf.settings) is FilterSettings and ekf.settings.max_substep == 0.05

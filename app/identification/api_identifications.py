@@ -43,7 +43,7 @@ class IdentificationCreate(BaseModel):
                                                       "report validates the model (default: none, and "
                                                       "the report validates on the fitted trials, saying so)")
     options: JobOptions = Field(default_factory=JobOptions,
-                                description="ident.api.IdentifyOptions (free, prior_std, passes, ...; the one "
+                                description="ident.options.IdentifyOptions (free, prior_std, passes, ...; the one "
                                             "schema of the identification options) and base_model_id (a "
                                             "stored model to start from; default 'default')")
 

@@ -46,7 +46,7 @@ from typing import Annotated
 
 from pydantic import ConfigDict, Field, ValidationError
 
-from ident.api import IdentifyOptions, options_error_text
+from ident.options import IdentifyOptions, options_error_text
 
 from ..core.store import Store
 
@@ -65,7 +65,7 @@ class QueueFull(RuntimeError):
 
 
 class JobOptions(IdentifyOptions):
-    """The ``options`` of an identification job: ident.api.IdentifyOptions (the one schema of
+    """The ``options`` of an identification job: ident.options.IdentifyOptions (the one schema of
     the identification options) and the service's ``base_model_id``."""
 
     model_config = ConfigDict(extra="forbid", title="JobOptions")
