@@ -161,6 +161,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         models.cleanup()
         jobs = JobManager(store, trials, models, settings)
         app.state.trials, app.state.models, app.state.jobs = trials, models, jobs
+        app.state.sessions_models = models.resolver()       # model id -> (id, model): telemetry's base models
+        from .identification.telemetry import TelemetryHub
+        telemetry = app.state.telemetry = TelemetryHub(store, trials, models)   # issue 15: live streams
         hub = StateHub(asyncio.get_running_loop(), settings.physics_hz, settings.stream_hz)
         # the recordings write through a connection of their own (WAL: readers never wait on them)
         recordings = Recordings(Store(settings.db_path), settings.track_s,
@@ -219,6 +222,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 reaper.cancel()
             predictor.stop()
             exercises.stop()
+            telemetry.shutdown()
             jobs.stop()
             loop.stop()
             recordings.stop()
@@ -245,7 +249,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 def include_routers(app: FastAPI) -> None:
     """Every router of the service, in one place (C2: add trials, identifications, models)."""
     from .core import api_health, pages
-    from .identification import api_identifications, api_models, api_trials
+    from .identification import api_identifications, api_models, api_telemetry, api_trials
     from .training import api_exercises, api_recordings, api_sessions, ws
     app.include_router(api_health.router)
     app.include_router(api_sessions.router)
@@ -254,6 +258,7 @@ def include_routers(app: FastAPI) -> None:
     app.include_router(api_trials.router)
     app.include_router(api_identifications.router)
     app.include_router(api_models.router)
+    app.include_router(api_telemetry.router)
     app.include_router(ws.router)
     app.include_router(pages.router)
 

@@ -1,0 +1,235 @@
+"""Telemetry streams over a WebSocket, and their REST routes (docs/protocol.md, "Telemetry").
+
+WS  /ws/telemetry?token=<instructor token>: ``start`` -> ``started``; ``sample`` / ``samples``;
+    ``estimate`` (server, at least once a second of stream time); ``error`` (a sample refused,
+    naming it: the stream goes on); ``end`` -> ``ended``.
+GET /api/telemetry                  the streams with their state (any role)
+GET /api/telemetry/{stream_id}      one, with its estimate history and track (live view)
+POST /api/telemetry/{stream_id}/freeze   the current estimate as a model -> {"model_id"} (instructor)
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+import time
+
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
+
+from ident.online import SampleError, check_columns, parse_sample
+from ident.options import StreamOptions, options_error_text
+
+from ..core.auth import Role, require_any, require_instructor
+from ..training.protocol import CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_UNAUTHORIZED
+from .telemetry import TelemetryHub
+
+router = APIRouter(tags=["telemetry"])
+
+
+def hub_of(app) -> TelemetryHub:
+    st = app.state
+    if getattr(st, "telemetry", None) is None:
+        st.telemetry = TelemetryHub(st.store, st.trials, st.models)
+    return st.telemetry
+
+
+@router.get("/api/telemetry")
+def list_streams(request: Request, role: Role = Depends(require_any)) -> list[dict]:
+    """Every stream since the service started, newest first, with its state and latest estimate."""
+    hub = hub_of(request.app)
+    return [s.public() for s in sorted(hub.streams.values(), key=lambda s: -s.created_at)]
+
+
+@router.get("/api/telemetry/{stream_id}")
+def get_stream(stream_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
+    st = hub_of(request.app).streams.get(stream_id)
+    if st is None:
+        raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
+    return st.public(full=True)
+
+
+@router.post("/api/telemetry/{stream_id}/freeze")
+def freeze_stream(stream_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
+    """Store the stream's current estimate as a model (covariance and provenance: stream, time)."""
+    hub = hub_of(request.app)
+    st = hub.streams.get(stream_id)
+    if st is None:
+        raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
+    _, base = request.app.state.sessions_models(st.base_model_id)
+    try:
+        mid = hub.freeze(st, base)
+    except ValueError as e:
+        raise HTTPException(409, str(e)) from None
+    return {"model_id": mid, "t_s": st.frozen[-1]["t_s"]}
+
+
+class _Bucket:
+    def __init__(self, rate: float, burst: float):
+        self.rate, self.burst, self.level, self.t = rate, burst, burst, time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level < 1.0:
+            return False
+        self.level -= 1.0
+        return True
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry_socket(websocket: WebSocket, token: str | None = None):
+    app = websocket.app
+    hub = hub_of(app)
+    lim = hub.limits
+    await websocket.accept()
+    if app.state.tokens.role_of(token) is not Role.instructor:
+        await websocket.close(CLOSE_UNAUTHORIZED, "the instructor token is needed (?token=)")
+        return
+    out: asyncio.Queue = asyncio.Queue(maxsize=1000)
+    st = None
+    bucket = _Bucket(lim.max_messages_per_s, 2 * lim.max_messages_per_s)
+
+    async def pump():
+        while True:
+            msg = await out.get()
+            await websocket.send_text(json.dumps(msg))
+
+    pump_task = asyncio.create_task(pump())
+
+    async def error(detail: str, **kw):
+        await out.put({"type": "error", "detail": detail, **kw})
+
+    try:
+        while True:
+            text = await websocket.receive_text()
+            if len(text) > lim.max_message_bytes:
+                await websocket.close(CLOSE_TOO_BIG, f"message over {lim.max_message_bytes} bytes")
+                break
+            if not bucket.take():
+                await websocket.close(CLOSE_POLICY, f"more than {lim.max_messages_per_s:g} messages a second")
+                break
+            try:
+                m = json.loads(text)
+            except ValueError:
+                await error("not JSON")
+                continue
+            kind = m.get("type") if isinstance(m, dict) else None
+            if st is None:
+                if kind != "start":
+                    await error("the first message must be {\"type\": \"start\", \"name\", \"options\"}")
+                    continue
+                st = await _start(app, hub, m, error)
+                if st is not None:
+                    st.listeners.append(out)
+                    await out.put({"type": "started", "stream_id": st.id, "trial_id": st.trial_id,
+                                   "columns": list(st.columns)})
+                continue
+            if st.state != "running":
+                await error("the stream has ended")
+                continue
+            if kind in ("sample", "samples"):
+                rows_in = [m] if kind == "sample" else m.get("rows")
+                if not isinstance(rows_in, list):
+                    await error("samples: 'rows' must be a list")
+                    continue
+                if len(rows_in) > lim.max_rows_per_message:
+                    await error(f"samples: at most {lim.max_rows_per_message} rows a message, got {len(rows_in)}")
+                    continue
+                good, last = [], st.last_t
+                for i, r in enumerate(rows_in):
+                    if st.samples + len(good) >= lim.max_samples:
+                        await error(f"the stream has its {lim.max_samples} samples (the limit); end it and "
+                                    "start another")
+                        break
+                    try:
+                        row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
+                                           st.columns, last)
+                    except SampleError as e:
+                        t = r.get("time_s") if isinstance(r, dict) else None
+                        await error(f"sample refused: {e}", index=i, time_s=t if isinstance(t, (int, float)) else None,
+                                    field=e.field)
+                        continue
+                    good.append(row)
+                    last = row["time_s"]
+                if good:
+                    hub.add(st, good)
+            elif kind == "end":
+                hub.end(st, "ended")
+                await out.put({"type": "ended", "stream_id": st.id, "trial_id": st.trial_id, "samples": st.samples})
+                await _drain(st, out, timeout=30.0)
+                break
+            else:
+                await error(f"unknown message type {str(kind)[:40]!r}; expected sample, samples or end")
+    except WebSocketDisconnect:
+        pass
+    finally:
+        if st is not None:
+            if st.state == "running":
+                hub.end(st, "broken")
+            if out in st.listeners:
+                st.listeners.remove(out)
+        try:
+            await asyncio.wait_for(_flush(out), 2.0)
+        except (asyncio.TimeoutError, Exception):  # noqa: BLE001
+            pass
+        pump_task.cancel()
+        try:
+            await websocket.close()
+        except Exception:  # noqa: BLE001 - already closed
+            pass
+
+
+async def _flush(out: asyncio.Queue):
+    while not out.empty():
+        await asyncio.sleep(0.02)
+
+
+async def _drain(st, out, timeout: float):
+    """After ``end``: wait (bounded) for the filter's last estimate to reach the client."""
+    t0 = time.monotonic()
+    n = len(st.history)
+    while time.monotonic() - t0 < timeout:
+        if st.history and st.history[-1].get("samples") == st.samples and len(st.history) >= n:
+            break
+        if st.filter_error:
+            break
+        await asyncio.sleep(0.05)
+    await _flush(out)
+
+
+async def _start(app, hub, m, error):
+    lim = hub.limits
+    if hub.running() >= lim.max_streams:
+        await error(f"{lim.max_streams} streams are running (the limit): end one first")
+        return None
+    name = m.get("name") or f"stream {time.strftime('%Y-%m-%d %H:%M:%S')}"
+    if not isinstance(name, str) or len(name) > 100 or not name.isprintable():
+        await error("start: 'name' must be a printable string of at most 100 characters")
+        return None
+    try:
+        opts = StreamOptions.model_validate(m.get("options") or {})
+    except Exception as e:  # noqa: BLE001 - pydantic's ValidationError
+        await error("start: " + (options_error_text(e, known=StreamOptions.model_fields)
+                                 if hasattr(e, "errors") else str(e)))
+        return None
+    base_id = m.get("base_model_id") or "default"
+    try:
+        base_id, base = app.state.sessions_models(base_id)
+    except Exception as e:  # noqa: BLE001 - UnknownModel
+        await error(f"start: {e}")
+        return None
+    try:
+        cols = check_columns(m.get("columns") or ("time_s", "x_m", "y_m", "heading_deg", "u_mps", "v_mps",
+                                                  "r_degps", "rudder_deg", "pitch_port", "pitch_stbd",
+                                                  "bow_thruster", "wind_speed_mps", "wind_from_deg"))
+    except SampleError as e:
+        await error(f"start: {e}", field=e.field)
+        return None
+    if opts.free:
+        unknown = [n for n in opts.free if n not in base.coefficient_names]
+        if unknown:
+            await error(f"start: free coefficient(s) {unknown} are not in the base model {base_id!r}")
+            return None
+    from sim.modelfile import model_to_dict
+    return hub.open(name.replace(",", " "), base_id, opts.model_dump(exclude_unset=True), cols, model_to_dict(base))
