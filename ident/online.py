@@ -117,7 +117,10 @@ class OnlineIdentifier:
         self.columns = check_columns(columns)
         self.model = base_model
         names = list(base_model.coefficient_names)
-        free_names = list(self.opts.free) if self.opts.free else names
+        theta_b = np.asarray(base_model.theta, dtype=float)
+        # free: the given ones; else every coefficient with a prior (a guess of 0 needs its prior_std)
+        free_names = (list(self.opts.free) if self.opts.free else
+                      [n for n, v in zip(names, theta_b) if v != 0.0 or n in self.opts.prior_std])
         unknown = [n for n in free_names if n not in names]
         if unknown:
             raise ValueError(f"free coefficient(s) {unknown} are not in the base model's structure")

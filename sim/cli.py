@@ -287,8 +287,71 @@ def metrics_table(truth: TrialLog, logged: TrialLog | None = None) -> str:
 
 
 # -- main ---------------------------------------------------------------------------------
+STREAM_HELP = """acv-sim stream: a simulated sea trial sent to a telemetry endpoint (docs/protocol.md).
+
+    acv-sim stream [--url http://127.0.0.1:8000] --token INSTRUCTOR_TOKEN [--speed 20]
+                   [--name NAME] [--options FILE.json] (LOG.csv | COMMAND ARGS...)
+
+LOG.csv: an existing trial log; or an acv-sim COMMAND with its arguments (zigzag 15, turn 25
+--wind 10@45 --model hidden.json, ...: simulated with the default measurement noise unless
+--noise none, the craft its --model, e.g. a hidden model file).  --speed: times real time."""
+
+
+def stream_main(argv: list) -> int:
+    """acv-sim stream (the WebSocket client is ident.stream_client: sim itself stays numpy/scipy)."""
+    import argparse
+    import tempfile
+    sp = argparse.ArgumentParser(prog="acv-sim stream", description=STREAM_HELP,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sp.add_argument("--url", default="http://127.0.0.1:8000")
+    sp.add_argument("--token", required=True, help="the instructor token")
+    sp.add_argument("--speed", type=_positive, default=1.0, help="times real time (default 1)")
+    sp.add_argument("--name", default=None)
+    sp.add_argument("--options", metavar="FILE.json", help="the stream's options (ident.options.StreamOptions)")
+    sp.add_argument("what", nargs=argparse.REMAINDER, help="LOG.csv, or an acv-sim command and its arguments")
+    a = sp.parse_args(argv)
+    if not a.what:
+        sp.error("give a trial log (LOG.csv) or an acv-sim command (e.g. zigzag 15)")
+    from .triallog import TrialLogError, read_trial_log
+    if a.what[0].endswith(".csv") and len(a.what) == 1:
+        path = Path(a.what[0])
+    else:
+        path = Path(tempfile.mkdtemp(prefix="acv-stream-")) / "trial.csv"
+        if main([*a.what, "--out", str(path)]) != 0:
+            return 1
+    try:
+        log = read_trial_log(path.read_bytes(), name=path.name)
+    except (OSError, TrialLogError) as e:
+        sp.error(f"{path}: {e}")
+    options = json.loads(Path(a.options).read_text()) if a.options else {}
+    if "control_delay_s" not in options and "model" in (log.meta or {}) and (log.meta or {}).get("dt"):
+        options["control_delay_s"] = 0.5 * float(log.meta["dt"])   # as ident.ekf.trial_delay: a stream has no meta
+    try:
+        from ident.stream_client import stream_log
+    except ImportError as e:
+        print(f"acv-sim stream: needs the identification package and websockets ({e})", file=sys.stderr)
+        return 1
+    url = a.url.replace("http://", "ws://").replace("https://", "wss://")
+    est = {}
+
+    def show(m):
+        if m["type"] == "estimate" and m.get("t_s") is not None:
+            n = sum(c["status"] == "identified" for c in m["coefficients"].values())
+            print(f"t={m['t_s']:7.1f} s  {n}/{len(m['coefficients'])} coefficients identified", flush=True)
+            est.update(m)
+        elif m["type"] == "error":
+            print(f"error: {m.get('detail')}", file=sys.stderr, flush=True)
+
+    out = stream_log(url, a.token, log, speed=a.speed, name=a.name or path.stem, options=options, on_message=show)
+    print(f"stream {out['started']['stream_id']}: trial {out['started']['trial_id']}, {len(log.t)} samples, "
+          f"{out['estimates']} estimates, {len(out['errors'])} errors")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["stream"]:
+        return stream_main(argv[1:])
     p = build_parser()
     a = p.parse_args(argv)
     sp = p.subcommand_parsers[a.command]     # its errors name the subcommand

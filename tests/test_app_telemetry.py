@@ -181,3 +181,17 @@ def test_bad_samples_are_refused_by_name_and_the_stream_goes_on(server, hidden):
         with pytest.raises(Exception):
             ws.send(json.dumps({"type": "start"}))
             ws.recv(timeout=10)
+
+
+def test_acv_sim_stream_sends_a_simulated_trial(server):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "sim.cli", "stream", "--url", server.url(""), "--token", INSTRUCTOR,
+                        "--speed", "50", "zigzag", "10", "--duration-s", "20", "--model", "mmg"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("stream ")][-1]
+    tid = line.split("trial ")[1].split(",")[0]
+    stored = read_trial_log((server.data_dir / "trials" / f"stream-{tid}.csv").read_bytes())
+    assert len(stored.t) == 201 and int(line.split(" samples")[0].rsplit(" ", 1)[1]) == 201
+    assert "estimates, 0 errors" in line and "coefficients identified" in r.stdout

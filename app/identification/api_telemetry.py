@@ -121,6 +121,9 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
                     continue
                 st = await _start(app, hub, m, error)
                 if st is not None:
+                    t_ready = time.monotonic()      # "started" once the filter process is up (bounded wait)
+                    while st.estimate is None and st.filter_error is None and time.monotonic() - t_ready < 60.0:
+                        await asyncio.sleep(0.05)
                     st.listeners.append(out)
                     await out.put({"type": "started", "stream_id": st.id, "trial_id": st.trial_id,
                                    "columns": list(st.columns)})
