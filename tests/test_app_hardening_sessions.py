@@ -80,7 +80,8 @@ def test_ws_control_token_is_compared_in_constant_time(monkeypatch):
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
-    env = {"ACV_WS_MAX_RATE_HZ": "50", "ACV_WS_BURST": "100", "ACV_WS_AUTH_TIMEOUT_S": "1"}
+    env = {"ACV_WS_MAX_RATE_HZ": "50", "ACV_WS_BURST": "100", "ACV_WS_AUTH_TIMEOUT_S": "1",
+           "ACV_WS_MAX_PER_CLIENT": "6", "ACV_WS_MAX_PER_SESSION": "3"}
     with running_server(tmp_path_factory.mktemp("acv-hardening"), viser=False, env=env) as s:
         yield s
 
@@ -264,6 +265,44 @@ def test_time_to_authenticate_is_bounded(srv):
     elapsed = time.monotonic() - t0
     c.close()
     assert c.close_code == 4401 and elapsed < 4.5, (c.close_code, elapsed)   # ACV_WS_AUTH_TIMEOUT_S=1
+
+
+def test_connections_per_client_address_and_per_session_are_bounded(srv):
+    """At most ACV_WS_MAX_PER_SESSION clients on one session and ACV_WS_MAX_PER_CLIENT WebSocket
+    connections from one address (counted from the moment they connect): the next one is closed
+    with 4429 and a reason that names the limit; a place freed is taken again."""
+    hdr = srv.headers("instructor")
+    a, b = (create(srv, "instructor").json() for _ in range(2))
+    url = lambda s: srv.ws_url(f"/ws/sessions/{s['id']}") + f"?token={s['control_token']}"
+    on_a = [connect(url(a), open_timeout=10) for _ in range(3)]
+    for ws in on_a:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+    extra = connect(url(a), open_timeout=10)
+    try:
+        extra.recv(timeout=10)
+        pytest.fail("a fourth client on one session was let in")
+    except ConnectionClosed as e:
+        assert e.rcvd.code == 4429 and "3 clients" in e.rcvd.reason, e.rcvd
+    on_b = [connect(url(b), open_timeout=10) for _ in range(3)]
+    for ws in on_b:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+    c = create(srv, "instructor").json()
+    over = connect(url(c), open_timeout=10)         # a session with room, but the address has 6
+    try:
+        over.recv(timeout=10)
+        pytest.fail("a seventh connection from one address was let in")
+    except ConnectionClosed as e:
+        assert e.rcvd.code == 4429 and "6 WebSocket connections" in e.rcvd.reason, e.rcvd
+    for ws in on_b:
+        ws.close()
+    on_a.pop().close()
+    time.sleep(0.5)
+    again = connect(url(a), open_timeout=10)        # the freed place is taken again
+    assert json.loads(again.recv(timeout=10))["type"] == "hello"
+    for ws in (*on_a, again):
+        ws.close()
+    for s in (a, b, c):
+        httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=hdr)
 
 
 # -- item 6: the trainee token's session limit; the instructor's reserve ---------------------

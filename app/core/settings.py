@@ -93,6 +93,12 @@ class Settings(BaseModel):
                                               "(messages and protocol pings, before and after auth): "
                                               "more are dropped, and a client that keeps on is closed (1008)")
     ws_burst: int = Field(200, ge=1, le=100000, description="frames allowed in a burst above the rate")
+    ws_max_per_client: int = Field(256, ge=1, le=100000,
+                                   description="WebSocket connections open at once from one client address "
+                                               "(counted from the moment they connect); more are closed (4429)")
+    ws_max_per_session: int = Field(32, ge=1, le=10000,
+                                    description="WebSocket clients on one session at once (steering and "
+                                                "watching); more are closed (4429)")
     ws_auth_timeout_s: float = Field(10.0, gt=0.0, le=300.0,
                                      description="a WebSocket client not authenticated this long after "
                                                  "connecting is closed (4401)")

@@ -160,6 +160,7 @@ CLOSE_TOO_BIG = 1009         # message over the size limit
 CLOSE_UNAUTHORIZED = 4401    # no or bad token (or no auth message in time)
 CLOSE_NOT_FOUND = 4404       # no such session
 CLOSE_ENDED = 4410           # the session was deleted
+CLOSE_TOO_MANY = 4429        # too many connections from this address, or clients on this session
 
 
 _R2D = 180.0 / math.pi

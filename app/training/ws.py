@@ -22,11 +22,40 @@ from pydantic import ValidationError
 from ..core.auth import Role
 from .ratelimit import CLOSE as _OVER, DROP as _DROP, SCOPE_KEY, TokenBucket  # noqa: F401 (TokenBucket: API)
 from .protocol import (CLIENT_TYPES, CLOSE_ENDED, CLOSE_NOT_FOUND, CLOSE_POLICY, CLOSE_TOO_BIG,
-                       CLOSE_UNAUTHORIZED, PROTOCOL_VERSION, AuthMessage, ClientHello, CommandMessage,
+                       CLOSE_TOO_MANY, CLOSE_UNAUTHORIZED, PROTOCOL_VERSION, AuthMessage, ClientHello, CommandMessage,
                        EndedMessage, ErrorMessage, PingMessage, PongMessage, ServerHello, client_message,
                        encode_state)
 
 router = APIRouter()
+
+
+class Occupancy:
+    """Open WebSocket connections per client address and clients per session (event-loop only,
+    so no lock): ``enter(key, limit)`` takes a place or returns False, ``leave(key)`` frees it."""
+
+    def __init__(self):
+        self.counts: dict = {}
+
+    def enter(self, key, limit: int) -> bool:
+        n = self.counts.get(key, 0)
+        if n >= limit:
+            return False
+        self.counts[key] = n + 1
+        return True
+
+    def leave(self, key) -> None:
+        n = self.counts.get(key, 0) - 1
+        if n > 0:
+            self.counts[key] = n
+        else:
+            self.counts.pop(key, None)
+
+
+def occupancy(app_state) -> Occupancy:
+    occ = getattr(app_state, "ws_occupancy", None)
+    if occ is None:
+        occ = app_state.ws_occupancy = Occupancy()
+    return occ
 
 class _Close(Exception):
     def __init__(self, code: int, reason: str):
@@ -124,7 +153,20 @@ class Connection:
 
     async def run(self, query_token: str | None) -> None:
         ws, st = self.ws, self.st
+        occ = occupancy(st)
+        client = ("client", ws.client.host if ws.client else None)
         await ws.accept()
+        if not occ.enter(client, st.settings.ws_max_per_client):
+            await self._close(CLOSE_TOO_MANY, f"more than {st.settings.ws_max_per_client} WebSocket "
+                                              f"connections from this address")
+            return
+        try:
+            await self._run(query_token, occ)
+        finally:
+            occ.leave(client)
+
+    async def _run(self, query_token: str | None, occ: Occupancy) -> None:
+        ws, st = self.ws, self.st
         try:
             # Authenticate first: a client without a valid token gets 4401 whether the session
             # exists or not (so a stranger cannot probe which sessions exist).
@@ -145,21 +187,34 @@ class Connection:
                 raise _Close(CLOSE_UNAUTHORIZED, "invalid token for this session")
             if session is None:
                 raise _Close(CLOSE_NOT_FOUND, f"no session with id {self.session_id!r}")
-            await self.send(ServerHello(session_id=session.id, name=session.name, role=self.role,
-                                        physics_hz=st.settings.physics_hz,
-                                        stream_hz=st.settings.stream_hz).model_dump_json())
-            await self.send(encode_state(session.snapshot()))
-            sub = st.hub.subscribe(session.id, self.role)
-            sender = asyncio.create_task(self._sender(sub))
+            place = ("session", session.id)
+            if not occ.enter(place, st.settings.ws_max_per_session):
+                raise _Close(CLOSE_TOO_MANY, f"this session has {st.settings.ws_max_per_session} clients "
+                                             f"already (the most at once)")
             try:
-                await self._receiver(session, sender)
+                await self._serve(session)
             finally:
-                st.hub.unsubscribe(session.id, sub)
-                sender.cancel()
+                occ.leave(place)
         except _Close as c:
             await self._close(c.code, c.reason)
         except (WebSocketDisconnect, RuntimeError):
             pass        # the client went away (RuntimeError: send after close)
+
+    async def _serve(self, session) -> None:
+        """Hello, the current state, then the session's states out and commands in until either
+        side ends (raises _Close / WebSocketDisconnect as receive_text does)."""
+        st = self.st
+        await self.send(ServerHello(session_id=session.id, name=session.name, role=self.role,
+                                    physics_hz=st.settings.physics_hz,
+                                    stream_hz=st.settings.stream_hz).model_dump_json())
+        await self.send(encode_state(session.snapshot()))
+        sub = st.hub.subscribe(session.id, self.role)
+        sender = asyncio.create_task(self._sender(sub))
+        try:
+            await self._receiver(session, sender)
+        finally:
+            st.hub.unsubscribe(session.id, sub)
+            sender.cancel()
 
     async def _close(self, code: int, reason: str) -> None:
         try:
