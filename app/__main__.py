@@ -39,6 +39,8 @@ def parse_args(argv=None) -> dict:
     p.add_argument("--predictor-hz", type=float, help="rate of the predictor messages (default 1; 0: none)")
     p.add_argument("--session-idle-s", type=float, help="end a session without clients for this long "
                                                         "(default 1800; 0: never); its track stays")
+    p.add_argument("--dask-scheduler", help="run identification jobs on this Dask scheduler's workers "
+                                            "(tcp://host:8786; default: local worker processes)")
     p.add_argument("--public-url", help="base URL for the printed links")
     p.add_argument("--print-tokens", dest="print_tokens", action="store_const", const=True,
                    help="print the page links with the role tokens (default: only when they were just made)")

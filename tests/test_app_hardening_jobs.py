@@ -208,7 +208,7 @@ def test_old_bad_records_do_not_break_the_list(tmp_path):
 
 # -- item 13: a job that fails on its data says which trial and what ----------------------------
 def _run_worker(tmp_path: Path, csv: bytes, method: str, options: dict, timeout: float = 120.0) -> tuple:
-    from app.identification.jobs import worker_main
+    from app.identification.executors import worker_main
     p = tmp_path / "bad.csv"
     p.write_bytes(csv)
     spec = {"id": "j-0000000000ff", "method": method, "options": options, "trials": [("t1", str(p), "bad.csv")],

@@ -71,6 +71,11 @@ class Settings(BaseModel):
                                   description="identification jobs waiting to run; more get 429")
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
                                 description="identification entry point (module:function) the workers call")
+    dask_scheduler: str | None = Field(
+        None, pattern=r"^(tcp|tls|inproc|ws|wss)://[^\s]+$",
+        description="address of a Dask scheduler (tcp://host:8786): identification jobs run on its "
+                    "workers (pip install -e '.[cluster]') instead of local worker processes; at most "
+                    "as many at once as the cluster has worker threads. Default: none, local processes")
     max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
     max_sessions_per_trainee_token: int = Field(
         100, ge=0, le=10000,

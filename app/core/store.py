@@ -123,9 +123,14 @@ MIGRATIONS: list[tuple[str, str]] = [
             PRIMARY KEY (recording_id, seq)
         );
     """),
+    # where an identification job ran: 'local' (worker processes) or 'dask' (app/identification/executors.py)
+    ("jobs executor", """
+        ALTER TABLE jobs ADD COLUMN executor TEXT;
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
-trials' per-channel sample counts, then the sessions' creator, then the recordings."""
+trials' per-channel sample counts, then the sessions' creator, then the recordings, then the
+jobs' executor."""
 
 
 class StoreError(RuntimeError):

@@ -6,22 +6,27 @@ already wait; ``options`` a JobOptions, validated before anything is stored), ``
 ``delete(id)`` (an ended job's record), ``get(id)``, ``list()``, ``subscribe(id, loop)`` (an ``asyncio.Event`` set on every change, for
 the server-sent events), ``start()`` / ``stop()`` (the lifespan).
 
-Each running job is one ``multiprocessing`` process of the 'spawn' context (at most
-``settings.ident_workers`` at once): it parses the stored trial files, calls the identification
-entry point (``settings.ident_function``, default ``ident:identify``) with a progress callback
-and a shared ``Event`` as ``cancel``, re-simulates the held-out trials (else, said so in the
+Each running job runs on the executor (executors.py): by default one ``multiprocessing`` process
+of the 'spawn' context per job (at most ``settings.ident_workers`` at once); with
+``settings.dask_scheduler`` a task on that Dask cluster (dask_executor.py; at most as many at once
+as it has worker threads).  Either runs runner.run_job: it parses the trial files, calls the
+identification entry point (``settings.ident_function``, default ``ident:identify``) with a
+progress callback and a ``cancel`` event, re-simulates the held-out trials (else, said so in the
 report, the fitted ones) for validation, asks ``ident.advice`` which extra trial would inform
-most, writes the model file, the result and the report into a temporary directory and renames it to
-``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the job's own
-pipe, read by the monitor thread, which updates the database (the job row and
-the model row in one transaction) and wakes the subscribers.  Nothing of this runs on the event
-loop or the real-time thread: the work is in other processes.
+most, writes the model file, the result and the report into a temporary directory, renamed to
+``<data_dir>/models/<model_id>/``.  Progress and the outcome come back through the executor
+(the job's own pipe; Dask's structured events and the task's result), read by the monitor
+thread, which updates the database (the job row and the model row in one transaction) and
+wakes the subscribers.  The job's record names its executor ("local" or "dask").  Nothing of
+this runs on the event loop or the real-time thread: the work is in other processes.
 
 Cancelling a running job sets its event (the identification stops at its next check) and
-terminates the process if it has not ended within ``CANCEL_GRACE_S``.  A worker whose parent
-dies (SIGKILL of the service) exits by itself.  At start, jobs left "running" by a process that
-died are marked failed ("interrupted by a restart"); queued jobs are queued again.  A clean stop
-terminates the running jobs and queues them again, so a restart loses nothing accepted.
+terminates the process (Dask: releases the task) if it has not ended within
+``CANCEL_GRACE_S``.  A local worker whose parent dies (SIGKILL of the service) exits by itself
+(a Dask task of a dead service is cancelled when the service starts again).  At start, jobs
+left "running" by a process that died are marked failed ("interrupted by a restart"); queued
+jobs are queued again.  A clean stop terminates the running jobs and queues them again, so a
+restart loses nothing accepted.
 """
 from __future__ import annotations
 
@@ -29,19 +34,11 @@ import asyncio
 import collections
 import json
 import logging
-import math
-import multiprocessing as mp
-import multiprocessing.connection as mp_connection
-import os
-import re
 import secrets
 import shutil
 import threading
 import time
-import traceback
 from dataclasses import dataclass, field
-from pathlib import Path
-
 from typing import Annotated
 
 from pydantic import ConfigDict, Field, ValidationError
@@ -49,6 +46,8 @@ from pydantic import ConfigDict, Field, ValidationError
 from ident.api import IdentifyOptions, options_error_text
 
 from ..core.store import Store
+from .executors import make_executor
+from .runner import model_id_for
 
 log = logging.getLogger("acv.jobs")
 
@@ -110,170 +109,6 @@ def new_job_id() -> str:
     return "j-" + secrets.token_hex(6)
 
 
-def model_id_for(job_id: str) -> str:
-    return "m-" + job_id[2:]
-
-
-# -- the worker (runs in a child process) ----------------------------------------------------
-def _watch_parent(parent_pid: int) -> None:
-    while True:
-        if os.getppid() != parent_pid:
-            os._exit(3)
-        time.sleep(0.5)
-
-
-def watch_parent_thread(parent_pid: int) -> None:
-    """Start a daemon thread that ends this (child) process when its parent has died."""
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
-
-
-def _load_function(spec: str):
-    import importlib
-    mod, _, name = spec.partition(":")
-    return getattr(importlib.import_module(mod), name)
-
-
-def data_error_text(e, job: dict) -> str:
-    """An IdentificationError's text with the trial named as uploaded: identify names trial k of
-    its list "k:<name in the log's metadata>" (or "trial<k>"); the job knows trial k's file name.
-    "trial 'x.csv' (0:zigzag 20/20), t = 12.30 s: the state u=1e+308 left the physical range"."""
-    trial = getattr(e, "trial", None)
-    m = re.match(r"^(?:(\d+):|trial(\d+)$)", trial or "")
-    files = job.get("trials") or []
-    if m is None or int(m.group(1) or m.group(2)) >= len(files):
-        return str(e)
-    k = int(m.group(1) or m.group(2))
-    _, _, filename = files[k]
-    where = f"trial {filename!r}" + (f" ({trial})" if trial not in (filename, f"{k}:{filename}") else "")
-    if getattr(e, "time_s", None) is not None:
-        where += f", t = {e.time_s:.2f} s"
-    return f"{where}: {getattr(e, 'reason', str(e))}"
-
-
-WORKER_NICE = 10   # identification workers run at a lower CPU priority than the server
-
-
-# Where each stage of a job starts on the progress bar: the fractions of a job's time measured
-# by bench/bench_ident_service.py (three trials, one held out; docs/benchmarks.md, ident-service):
-# identify() 40 %, the validation 19 %, the experiment advice 19 %, the report and its figures 21 %.
-JOB_PROGRESS = {"identify": 0.40, "validation": 0.60, "advice": 0.79}
-
-
-def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
-    """Run one identification job (child process).  ``job``: id, method, options, trials
-    [(trial_id, path, filename)], held_out (the same, validated on but not fitted; may be
-    empty or absent), models_dir, function, base_model_path (or None); ``out`` the
-    sending end of the job's own pipe.  Sends (job_id, kind, payload) tuples: progress {fraction, message}, done {model_id, summary},
-    failed {error}, cancelled {}."""
-    try:
-        # niceness WORKER_NICE whatever the server's (it asks for -10: then +20), so that the
-        # workers stay below the real-time loop, the server and a browser on the same machine
-        os.nice(max(0, WORKER_NICE - os.nice(0)))
-    except OSError:
-        pass
-    watch_parent_thread(parent_pid)
-    jid = job["id"]
-    tmp = None
-    try:
-        from ident.errors import Cancelled, IdentificationError
-        from sim.modelfile import default_model, load_model
-        from sim.triallog import TrialLogError, read_trial_log
-        last = [0.0, -1.0]
-
-        def progress(fraction, message=""):
-            now = time.monotonic()
-            f = min(1.0, max(0.0, float(fraction)))
-            if now - last[0] >= 0.1 or f >= 1.0 or f - last[1] >= 0.05:
-                last[0], last[1] = now, f
-                out.send((jid, "progress", {"fraction": JOB_PROGRESS["identify"] * f, "message": str(message)[:300]}))
-
-        try:
-            logs = [read_trial_log(Path(p).read_bytes(), name=name) for _, p, name in job["trials"]]
-            held_out = [read_trial_log(Path(p).read_bytes(), name=name)
-                        for _, p, name in job.get("held_out") or []]
-        except (OSError, TrialLogError) as e:
-            out.send((jid, "failed", {"error": f"a trial could not be read: {e}"}))
-            return
-        base = load_model(job["base_model_path"]) if job.get("base_model_path") else default_model()
-        fn = _load_function(job["function"])
-        try:
-            result = fn(logs, method=job["method"], options=job["options"], progress=progress,
-                        cancel=cancel, base_model=base)
-        except Cancelled:
-            out.send((jid, "cancelled", {}))
-            return
-        except IdentificationError as e:
-            out.send((jid, "failed", {"error": f"identification failed: {data_error_text(e, job)}"}))
-            return
-        bad = [n for n, v in zip(result.names, result.theta) if not math.isfinite(float(v))]
-        if bad:
-            names = [name for _, _, name in job["trials"]]
-            out.send((jid, "failed", {"error": f"identification diverged on trial(s) {names}: non-finite "
-                                               f"estimates of {bad}"}))
-            return
-        if cancel.is_set():
-            out.send((jid, "cancelled", {}))
-            return
-        out.send((jid, "progress", {"fraction": JOB_PROGRESS["identify"], "message": "validating the model"}))
-        mid = model_id_for(jid)
-        models_dir = Path(job["models_dir"])
-        tmp = models_dir / f".tmp-{mid}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        name = f"identified {job['method']} {time.strftime('%Y-%m-%d %H:%M', time.gmtime())}"
-        model_file = result.to_model_file(name=name)
-        (tmp / "model.json").write_text(json.dumps(model_file, indent=1))
-        (tmp / "result.json").write_text(json.dumps(result.to_dict()))
-        validation, notes = None, []
-        try:
-            from ident.validate import validate
-            validation = validate(result.model, held_out or logs)
-            validation["held_out"] = bool(held_out)
-        except Cancelled:
-            raise
-        except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no validation
-            notes.append(f"validation failed: {type(e).__name__}: {e}")
-        out.send((jid, "progress", {"fraction": JOB_PROGRESS["validation"],
-                                    "message": "experiment advice (which trial to run next)"}))
-        advice = None
-        try:
-            from ident.advice import advise_result
-            advice = advise_result(result, logs)
-        except Exception as e:  # noqa: BLE001 - the model stands; the report says why there is no advice
-            notes.append(f"experiment advice failed: {type(e).__name__}: {e}")
-        if cancel.is_set():
-            out.send((jid, "cancelled", {}))
-            return
-        out.send((jid, "progress", {"fraction": JOB_PROGRESS["advice"], "message": "writing the report"}))
-        from ident.report import write_report
-        write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
-                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes)
-        for f in [tmp / "model.json", tmp / "result.json", tmp / "report.md", tmp / "report.json"]:
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        if cancel.is_set():
-            out.send((jid, "cancelled", {}))
-            return
-        os.replace(tmp, models_dir / mid)
-        tmp = None
-        summary = {"method": job["method"], "free": list(result.free), "warnings": list(result.warnings)[:50],
-                   "elapsed_s": float(getattr(result, "elapsed_s", 0.0) or 0.0), "notes": notes,
-                   "held_out_trial_ids": [tid for tid, _, _ in job.get("held_out") or []]}
-        out.send((jid, "done", {"model_id": mid, "name": name, "summary": summary}))
-    except BaseException as e:  # noqa: BLE001 - every failure is reported, never a silent death
-        from ident.errors import Cancelled
-        if isinstance(e, Cancelled):
-            out.send((jid, "cancelled", {}))
-        else:
-            traceback.print_exc()
-            out.send((jid, "failed", {"error": f"internal error in the identification worker: "
-                                              f"{type(e).__name__}: {e}"}))
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-        out.close()
-
-
 # -- the service side ------------------------------------------------------------------------
 def _id_list(text: str) -> list[str]:
     """A stored list of trial ids (an older version's bad record: what of it is a list of strings)."""
@@ -286,11 +121,10 @@ def _id_list(text: str) -> list[str]:
 
 @dataclass
 class _Running:
-    proc: object
-    cancel: object
+    handle: object                  # the executor's
     started: float
-    conn: object = None
     cancel_deadline: float | None = None
+    cancel_requested: bool = False
     dead_since: float | None = None
     final: bool = False
 
@@ -306,7 +140,7 @@ class _Live:
 class JobManager:
     def __init__(self, store: Store, trials, models, settings):
         self.store, self.trials, self.models, self.settings = store, trials, models, settings
-        self.ctx = mp.get_context("spawn")
+        self.executor = make_executor(settings)
         self.lock = threading.RLock()
         self.waiting: collections.deque[str] = collections.deque()
         self.running: dict[str, _Running] = {}
@@ -319,8 +153,10 @@ class JobManager:
         """Jobs left running by a dead process fail; queued jobs wait again."""
         now = time.time()
         with self.store.transaction() as db:
+            left = [r["id"] for r in db.execute("SELECT id FROM jobs WHERE status='running'").fetchall()]
             n_failed = db.execute("UPDATE jobs SET status='failed', error=?, finished_at=? WHERE status='running'",
                                   (RESTART_ERROR, now)).rowcount
+        self.abandoned = left               # the executor stops what may still run them (monitor thread)
         queued = self.store.query("SELECT id FROM jobs WHERE status='queued' ORDER BY created_at, id")
         with self.lock:
             self.waiting.extend(r["id"] for r in queued)
@@ -328,6 +164,7 @@ class JobManager:
 
     def start(self) -> dict:
         info = self.recover()
+        self.executor.start()
         self._thread = threading.Thread(target=self._monitor, name="acv-jobs", daemon=True)
         self._thread.start()
         return info
@@ -341,15 +178,18 @@ class JobManager:
             running = list(self.running.items())
             self.running.clear()
         for jid, r in running:
-            r.cancel.set()
-            r.proc.terminate()
+            try:
+                self.executor.terminate(r.handle)
+            except Exception:  # noqa: BLE001 - the job is queued again whatever the executor says
+                log.exception("stopping job %s", jid)
         for jid, r in running:
-            r.proc.join(3)
-            if r.proc.is_alive():
-                r.proc.kill()
-                r.proc.join(2)
+            try:
+                self.executor.reap(r.handle, timeout=3)
+            except Exception:  # noqa: BLE001
+                log.exception("stopping job %s", jid)
             self.store.execute("UPDATE jobs SET status='queued', progress=0, message=?, started_at=NULL "
                                "WHERE id=? AND status='running'", ("queued again after a service stop", jid))
+        self.executor.stop()
         for p in self.models.dir.glob(".tmp-*"):
             shutil.rmtree(p, ignore_errors=True)
         self.trials.close()
@@ -387,7 +227,8 @@ class JobManager:
                 self._finish(jid, "cancelled", error=None, message="cancelled before it started")
             elif jid in self.running:
                 r = self.running[jid]
-                r.cancel.set()
+                r.cancel_requested = True
+                self.executor.request_cancel(r.handle)
                 if r.cancel_deadline is None:
                     r.cancel_deadline = time.monotonic() + CANCEL_GRACE_S
                 self._set_live(jid, message="cancelling")
@@ -439,7 +280,7 @@ class JobManager:
                "held_out_trial_ids": _id_list(r["held_out_ids_json"]),
                "progress": r["progress"], "message": r["message"], "model_id": r["model_id"],
                "error": r["error"], "created_at": r["created_at"], "started_at": r["started_at"],
-               "finished_at": r["finished_at"]}
+               "finished_at": r["finished_at"], "executor": r["executor"]}
         if options_error:
             out["options_error"] = options_error
         out = printable(out)
@@ -447,7 +288,7 @@ class JobManager:
             out["progress"], out["message"] = live.progress, live.message
         run = self.running.get(r["id"])
         if run is not None and r["status"] == "running":
-            out["worker_pid"] = run.proc.pid
+            out.update(self.executor.info(run.handle))
         if r["status"] == "queued":
             with self.lock:
                 w = list(self.waiting)
@@ -478,11 +319,13 @@ class JobManager:
             except RuntimeError:        # the loop is closed
                 pass
 
-    def _set_live(self, jid: str, progress: float | None = None, message: str | None = None) -> None:
+    def _set_live(self, jid: str, progress: float | None = None, message: str | None = None,
+                  reset: bool = False) -> None:
+        """The running job's progress (never going back, unless ``reset``: a job started again)."""
         with self.lock:
             live = self.live.setdefault(jid, _Live())
             if progress is not None:
-                live.progress = max(live.progress, progress)
+                live.progress = progress if reset else max(live.progress, progress)
             if message is not None:
                 live.message = message
             write = time.monotonic() - live.db_written >= PROGRESS_DB_INTERVAL_S
@@ -511,6 +354,9 @@ class JobManager:
     def _monitor(self) -> None:
         while not self._stop.is_set():
             try:
+                while self.abandoned:
+                    self.executor.abandon(self.abandoned.pop())
+                self.executor.tick()
                 self._drain(timeout=0.2)
                 self._check_running()
                 self._start_waiting()
@@ -519,23 +365,11 @@ class JobManager:
                 time.sleep(0.5)
 
     def _drain(self, timeout: float) -> None:
-        """Read what the workers sent (each job has its own pipe, so a worker terminated while
-        sending cannot block the others)."""
+        """Read what the executor's workers sent (waits at most ``timeout``)."""
         with self.lock:
-            conns = {r.conn: jid for jid, r in self.running.items() if r.conn is not None}
-        if not conns:
-            self._stop.wait(timeout)
-            return
-        for c in mp_connection.wait(list(conns), timeout=timeout):
-            try:
-                while c.poll():
-                    self._handle(*c.recv())
-            except (EOFError, OSError):        # the worker has closed its end (or died)
-                c.close()
-                with self.lock:
-                    r = self.running.get(conns[c])
-                    if r is not None:
-                        r.conn = None
+            handles = {jid: r.handle for jid, r in self.running.items()}
+        for msg in self.executor.poll(handles, timeout):
+            self._handle(*msg)
 
     def _handle(self, jid: str, kind: str, payload: dict) -> None:
         with self.lock:
@@ -544,6 +378,12 @@ class JobManager:
             return
         if kind == "progress":
             self._set_live(jid, payload["fraction"], payload["message"])
+            return
+        if kind == "started":             # a (Dask) worker took the job; again after a lost worker
+            attempt = int(payload.get("attempt", 1))
+            again = f" (attempt {attempt}: the worker that ran it before was lost)" if attempt > 1 else ""
+            self._set_live(jid, 0.0 if attempt > 1 else None, f"running on {payload.get('worker')}{again}",
+                           reset=attempt > 1)
             return
         r.final = True
         job = self.get(jid)
@@ -560,12 +400,13 @@ class JobManager:
         now = time.monotonic()
         with self.lock:
             items = list(self.running.items())
+        ex = self.executor
         for jid, r in items:
-            alive = r.proc.is_alive()
+            alive = ex.alive(r.handle)
             if alive and not r.final and r.cancel_deadline is not None and now > r.cancel_deadline:
-                r.proc.terminate()
+                what = ex.terminate(r.handle)
                 r.final = True
-                self._finish(jid, "cancelled", None, "cancelled (the worker was terminated)")
+                self._finish(jid, "cancelled", None, f"cancelled ({what})")
                 alive = False
             if alive:
                 continue
@@ -573,15 +414,14 @@ class JobManager:
                 r.dead_since = now
             if not r.final and now - r.dead_since < DEAD_GRACE_S:
                 continue
-            r.proc.join(0.1)
+            ex.reap(r.handle)
             shutil.rmtree(self.models.dir / f".tmp-{model_id_for(jid)}", ignore_errors=True)   # what a killed worker left
             if not r.final:
                 r.final = True
-                if r.cancel.is_set():
+                if r.cancel_requested:
                     self._finish(jid, "cancelled", None, "cancelled")
                 else:
-                    self._finish(jid, "failed", f"the worker process ended without a result "
-                                                f"(exit code {r.proc.exitcode})", "failed")
+                    self._finish(jid, "failed", ex.exit_text(r.handle), "failed")
             with self.lock:
                 self.running.pop(jid, None)
                 live = self.live.get(jid)
@@ -591,7 +431,7 @@ class JobManager:
     def _start_waiting(self) -> None:
         while True:
             with self.lock:               # held through the launch: a cancel sees the job queued or running
-                if len(self.running) >= self.settings.ident_workers or not self.waiting:
+                if not self.waiting or len(self.running) >= self.executor.capacity():
                     return
                 jid = self.waiting.popleft()
                 job = self.get(jid)
@@ -627,23 +467,17 @@ class JobManager:
         spec = {"id": jid, "method": job["method"], "options": options, "trials": trials, "held_out": held_out,
                 "models_dir": str(self.models.dir), "function": self.settings.ident_function,
                 "base_model_path": base_path}
-        cancel = self.ctx.Event()
-        reader, writer = self.ctx.Pipe(duplex=False)
-        proc = self.ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()),
-                                name=f"acv-ident-{jid}", daemon=True)
         with self.lock:
-            self.running[jid] = _Running(proc, cancel, time.monotonic(), conn=reader)
             self.live.setdefault(jid, _Live()).progress = 0.0
-        self.store.execute("UPDATE jobs SET status='running', started_at=?, progress=0, message=? WHERE id=?",
-                           (time.time(), "starting a worker process", jid))
+        self.store.execute("UPDATE jobs SET status='running', started_at=?, progress=0, message=?, executor=? "
+                           "WHERE id=?", (time.time(), f"starting on the {self.executor.name} executor",
+                                          self.executor.name, jid))
         try:
-            proc.start()
+            handle = self.executor.launch(jid, spec)
         except Exception as e:  # noqa: BLE001
-            with self.lock:
-                self.running.pop(jid, None)
-            reader.close()
-            self._finish(jid, "failed", f"could not start a worker process: {e}", "failed")
+            self._finish(jid, "failed", f"could not start the job on the {self.executor.name} executor: "
+                                        f"{type(e).__name__}: {e}", "failed")
             return
-        finally:
-            writer.close()                    # the child has its own copy
+        with self.lock:
+            self.running[jid] = _Running(handle, time.monotonic())
         self._notify(jid)
