@@ -19,9 +19,18 @@ many coefficients ended at exactly +-20%, never moved).
 
     python -m bench.study_consistency [--seeds 20] [--methods ekf,oe] [--noisy-methods ekf,oe]
                                       [--extended pitch,pitch+crosswind]
-                                      [--quick] [--no-record]
+                                      [--quick] [--no-record] [--scheduler ADDRESS | --workers N]
+
+With ``--scheduler`` (a running Dask cluster) or ``--workers N`` (a local one) the
+identifications (each noise-free variant, each noisy seed) run as tasks on the cluster
+(ident.cluster); every task has its own seed, so the tables are those of the serial run, to the
+last digit, except the timing columns.
 """
 from __future__ import annotations
+
+if __name__ == "__main__":    # one BLAS thread, as on Dask's workers: the same digits serially and on a cluster
+    from ident.cluster import one_blas_thread
+    one_blas_thread()
 
 import argparse
 import subprocess
@@ -35,6 +44,7 @@ import numpy as np
 
 import ident
 import ident.api
+from ident.cluster import Cluster, add_cluster_args, cluster_from_args
 from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q
 from ident.report import write_report
 from ident.trials import fit_set, informative_set, reference_model
@@ -121,8 +131,13 @@ def _pct(x) -> str:
     return f"{100 * x:+.3f}%"
 
 
+def noise_free_task(args):
+    """noise_free of one (truth, guess, logs, method, label, options, report): a cluster task."""
+    return noise_free(*args)
+
+
 def noise_free(truth, guess, logs, method, label, options, report=None):
-    """One noise-free identification: (table row, combination lines, summary line)."""
+    """One noise-free identification: (table row, combination lines, summary line, printed text)."""
     t0 = time.perf_counter()
     res = ident.identify(logs, method=method, options=options, base_model=guess)
     dt = time.perf_counter() - t0
@@ -140,12 +155,10 @@ def noise_free(truth, guess, logs, method, label, options, report=None):
                                                for r in outside)
     else:
         worst_txt = f"worst {worst['name']} {100 * worst['rel']:+.3f}%" if worst else "—"
-    print(f"noise-free {method}, {label}: {dt:.1f} s; identified {len(ok)}/{len(idn)} within 1%; "
-          f"combinations {len(cok)}/{len(ci)} within 1%; flagged {flagged}", flush=True)
-    for r in rows:
-        print(f"   {r['name']:8s} {r['status']:15s} {100 * r['rel']:+9.4f}%  post./prior {r['ratio']:.3f}")
-    for c in combos:
-        print(f"   {c['expr']:20s} informed={c['informed']} {100 * c['rel']:+9.4f}%")
+    text = [f"noise-free {method}, {label}: {dt:.1f} s; identified {len(ok)}/{len(idn)} within 1%; "
+            f"combinations {len(cok)}/{len(ci)} within 1%; flagged {flagged}"]
+    text += [f"   {r['name']:8s} {r['status']:15s} {100 * r['rel']:+9.4f}%  post./prior {r['ratio']:.3f}" for r in rows]
+    text += [f"   {c['expr']:20s} informed={c['informed']} {100 * c['rel']:+9.4f}%" for c in combos]
     met = len(ok) == len(idn) and len(cok) == len(ci)
     row = (f"| {method} | {label} | {dt:.1f} | {len(idn)} | {len(ok)} | {len(ci)} | {len(cok)} | "
            f"{'**yes**' if met else 'no'} | {', '.join(flagged) or 'none'} | {', '.join(notid) or 'none'} | "
@@ -159,7 +172,7 @@ def noise_free(truth, guess, logs, method, label, options, report=None):
         f"{c['expr']} {_pct(c['rel'])} ({'informed' if c['informed'] else 'not informed'})" for c in combos)]
     if report:
         write_report(res, report, truth=truth, title=f"Consistency (noise-free, {method}, {label})")
-    return row, clines, summary
+    return row, clines, summary, "\n".join(text)
 
 
 def _expected_misses(stds, bound) -> float:
@@ -167,15 +180,24 @@ def _expected_misses(stds, bound) -> float:
     return float(sum(math.erfc(bound / (s * math.sqrt(2.0))) for s in stds if s > 0))
 
 
-def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", short=""):
-    """``seeds`` noisy identifications (noise seed 100 s for seed s): (markdown lines, summary line)."""
+def noisy_seed(args):
+    """One noisy identification, (truth, guess, make_logs, seed, method) -> judge's (rows, combos):
+    the noise of seed s from its own seed (100 s), whatever order the seeds run in."""
+    truth, guess, make_logs, s, method = args
+    res = ident.identify(make_logs(truth, NoiseModel(), 100 * s), method=method, base_model=guess)
+    return judge(res, truth)
+
+
+def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", short="", cluster=None):
+    """``seeds`` noisy identifications (noise seed 100 s for seed s), on ``cluster`` (serially by
+    default): (markdown lines, summary line)."""
     lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
     per_seed, misses, per_coef, lowered = [], {}, {}, {}
     seeds_ok = 0
     t0 = time.perf_counter()
-    for s in range(seeds):
-        res = ident.identify(make_logs(truth, NoiseModel(), 100 * s), method=method, base_model=guess)
-        rows, combos = judge(res, truth)
+    judged = (cluster or Cluster()).map(noisy_seed, [(truth, guess, make_logs, s, method) for s in range(seeds)],
+                                        label=f"{short or title}: seeds")
+    for s, (rows, combos) in enumerate(judged):
         c1 = c2 = 0
         for r in rows:
             if r["lowered"]:
@@ -286,6 +308,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="2 seeds, EKF only, no record (checks the code)")
     ap.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--report", default=None, help="write the noise-free report of the first method here")
+    add_cluster_args(ap)
     a = ap.parse_args(argv)
     if a.seeds < 0:
         ap.error("--seeds must be >= 0")
@@ -295,8 +318,14 @@ def main(argv=None):
     for e in extended:
         if e not in EXTENDED:
             ap.error(f"unknown --extended {e!r}; known: {sorted(EXTENDED)}")
+    with cluster_from_args(a) as cluster:
+        return study(a, argv, extended, cluster)
+
+
+def study(a, argv, extended, cluster):
     t_all = time.perf_counter()
     head0, dirty0 = code_state()
+    print(f"running the identifications {cluster.describe()}", flush=True)
     truth = reference_model()
     guess = initial_guess(truth)
     out = ["Truth: `ident.trials.reference_model()` (seed structure, fixed coefficients); trials: 5/5, 15/15, "
@@ -331,13 +360,14 @@ def main(argv=None):
             "|---|---|---:|---:|---:|---:|---:|---|---|---|---|"]
     combo_lines, summary = [], []
     methods = [m for m in a.methods.split(",") if m]
-    for method in methods:
-        for label, opts in variants:
-            row, cl, sm = noise_free(truth, guess, logs, method, label, opts,
-                                     a.report if (a.report and method == methods[0] and opts is None) else None)
-            out.append(row)
-            combo_lines += cl
-            summary.append(sm)
+    tasks = [(truth, guess, logs, method, label, opts,
+              a.report if (a.report and method == methods[0] and opts is None) else None)
+             for method in methods for label, opts in variants]
+    for row, cl, sm, text in cluster.map(noise_free_task, tasks, label="noise-free identifications"):
+        print(text, flush=True)
+        out.append(row)
+        combo_lines += cl
+        summary.append(sm)
     out += ["", "Error of every combination of the confounded groups (estimate vs the truth's combination):", ""]
     out += [f"- {c}" for c in combo_lines] + [""]
     # 2. noise, seeds: the default method first (its coverage is the bar), then any others
@@ -345,7 +375,7 @@ def main(argv=None):
         lines, sm = noisy_block(truth, guess, lambda mod, noise, seed: fit_set(mod, noise=noise, seed=seed), a.seeds,
                                 m, f"Default measurement noise, {a.seeds} seeds, method {m} (default options), the "
                                 "issue's trials", "Noise seeds 100 s .. 100 s + 3 for seed s (ident.trials.fit_set).",
-                                f"{m}, {a.seeds} seeds, the issue's four trials")
+                                f"{m}, {a.seeds} seeds, the issue's four trials", cluster=cluster)
         out += lines
         summary.append(sm)
         for e in extended:
@@ -356,7 +386,7 @@ def main(argv=None):
                                     "trials (seeds 100 s .. 100 s + 3) plus the extra trial(s) ident.advice ranks "
                                     "best, their noise with their own seeds (100 s + 4, 100 s + 5). Same initial "
                                     "guess, same bars; statuses again from each result's identifiability analysis.",
-                                    f"{m}, {a.seeds} seeds, informative_set ({e})")
+                                    f"{m}, {a.seeds} seeds, informative_set ({e})", cluster=cluster)
             out += lines
             summary.append(sm)
     dt_all = time.perf_counter() - t_all
@@ -373,15 +403,16 @@ def main(argv=None):
     print(body)
     if changed:
         print("not recorded: ident/ or sim/ changed during the run; run again")
-        return
+        return body
     if a.no_record:
         print("(not recorded: --quick / --no-record)")
-        return
+        return body
     try:
         from bench._record import record
         record("ident consistency study", body, "python -m bench.study_consistency " + " ".join(argv))
     except Exception as e:  # noqa: BLE001
         print("could not record:", e)
+    return body
 
 
 if __name__ == "__main__":

@@ -10,15 +10,23 @@ craft, noise-free trials linearised at the truth, default measurement noise, pri
 coefficient, each trial's initial state unknown) of the coefficients that miss, and the chance
 that an efficient unbiased estimator misses its bar in one noise seed, P(|N(0, std^2)| > bar).
 
-    python -m bench.study_information [--no-record]
+    python -m bench.study_information [--no-record] [--scheduler ADDRESS | --workers N]
+
+With ``--scheduler`` or ``--workers`` each variant's analysis is a task on a Dask cluster
+(ident.cluster); the table is the serial run's.
 """
 from __future__ import annotations
+
+if __name__ == "__main__":    # one BLAS thread, as on Dask's workers: the same digits serially and on a cluster
+    from ident.cluster import one_blas_thread
+    one_blas_thread()
 
 import argparse
 import math
 import sys
 import time
 
+from ident.cluster import add_cluster_args, cluster_from_args
 from ident.identifiability import analyse
 from ident.trials import STEADY_WIND, reference_model, turning_trial, zigzag_trial
 
@@ -44,20 +52,31 @@ def p_miss(std_pct: float, bar_pct: float) -> float:
     return math.erfc(bar_pct / std_pct / math.sqrt(2.0))
 
 
+def variant_task(args):
+    """One variant's analysis, (model, prior, logs) -> (posterior std in % of each WATCH
+    coefficient, seconds): a cluster task."""
+    m, prior, logs = args
+    t0 = time.perf_counter()
+    an = analyse(m, logs, free=list(prior), prior_std=prior, residual_noise=False)
+    return ({n: 100.0 * an.posterior_std[an.names.index(n)] / abs(m.coefficients[n]) for n in WATCH},
+            time.perf_counter() - t0)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--no-record", action="store_true")
+    add_cluster_args(ap)
     a = ap.parse_args(argv)
     m = reference_model()
     prior = {n: 0.5 * abs(v) for n, v in m.coefficients.items() if v != 0.0}
     rows = []
-    for name, logs in variants(m):
-        t0 = time.perf_counter()
-        an = analyse(m, logs, free=list(prior), prior_std=prior, residual_noise=False)
-        std = {n: 100.0 * an.posterior_std[an.names.index(n)] / abs(m.coefficients[n]) for n in WATCH}
+    vs = variants(m)
+    with cluster_from_args(a) as c:
+        done = c.map(variant_task, [(m, prior, logs) for _, logs in vs], label="variants")
+    for (name, logs), (std, dt) in zip(vs, done):
         rows.append((name, std, sum(len(lg.t) for lg in logs)))
         print(f"{name}: " + ", ".join(f"{n} {s:.2f}% (P miss {100 * p_miss(s, WATCH[n]):.1f}%)"
-                                      for n, s in std.items()) + f"  [{time.perf_counter() - t0:.0f} s]", flush=True)
+                                      for n, s in std.items()) + f"  [{dt:.0f} s]", flush=True)
     head = "| variant | rows | " + " | ".join(f"{n} std (bar {b:g}%) / P(miss) per seed" for n, b in WATCH.items()) + " |"
     lines = [head, "|---|---:|" + "---:|" * len(WATCH)]
     for name, std, n in rows:

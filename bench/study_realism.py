@@ -13,8 +13,16 @@ overshoot angles within 1.5 deg and the 20 deg tactical diameter within 5% of th
    extension is needed.
 
     python -m bench.study_realism [--methods ekf] [--figures docs/identification]
+                                  [--no-record] [--scheduler ADDRESS | --workers N]
+
+With ``--scheduler`` or ``--workers`` the identifications of part 2 and the fits of part 3 are
+tasks on a Dask cluster (ident.cluster); the tables are the serial run's except the times.
 """
 from __future__ import annotations
+
+if __name__ == "__main__":    # one BLAS thread, as on Dask's workers: the same digits serially and on a cluster
+    from ident.cluster import one_blas_thread
+    one_blas_thread()
 
 import argparse
 import sys
@@ -23,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ident.cluster import add_cluster_args, cluster_from_args
 from ident.trials import fit_set, held_out_set
 from ident.validate import validate
 from sim import mmg
@@ -30,6 +39,8 @@ from sim.mmg import MMGConstants, MMGModel
 from sim.physics import PhysicsModel
 
 from ident.make_default import EXTRA_PRIOR, VARIANT, prior_options, start_model  # noqa: E402
+
+from bench import _gn  # noqa: E402  (loaded here: a cluster task gets it by value, ident.cluster)
 
 
 def constants_of(ph) -> MMGConstants:
@@ -112,13 +123,69 @@ def residual_figure(ph, X_seed_res, X_var_res, X, path):
     plt.close(fig)
 
 
+def pipeline_task(args):
+    """Part 2, one (structure, method): ident.identify on the fit trials, validated closed loop on
+    the held-out ones: the table row (a cluster task)."""
+    import ident
+    ph, fit, held, st, method = args
+    base = start_model(ph, st)
+    t0 = time.perf_counter()
+    try:
+        res = ident.identify(fit, method=method, base_model=base,
+                             options={"prior_std": prior_options(base), "identifiability": False})
+    except Exception as e:  # noqa: BLE001 - report, go on with the next
+        return f"| {st} | {method} | — | failed: {type(e).__name__}: {e} | | | | | |"
+    dt = time.perf_counter() - t0
+    v = validate(res.model, held, truth=ph)
+    j = judge(v)
+    z10 = next(t for t in v["trials"] if t["name"].startswith("zigzag 10/10"))
+    c10 = (z10.get("metrics") or {}).get("compare", {})
+    tc = next(t for t in v["trials"] if t["name"].startswith("turning circle 20"))
+    sp = (tc.get("metrics") or {}).get("compare", {}).get("steady_speed_kn", {})
+    f10 = " / ".join(f"{c10[k]['identified']:.2f} vs {c10[k]['reference']:.2f}"
+                     for k in ("first_overshoot_deg", "second_overshoot_deg") if k in c10)
+    fsp = f"{sp['identified']:.1f} / {sp['reference']:.1f}" if sp else "—"
+    return f"| {st} | {method} | {dt:.1f} | {fmt_judge(*j)} | {f10} | {fsp} |"
+
+
+def ablation_task(args):
+    """Part 3, one set of hump terms added to the seed structure: the equation-error fit validated
+    on the held-out trials, the table row (a cluster task: the structure is registered in the
+    process that fits it, and removed after)."""
+    ph, fit, held, label, extra = args
+    H = {t.name: t for t in mmg.HUMP_TERMS}
+    seed_start = start_model(ph, mmg.STRUCTURE)
+    name = "ablation-" + "-".join(extra) if extra else mmg.STRUCTURE
+    if extra:
+        mmg.STRUCTURES[name] = mmg.TERMS + tuple(H[n] for n in extra)
+    try:
+        m0 = MMGModel(seed_start.coefficients, seed_start.constants, structure=name)
+        p = np.array([EXTRA_PRIOR.get(n, 0.2 * abs(m0.coefficients[n])) or 3e4 for n in m0.coefficient_names])
+        m = _gn.equation_error_fit(m0, fit, prior_std=p, ridge=1e-2)
+        v = validate(m, held, truth=ph)
+    finally:
+        if extra:
+            del mmg.STRUCTURES[name]
+    j = judge(v)
+    tc = next(t for t in v["trials"] if t["name"].startswith("turning circle 20"))
+    sp = (tc.get("metrics") or {}).get("compare", {}).get("steady_speed_kn", {})
+    fsp = f"{sp['identified']:.1f} / {sp['reference']:.1f}" if sp else "—"
+    return f"| {label} | {fmt_judge(*j)} | {fsp} |"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--methods", default="ekf")
     ap.add_argument("--figures", default="docs/identification")
     ap.add_argument("--no-ablation", action="store_true")
+    ap.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
+    add_cluster_args(ap)
     a = ap.parse_args(argv)
-    import ident
+    with cluster_from_args(a) as cluster:
+        return study(a, argv, cluster)
+
+
+def study(a, argv, cluster):
     ph = PhysicsModel()
     t0 = time.perf_counter()
     fit, held = fit_set(ph), held_out_set(ph)
@@ -157,32 +224,12 @@ def main(argv=None):
             "", "| structure | method | time [s] | 20/20 1st overshoot diff [deg] | 2nd [deg] | tactical diameter [m] | "
             "goal met | 10/10 overshoots (id. / physics) [deg] | steady turn speed (id. / physics) [kn] |",
             "|---|---|---:|---:|---:|---|---|---|---|"]
-    for st in (mmg.STRUCTURE, VARIANT):
-        base = start_model(ph, st)
-        for method in a.methods.split(","):
-            t0 = time.perf_counter()
-            try:
-                res = ident.identify(fit, method=method, base_model=base,
-                                     options={"prior_std": prior_options(base), "identifiability": False})
-            except Exception as e:  # noqa: BLE001 - report, go on with the next
-                out.append(f"| {st} | {method} | — | failed: {type(e).__name__}: {e} | | | | | |")
-                print(out[-1], flush=True)
-                continue
-            dt = time.perf_counter() - t0
-            v = validate(res.model, held, truth=ph)
-            j = judge(v)
-            z10 = next(t for t in v["trials"] if t["name"].startswith("zigzag 10/10"))
-            c10 = (z10.get("metrics") or {}).get("compare", {})
-            tc = next(t for t in v["trials"] if t["name"].startswith("turning circle 20"))
-            sp = (tc.get("metrics") or {}).get("compare", {}).get("steady_speed_kn", {})
-            f10 = " / ".join(f"{c10[k]['identified']:.2f} vs {c10[k]['reference']:.2f}"
-                             for k in ("first_overshoot_deg", "second_overshoot_deg") if k in c10)
-            fsp = f"{sp['identified']:.1f} / {sp['reference']:.1f}" if sp else "—"
-            out.append(f"| {st} | {method} | {dt:.1f} | {fmt_judge(*j)} | {f10} | {fsp} |")
-            print(out[-1], flush=True)
+    for row in cluster.map(pipeline_task, [(ph, fit, held, st, method) for st in (mmg.STRUCTURE, VARIANT)
+                                           for method in a.methods.split(",")], label="identifications"):
+        out.append(row)
+        print(row, flush=True)
     # 3. ablation
     if not a.no_ablation:
-        from bench import _gn
         H = {t.name: t for t in mmg.HUMP_TERMS}
         sets = {"seed": (), "seed + N_Auv, N_Hvv": ("N_Auv", "N_Hvv"),
                 "seed + hump terms": ("X_Hw1", "X_Hw1d", "Y_Hw1", "Y_Hw1d", "X_Hw2", "Y_Hw2"),
@@ -193,25 +240,14 @@ def main(argv=None):
                 "in prior units; bench/_gn.py)", "",
                 "| terms added to the seed | 20/20 1st overshoot diff [deg] | 2nd [deg] | tactical diameter [m] | goal met "
                 "| steady turn speed (id. / physics) [kn] |", "|---|---:|---:|---|---|---|"]
-        seed_start = start_model(ph, mmg.STRUCTURE)
-        for label, extra in sets.items():
-            name = "ablation-" + "-".join(extra) if extra else mmg.STRUCTURE
-            if extra:
-                mmg.STRUCTURES[name] = mmg.TERMS + tuple(H[n] for n in extra)
-            m0 = MMGModel(seed_start.coefficients, seed_start.constants, structure=name)
-            p = np.array([EXTRA_PRIOR.get(n, 0.2 * abs(m0.coefficients[n])) or 3e4 for n in m0.coefficient_names])
-            m = _gn.equation_error_fit(m0, fit, prior_std=p, ridge=1e-2)
-            v = validate(m, held, truth=ph)
-            j = judge(v)
-            tc = next(t for t in v["trials"] if t["name"].startswith("turning circle 20"))
-            sp = (tc.get("metrics") or {}).get("compare", {}).get("steady_speed_kn", {})
-            fsp = f"{sp['identified']:.1f} / {sp['reference']:.1f}" if sp else "—"
-            out.append(f"| {label} | {fmt_judge(*j)} | {fsp} |")
-            print(out[-1], flush=True)
-            if extra:
-                del mmg.STRUCTURES[name]
+        for row in cluster.map(ablation_task, [(ph, fit, held, label, extra) for label, extra in sets.items()],
+                               label="ablation fits"):
+            out.append(row)
+            print(row, flush=True)
     body = "\n".join(out)
     print(body)
+    if a.no_record:
+        return body
     try:
         from bench._record import record
         record("ident realism study", body, "python -m bench.study_realism " + " ".join(argv or sys.argv[1:]))

@@ -6,8 +6,17 @@ the information it adds along the given data's unresolved directions (singular v
 units: the direction is then known to 1/sqrt(1 + s^2) of its prior) and the statuses after
 re-analysis of the trials plus the candidate.  The best candidate is demonstrated: the status
 of every coefficient before and after adding it.
+
+The candidates are judged one task each (``candidate_task``), serially or on a Dask cluster
+(``cluster``: an ident.cluster.Cluster), with the same result either way.
+
+    python -m ident.advice MODEL.json TRIAL.csv ... [--json out.json] [--scheduler ADDRESS | --workers N]
 """
 from __future__ import annotations
+
+if __name__ == "__main__":    # one BLAS thread, as on Dask's workers: the same digits serially and on a cluster
+    from ident.cluster import one_blas_thread
+    one_blas_thread()
 
 import math
 
@@ -80,10 +89,21 @@ def candidate_trials(model, wind_speed_mps: float = 10.0) -> list:
     return out
 
 
+def candidate_task(args):
+    """One candidate judged: (model, trials, free, p, noise_std, stride, max_step_s, blocks, dirs,
+    log) -> (gains along the unresolved directions, the analysis of the trials plus the candidate)."""
+    model, trials, free, p, noise_std, stride, max_step_s, blocks, dirs, log = args
+    cb = sensitivity_blocks(model, [log], free, p, noise_std, stride, max_step_s)[0]
+    gains = [float(np.linalg.norm(cb @ v)) for _, v in dirs]
+    after = analyse(model, list(trials) + [log], free, p, noise_std=noise_std, blocks=list(blocks) + [cb])
+    return gains, after
+
+
 def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=None, stride: int = 2,
-           max_step_s: float = 0.2, blocks=None) -> dict:
+           max_step_s: float = 0.2, blocks=None, cluster=None) -> dict:
     """Evaluate ``candidates`` ((name, TrialLog) list; default ``candidate_trials(model)``) as extra
-    trials; returns {"summary", "candidates": [...], "demonstration": {...}} (JSON-able)."""
+    trials, on ``cluster`` (ident.cluster.Cluster; default serially); returns {"summary",
+    "candidates": [...], "demonstration": {...}} (JSON-able)."""
     names = list(model.coefficient_names)
     free = names if free is None else list(free)
     p = _prior_array(model, free, prior_std)
@@ -112,10 +132,12 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
     else:
         cands = candidates
     rows, analyses = [], []
-    for name, log in cands:
-        cb = sensitivity_blocks(model, [log], free, p, noise_std, stride, max_step_s)[0]
-        gains = [float(np.linalg.norm(cb @ v)) for _, v in dirs]
-        after = analyse(model, list(trials) + [log], free, p, noise_std=noise_std, blocks=list(blocks) + [cb])
+    if cluster is None:
+        from .cluster import Cluster
+        cluster = Cluster()
+    judged = cluster.map(candidate_task, [(model, trials, free, p, noise_std, stride, max_step_s, blocks, dirs, log)
+                                          for _, log in cands], label="candidate trials", progress=cluster.distributed)
+    for (name, log), (gains, after) in zip(cands, judged):
         improved = sum(RANK[after.status[n]] > RANK[base.status[n]] for n in free)
         worse = sum(RANK[after.status[n]] < RANK[base.status[n]] for n in free)
         s_res = math.sqrt(1.0 / base.r_max ** 2 - 1.0)
@@ -152,7 +174,7 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
     return {"summary": summary, "candidates": rows, "demonstration": demo, "sensors": sensors}
 
 
-def advise_result(result, trials, candidates=None) -> dict:
+def advise_result(result, trials, candidates=None, cluster=None) -> dict:
     """``advise`` about an identification result: its model (the estimate), its free coefficients,
     prior standard deviations and measurement noise (the defaults with the result's meas_std)."""
     from .ekf import DEFAULT_MEAS_STD
@@ -164,8 +186,47 @@ def advise_result(result, trials, candidates=None) -> dict:
     if found:                           # the samples the identification left out, left out here too
         from .outliers import without
         trials = without(list(trials), found)
-    return advise(result.model, trials, free, prior, noise_std=noise, candidates=candidates)
+    return advise(result.model, trials, free, prior, noise_std=noise, candidates=candidates, cluster=cluster)
 
 
 def _counts(a) -> dict:
     return {s: sum(v == s for v in a.status.values()) for s in RANK}
+
+
+def main(argv=None) -> int:
+    """``python -m ident.advice MODEL TRIAL...``: which extra trial would inform most of what the
+    trials leave undetermined about the model's coefficients (the nonzero ones free, prior std
+    20 % of each, ident.identifiability's default)."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    from sim.modelfile import load_model
+    from sim.triallog import read_trial_log
+
+    from .cluster import add_cluster_args, cluster_from_args
+    ap = argparse.ArgumentParser(prog="python -m ident.advice", description=main.__doc__.split("\n\n")[0])
+    ap.add_argument("model", help="model file (sim.modelfile): the current estimate")
+    ap.add_argument("trials", nargs="+", help="the trial logs run so far (CSV)")
+    ap.add_argument("--json", help="write the whole advice (every candidate) here")
+    add_cluster_args(ap)
+    a = ap.parse_args(argv)
+    model = load_model(a.model)
+    trials = [read_trial_log(Path(p), name=str(p)) for p in a.trials]
+    free = [n for n, v in model.coefficients.items() if v != 0.0]      # as identify: a 0 has no prior
+    held = [n for n in model.coefficient_names if n not in free]
+    if held:
+        print(f"held at 0 (no prior from a zero value): {held}")
+    with cluster_from_args(a) as c:
+        out = advise(model, trials, free=free, cluster=c)
+    print(out["summary"])
+    for k, r in enumerate(out["candidates"], 1):
+        print(f"{k}. {r['name']}: {r['improved']} statuses improved, {r['resolved']}/{r['unresolved']} "
+              f"unresolved directions resolved, {r['duration_s']:.0f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
