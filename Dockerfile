@@ -33,11 +33,17 @@ WORKDIR /opt/acv
 # The dependencies first, from pyproject.toml alone, so that a change to the code (or the README)
 # reuses this layer (buildah bud --layers, docker build): the list is read with tomllib (Python
 # 3.11 or later). constraints.tx[t] matches constraints.txt when the checkout has one, else nothing.
+# EXTRAS: the optional dependencies also installed (comma list of pyproject's extras); by default
+# "cluster" (distributed), so that the same image runs a Dask scheduler and its workers
+# (compose.yaml); the service imports it only with ACV_DASK_SCHEDULER.
+ARG EXTRAS=cluster
 COPY pyproject.toml constraints.tx[t] ./
 RUN --mount=type=secret,id=pipconf --mount=type=secret,id=pipca \
     if [ -f /run/secrets/pipconf ]; then export PIP_CONFIG_FILE=/run/secrets/pipconf; fi; \
     if [ -f constraints.txt ]; then set -- -c constraints.txt; fi; \
-    python -c "import tomllib; print(*tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
+    python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+extras = [e for e in os.environ.get('EXTRAS', '').split(',') if e]; \
+print(*p['dependencies'], *[d for e in extras for d in p['optional-dependencies'][e]], sep='\n')" \
         > /tmp/requirements.txt \
     && pip install "$@" -r /tmp/requirements.txt && rm /tmp/requirements.txt
 # Then the README's install step, pip install -e . (from the checkout, so static/ is found).
