@@ -54,7 +54,10 @@ def wait_workers(address: str, n: int, timeout: float = 60.0) -> None:
 
 
 @contextmanager
-def dask_cluster(tmp: Path, workers: int = 2, nthreads: int = 1, timeout: float = 90.0):
+def dask_cluster(tmp: Path, workers: int = 2, nthreads: int = 1, timeout: float = 90.0,
+                 allowed_failures: int | None = None):
+    """``allowed_failures``: the scheduler's distributed.scheduler.allowed-failures (Dask's default 3):
+    a task whose workers died more often than that fails with KilledWorker."""
     pytest.importorskip("distributed")
     tmp = Path(tmp)
     tmp.mkdir(parents=True, exist_ok=True)
@@ -62,6 +65,8 @@ def dask_cluster(tmp: Path, workers: int = 2, nthreads: int = 1, timeout: float 
     address = f"tcp://127.0.0.1:{port}"
     c = Cluster(address)
     env = _env()
+    if allowed_failures is not None:
+        env["DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES"] = str(allowed_failures)
 
     def start(name, args):
         log = tmp / f"{name}.log"

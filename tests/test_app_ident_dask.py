@@ -3,8 +3,9 @@ processes on 127.0.0.1, one for the module), the service started with ACV_DASK_S
 submitted over REST runs on a Dask worker (its record says "dask" and names the worker) and
 reports progress; the cluster's two threads run two jobs at once and the others wait in the
 service's queue; a running job is cancelled (the task sees it); a worker killed mid-job: the
-scheduler runs the job again on a worker and the record says so (attempt 2), never "running" for
-ever.  Without the setting the service never imports distributed."""
+scheduler runs the job again on a worker and the record says so (attempt 2), and when that worker
+is killed too (the test scheduler allows one failure) the job fails saying its workers died:
+never "running" for ever.  Without the setting the service never imports distributed."""
 from __future__ import annotations
 
 import os
@@ -18,7 +19,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from dask_cluster import dask_cluster  # noqa: E402
-from servers import ROOT, running_server  # noqa: E402
+from servers import ROOT, running_server, start_server  # noqa: E402
 from test_app_ident_service import EKF_OPTIONS, events, make_logs, start_job, upload  # noqa: E402
 
 LONG = {**EKF_OPTIONS, "passes": 20}
@@ -26,7 +27,7 @@ LONG = {**EKF_OPTIONS, "passes": 20}
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    with dask_cluster(tmp_path_factory.mktemp("dask"), workers=2) as c:
+    with dask_cluster(tmp_path_factory.mktemp("dask"), workers=2, allowed_failures=1) as c:
         yield c
 
 
@@ -92,7 +93,29 @@ def test_two_jobs_at_once_the_rest_queued_and_cancelled_while_running(srv, trial
     assert cancel(srv, third).status_code == 409
 
 
-def test_a_killed_worker_runs_the_job_again_never_running_for_ever(srv, cluster, trial_ids):
+def test_a_clean_stop_queues_the_running_job_again_and_the_restart_runs_it_on_dask(cluster, tmp_path):
+    data, logs = tmp_path / "data", make_logs(tmp_path)[:2]
+    env = {"ACV_DASK_SCHEDULER": cluster.address}
+    srv = start_server(data, viser=False, env=env)
+    try:
+        ids = [upload(srv, p.name, p.read_bytes()).json()["id"] for p in logs]
+        jid = start_job(srv, ids, options=LONG)
+        ev = events(srv, jid, until=lambda j: j["status"] == "running" and j["progress"] > 0, timeout=120)
+        assert ev[-1]["dask_worker"], ev[-1]
+    finally:
+        srv.stop()                                     # SIGINT: the lifespan's shutdown runs
+    srv = start_server(data, viser=False, env=env)
+    try:
+        ev = events(srv, jid, until=lambda j: j["status"] == "running" and j.get("dask_worker"), timeout=120)
+        assert ev[-1]["status"] == "running", ev[-1]          # queued again by the stop, run by the restart
+        assert ev[-1]["executor"] == "dask" and ev[-1]["attempt"] == 1      # a new task, not a retry
+        assert cancel(srv, jid).status_code == 200
+        assert events(srv, jid, timeout=60)[-1]["status"] == "cancelled"
+    finally:
+        srv.stop()
+
+
+def test_a_killed_worker_runs_the_job_again_then_it_fails_never_running_for_ever(srv, cluster, trial_ids):
     jid = start_job(srv, trial_ids, options=LONG)
     ev = events(srv, jid, until=lambda j: j["status"] == "running" and j["progress"] > 0.05, timeout=120)
     first = ev[-1]
@@ -103,8 +126,13 @@ def test_a_killed_worker_runs_the_job_again_never_running_for_ever(srv, cluster,
     assert again["status"] == "running" and again["attempt"] == 2, again
     assert again["worker_pid"] != first["worker_pid"], again
     assert again["progress"] < first["progress"]                          # it starts again
-    assert cancel(srv, jid).status_code == 200
-    assert events(srv, jid, timeout=60)[-1]["status"] == "cancelled"
+    ev = events(srv, jid, until=lambda j: j["status"] != "running" or j["progress"] > 0.05, timeout=120)
+    assert ev[-1]["status"] == "running" and ev[-1]["attempt"] == 2, ev[-1]
+    os.kill(ev[-1]["worker_pid"], signal.SIGKILL)                        # a second death: more than allowed
+    final = events(srv, jid, timeout=120)[-1]
+    assert final["status"] == "failed" and final["executor"] == "dask", final
+    assert "the Dask workers running the job died (2 times" in final["error"], final
+    assert not list((srv.data_dir / "models").glob(".tmp-*"))
 
 
 def test_without_the_setting_distributed_is_never_imported():

@@ -204,6 +204,9 @@ class DaskExecutor:
             job[part] = [(tid, Path(p).read_bytes(), name) for tid, p, name in spec.get(part) or []]
         if spec.get("base_model_path"):
             job["base_model"] = json.loads(Path(spec["base_model_path"]).read_text())
+        # a job queued again by a clean stop kept the event its stop set (which ended the task it
+        # had then): this run starts uncancelled
+        distributed.Event(cancel_event_name(jid), client=self.client).clear()
         future = self.client.submit(dask_job, job, TOPIC, key=f"acv-ident-{jid}-{secrets.token_hex(3)}",
                                     pure=False)
         future.add_done_callback(lambda f: self.events.put({"job": jid, "kind": "_finished"}))
