@@ -66,7 +66,8 @@ class Settings(BaseModel):
     upload_max_s: float = Field(600.0, gt=0.0, le=86400.0,
                                 description="longest an upload's whole body may take to arrive [s]: "
                                             "then 408 and the upload is dropped")
-    ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (worker processes)")
+    ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (local worker processes; "
+                                                            "with dask_scheduler: the cluster's worker threads)")
     ident_queue_size: int = Field(8, ge=1, le=1000,
                                   description="identification jobs waiting to run; more get 429")
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
