@@ -66,11 +66,17 @@ class Settings(BaseModel):
     upload_max_s: float = Field(600.0, gt=0.0, le=86400.0,
                                 description="longest an upload's whole body may take to arrive [s]: "
                                             "then 408 and the upload is dropped")
-    ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (worker processes)")
+    ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (local worker processes; "
+                                                            "with dask_scheduler: the cluster's worker threads)")
     ident_queue_size: int = Field(8, ge=1, le=1000,
                                   description="identification jobs waiting to run; more get 429")
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
                                 description="identification entry point (module:function) the workers call")
+    dask_scheduler: str | None = Field(
+        None, pattern=r"^(tcp|tls|inproc|ws|wss)://[^\s]+$",
+        description="address of a Dask scheduler (tcp://host:8786): identification jobs run on its "
+                    "workers (pip install -e '.[cluster]') instead of local worker processes; at most "
+                    "as many at once as the cluster has worker threads. Default: none, local processes")
     max_sessions: int = Field(500, ge=1, le=10000, description="most simulation sessions at once")
     max_sessions_per_trainee_token: int = Field(
         100, ge=0, le=10000,

@@ -133,10 +133,14 @@ MIGRATIONS: list[tuple[str, str]] = [
         CREATE TABLE IF NOT EXISTS session_exercises (session_id TEXT PRIMARY KEY, exercise_id TEXT NOT NULL,
                                                       definition_json TEXT NOT NULL);
     """),
+    # where an identification job ran: 'local' (worker processes) or 'dask' (app/identification/executors.py)
+    ("jobs executor", """
+        ALTER TABLE jobs ADD COLUMN executor TEXT;
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
 trials' per-channel sample counts, then the sessions' creator, then the recordings, then the
-sessions' start positions and exercises."""
+sessions' start positions and exercises, then the jobs' executor."""
 
 
 class StoreError(RuntimeError):
