@@ -268,11 +268,13 @@ def run(seconds: float, view: str, query: str, tap_ms: float, seed: int = 1, ser
         h0, server_nice = health["loop"], health.get("server_nice")
         load0 = loadavg()
         cpu0 = cpu_of_tree(os.getpid())
+        vf0 = viewer_frames(page) if view != "chart" else None
         t0 = time.monotonic()
         steer(page, seconds, tap_ms, rng)
         time.sleep(1.0)                                  # the last acks come in
         wall = time.monotonic() - t0
         cpu = cpu_delta(cpu0, cpu_of_tree(os.getpid()), wall)
+        vf1 = viewer_frames(page) if view != "chart" else None
         b = page.evaluate("window.__bench")
         h1 = httpx.get(srv.url("/api/health", ) + f"?last_s={wall:.0f}", timeout=30).json()["loop"]
         stop.set()
@@ -281,6 +283,7 @@ def run(seconds: float, view: str, query: str, tap_ms: float, seed: int = 1, ser
         viewer_canvas = page.frame_locator("#view").locator("canvas").count() if view != "chart" else 0
         browser.close()
     r = analyse(b)
+    r["viewer_fps"] = (vf1 - vf0) / wall if vf0 is not None and vf1 is not None else None
     r["server_nice"] = server_nice
     r["physics"] = {"policy": h1.get("process_policy"), "nice": h1.get("process_nice"),
                     "overruns": h1.get("overruns", 0) - h0.get("overruns", 0),
@@ -304,6 +307,17 @@ def run(seconds: float, view: str, query: str, tap_ms: float, seed: int = 1, ser
     return r
 
 
+def viewer_frames(page) -> int | None:
+    """Animation frames the 3D viewer has drawn (static/viewer-frames.js counts them)."""
+    for f in page.frames:
+        if "/viewer?" in f.url:
+            try:
+                return f.evaluate("window.__viewerFrames ? window.__viewerFrames.frames : null")
+            except Exception:      # noqa: BLE001 - a frame going away
+                return None
+    return None
+
+
 def verdict(r: dict) -> str:
     k = r["key_to_ack"]
     ok = k["p95"] < GOALS["p95_ms"] and k["p99"] < GOALS["p99_ms"] and r["gap_max_ms"] <= GOALS["gap_ms"]
@@ -312,10 +326,10 @@ def verdict(r: dict) -> str:
 
 def markdown(results: list[dict]) -> str:
     rows = ["| variant | view | server args | page query | taps | key->ack p50 / p95 / p99 / max [ms] "
-            "| sent->ack p50 / p95 / p99 [ms] (at the 2nd client) | max state gap [ms] (2nd client) | gaps > 100 ms | states/s "
+            "| sent->ack p50 / p95 / p99 [ms] (at the 2nd client) | max state gap [ms] (2nd client) | gaps > 100 ms | states/s | viewer frames/s "
             "| page long tasks (max) [ms] | CPU: GPU process / viewer / page / server / physics [% core] "
             "| load before -> after | |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         k, s, w2 = r["key_to_ack"], r["sent_to_ack"], r["sent_to_ack_at_2nd_client"]
         cpu = {}
@@ -331,7 +345,8 @@ def markdown(results: list[dict]) -> str:
         rows.append(f"| {r['label']} | {r['view']} | {r['server_args'] or '-'} | {r['query'] or '-'} | {k['n']} | "
                     f"{k['p50']:.0f} / {k['p95']:.0f} / {k['p99']:.0f} / {k['max']:.0f} | "
                     f"{s['p50']:.0f} / {s['p95']:.0f} / {s['p99']:.0f} ({w2['p50']:.0f} / {w2['p95']:.0f} / {w2['p99']:.0f}) | {r['gap_max_ms']:.0f} ({r['watcher_gap_max_ms']:.0f}) | "
-                    f"{r['gaps_over_100ms']} | {r['state_hz']:.1f} | {r['long_tasks']} ({r['long_task_max_ms']:.0f}) | {cpus} | "
+                    f"{r['gaps_over_100ms']} | {r['state_hz']:.1f} | "
+                    f"{'-' if r.get('viewer_fps') is None else format(r['viewer_fps'], '.1f')} | {r['long_tasks']} ({r['long_task_max_ms']:.0f}) | {cpus} | "
                     f"{r['load_before']} -> {r['load_after']} | {verdict(r)} |")
     return "\n".join(rows)
 
@@ -351,6 +366,8 @@ def report(r: dict) -> None:
     w = r["sent_to_ack_at_2nd_client"]
     print(f"  sent (page) -> ack at the 2nd client p50 {w['p50']:.0f}  p95 {w['p95']:.0f}  p99 {w['p99']:.0f} ms "
           f"(the rest of sent -> ack is the way back into the page)")
+    if r.get("viewer_fps") is not None:
+        print(f"  the 3D viewer drew {r['viewer_fps']:.1f} frames/s")
     print(f"  server niceness {r['server_nice']}; physics process: {r['physics']}")
     print(f"  page long tasks {r['long_tasks']} (max {r['long_task_max_ms']:.0f} ms, total {r['long_task_total_ms']:.0f} ms)")
     print("  CPU over the run (% of one core): " + ", ".join(f"{c['kind']} {c['pid']} {c['cpu_pct']:.0f}" for c in r["cpu"]))
