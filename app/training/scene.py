@@ -192,6 +192,11 @@ class Scene:
         s = self.server
         s.gui.configure_theme(show_share_button=False, dark_mode=False)
         s.scene.set_up_direction("+z")
+        # No shadow maps: with software WebGL a frame of the trainee's view took about 40 % longer
+        # with them (the viewer drew 4.0-4.6 frames/s with shadows, 6.0-6.1 without, at 1280x720,
+        # load 7; without the environment map too, 6.3: kept). The craft floats on its cushion;
+        # its shadow on the sea is not what a trainee steers by.
+        s.scene.configure_default_lights(enabled=True, cast_shadow=False)
         s.scene.set_background_image(sky_image(), format="png")
         s.scene.add_label("/north", "N", position=(0.0, 300.0, 1.0))
         s.initial_camera.position = (0.0, -250.0, 180.0)
