@@ -127,7 +127,8 @@ def test_keys_steer_after_a_click_in_the_3d_view(browser, srv, isolate="1"):
 def test_the_3d_view_draws_at_most_its_frame_cap(browser, srv):
     """The viewer (/viewer of the app, on the other host name: its own process) runs viser's
     client behind static/viewer-frames.js: with ?viewfps=8 it draws at most 8 frames a second
-    while the scene changes at 20 Hz (it would draw up to 60 without the cap)."""
+    while the scene changes at 20 Hz (it would draw up to 60 without the cap); software WebGL is
+    detected and drawn at half the pixel ratio."""
     page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Frames&viewfps=8")
     src = page.locator("#view").get_attribute("src")
     assert f":{srv.port}/viewer?websocket=" in src and "fps=8" in src
@@ -139,7 +140,12 @@ def test_the_3d_view_draws_at_most_its_frame_cap(browser, srv):
     time.sleep(3.0)
     n1, t1 = frame.evaluate("window.__viewerFrames.frames"), time.monotonic()
     page.keyboard.up("ArrowRight")
-    assert frame.evaluate("window.__viewerFrames.fps") == 8
+    info = frame.evaluate("window.__viewerFrames")
+    assert info["fps"] == 8
+    # headless Chromium renders WebGL in software (SwiftShader): the viewer says so and draws at
+    # half the pixel ratio, which viser read from the URL the script rewrote before viser started
+    assert info["software"] and "SwiftShader" in info["renderer"] and info["dpr"] == "0.5", info
+    assert "fixedDpr=0.5" in frame.evaluate("location.search")
     assert 3 <= n1 - n0 <= 8 * (t1 - t0) + 2, (n1 - n0, t1 - t0)
     assert not errors, errors
     page.close()

@@ -1,13 +1,15 @@
 """The 3D viewer's page, /viewer: viser's own client (from the installed viser wheel, read at
 start, not copied into this repository) with one script of ours in front of it,
-static/viewer-frames.js, which caps the viewer's frame rate (``?fps=``, default
-``DEFAULT_FPS``).
+static/viewer-frames.js, which caps the viewer's frame rate (``?fps=``; default 30 frames a
+second with a GPU, 5 when WebGL renders in software) and, in software rendering, halves its pixel
+ratio (unless the page set viser's ``?fixedDpr=``).
 
 Why: with software WebGL (SwiftShader, no GPU, as on many classroom PCs) viser's client renders
-up to the display's rate while the scene changes (at 20 Hz here), which costs about half a core in
+as fast as it can while the scene changes (at 20 Hz here), which takes 70-87 % of a core in
 Chromium's GPU process and starves the trainee page's socket and keys on a 2-core PC
-(docs/benchmarks.md, browser-latency).  Capping the requestAnimationFrame rate of the viewer's
-window lowers that cost in proportion; the craft still moves smoothly at 15 frames a second.
+(docs/benchmarks.md, browser-latency).  A frame there costs the GPU process 0.1-0.25 s of CPU
+(measured: 4-7 frames/s at 70-87 % of a core), so the cost is per frame and per pixel: fewer
+frames and a quarter of the pixels give the page's socket and keys their CPU back.
 
 The page is served by this app (its port), and the viewer connects to the viser server's
 WebSocket given in ``?websocket=``, as viser's client does on viser's own port.
@@ -22,7 +24,6 @@ from fastapi.responses import HTMLResponse
 
 router = APIRouter(tags=["pages"])
 
-DEFAULT_FPS = 15
 FRAMES_SCRIPT = '<script src="/static/viewer-frames.js"></script>'
 
 
