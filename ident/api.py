@@ -343,6 +343,20 @@ class _Progress:
 
 
 # ----------------------------------------------------------------------------------------
+# The pipeline.  ``identify`` is the sequence of its stages, each a function of its inputs that
+# returns a small record of its outputs (tests/test_ident_stages.py runs each alone):
+#
+#   prepare      trials, method, options, base model -> Prepared (checked options, logs, TrialData)
+#   noise_stage  data, options                       -> NoiseStage (options with the meas_std used)
+#   outlier_stage data, logs, options                -> OutlierStage (data and logs without outliers)
+#   free_set     base model, options, data           -> FreeSet (free coefficients, their prior std)
+#   estimate     method, base model, data, free set  -> Estimate (theta, covariance, history), by
+#                the chain of estimation_chain(method, options): ls, ekf and/or oe, each its own
+#                stage (estimate_ls, estimate_ekf, estimate_oe) starting from the one before
+#   assemble_result ...                              -> IdentificationResult
+#   analysis_stage result, logs, free set, options   -> the identifiability analysis (or None)
+#
+# Each stage's warnings and extra figures are its own; identify gathers them in stage order.
 
 def identify(trials, method: str = "ekf", options=None, progress=None, cancel=None,
              base_model=None) -> IdentificationResult:
@@ -357,6 +371,45 @@ def identify(trials, method: str = "ekf", options=None, progress=None, cancel=No
 
 def _identify(trials, method, options, progress, cancel, base_model) -> IdentificationResult:
     t_start = time.perf_counter()
+    job = prepare(trials, method, options, base_model)
+    noise = noise_stage(job.data, job.opts)
+    clean = outlier_stage(job.data, job.logs, noise.opts)
+    opts, data, model = noise.opts, clean.data, job.base_model
+    free = free_set(model, opts, data)
+    work = stage_work(sum(len(tr) for tr in data), method, opts, *uses(method, opts))
+    prog = _Progress(progress, cancel, sum(work.values()))
+    prog.report(0.0, f"{method}: {len(data)} trial(s), {sum(len(tr) for tr in data)} samples, "
+                     f"{len(free.index)} free coefficients")
+    est = estimate(method, model, data, free, opts, prog, cancel, work)
+    warnings = noise.warnings + clean.warnings + free.warnings + trial_warnings(data) + est.warnings
+    result = assemble_result(method, model, data, free, est, opts, warnings,
+                             {**noise.extra, **clean.extra, **est.extra})
+    if opts.identifiability:
+        prog.report(prog.done, "identifiability analysis")
+        result.identifiability, notes = analysis_stage(result, clean.logs, free, opts)
+        result.warnings += notes
+        prog.report(prog.done + work["analysis"], "identifiability analysis done")
+    prog.check()
+    result.elapsed_s = time.perf_counter() - t_start
+    prog.finish(f"{method}: done in {result.elapsed_s:.1f} s")
+    return result
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """Stage "prepare": the method and options checked, the base model, the trials as given
+    (``logs``: what the analysis re-simulates) and as the estimators read them (``data``:
+    ident.data.TrialData, one per log)."""
+    method: str
+    opts: IdentifyOptions
+    base_model: MMGModel
+    logs: list
+    data: list
+
+
+def prepare(trials, method: str = "ekf", options=None, base_model=None) -> Prepared:
+    """Check the method and the options (IdentificationError naming what is wrong), take sim's
+    default model where no base model is given, and read the trials (ident.data.prepare_trials)."""
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; use one of {list(METHODS)}")
     opts = IdentifyOptions.from_any(options).check_method(method)
@@ -366,29 +419,79 @@ def _identify(trials, method, options, progress, cancel, base_model) -> Identifi
     if not isinstance(base_model, MMGModel):
         raise IdentificationError(f"base_model must be an MMGModel (sim.mmg), got {type(base_model).__name__}")
     logs = list(trials) if isinstance(trials, (list, tuple)) else [trials]
-    data = prepare_trials(logs)
-    names = tuple(base_model.coefficient_names)
-    warnings = []
-    extra = {}
+    return Prepared(method, opts, base_model, logs, prepare_trials(logs))
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseStage:
+    """Stage "noise": the options with the measurement noise the estimators use (``opts.meas_std``:
+    the given values, completed by the trials' own estimate with noise "estimate"), its warnings,
+    and with noise "estimate" extra["noise"] (estimated, given, used)."""
+    opts: IdentifyOptions
+    warnings: list
+    extra: dict
+
+
+def noise_stage(data, opts: IdentifyOptions) -> NoiseStage:
+    """noise "estimate": each channel's std from the trials (ident.noise.estimate; given channels
+    keep their value); noise "given": the assumed noise checked against the logs' own
+    (ident.noise.check: a warning where the logs' noise is more than twice the assumed)."""
     if opts.noise == "estimate":
         est, notes = noise_estimate(data, DEFAULT_MEAS_STD)
         given = dict(opts.meas_std)
         opts = opts.model_copy(update={"meas_std": {**est, **given}})
-        extra["noise"] = {"method": "estimated from the trials (ident.noise)", "estimated": est,
-                          "given": given, "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}
-        warnings += notes
-    else:                       # is the noise assumed as large as the logs' own? (too small: intervals too narrow)
-        from .noise import check as noise_check
-        _, notes = noise_check(data, {**DEFAULT_MEAS_STD, **opts.meas_std}, DEFAULT_MEAS_STD)
-        warnings += notes
-    if opts.outliers == "reject":
-        from .outliers import reject, without
-        data, found, notes = reject(data, DEFAULT_MEAS_STD, threshold=opts.outlier_threshold)
-        warnings += notes
-        if found:
-            extra["outliers"] = {str(k): v for k, v in found.items()}
-            logs = without(logs, found)
-    if opts.free is None:       # all, except zeros without a prior std (no scale to start from)
+        return NoiseStage(opts, list(notes), {"noise": {
+            "method": "estimated from the trials (ident.noise)", "estimated": est, "given": given,
+            "used": {**DEFAULT_MEAS_STD, **opts.meas_std}}})
+    from .noise import check as noise_check
+    _, notes = noise_check(data, {**DEFAULT_MEAS_STD, **opts.meas_std}, DEFAULT_MEAS_STD)
+    return NoiseStage(opts, list(notes), {})
+
+
+@dataclasses.dataclass(frozen=True)
+class OutlierStage:
+    """Stage "outliers": the trials without the rejected samples (``data`` for the estimators,
+    ``logs`` for the analysis), the warnings, and extra["outliers"] ({trial index: {channel:
+    rows}}) where any were found."""
+    data: list
+    logs: list
+    warnings: list
+    extra: dict
+
+
+def outlier_stage(data, logs, opts: IdentifyOptions) -> OutlierStage:
+    """outliers "reject": samples further than outlier_threshold times the channel's noise from
+    what their neighbours say are left out (ident.outliers); "keep": nothing changes."""
+    if opts.outliers != "reject":
+        return OutlierStage(data, logs, [], {})
+    from .outliers import reject, without
+    data, found, notes = reject(data, DEFAULT_MEAS_STD, threshold=opts.outlier_threshold)
+    if not found:
+        return OutlierStage(data, logs, list(notes), {})
+    return OutlierStage(data, without(logs, found), list(notes), {"outliers": {str(k): v for k, v in found.items()}})
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeSet:
+    """Stage "free set": the coefficients estimated (``names``; ``index`` into the base model's
+    coefficient vector), the base model's values (``base``, all coefficients) and each free
+    coefficient's prior std (``prior_std``, in the order of ``names``)."""
+    names: tuple
+    index: np.ndarray
+    base: np.ndarray
+    prior_std: np.ndarray
+    warnings: list
+
+
+def free_set(base_model: MMGModel, opts: IdentifyOptions, data) -> FreeSet:
+    """``opts.free`` (default: every coefficient of the structure except those that are 0 in the
+    base model and have no prior_std: no scale to start from), checked against the structure;
+    prior std prior_std[name] or prior_fraction * |base value|.  IdentificationError for unknown
+    or repeated names, an empty set, a zero prior std, or sway/yaw coefficients freed when no
+    trial is excited."""
+    names = tuple(base_model.coefficient_names)
+    warnings = []
+    if opts.free is None:
         held = [n for n, v in zip(names, base_model.theta) if v == 0.0 and n not in opts.prior_std]
         if held:
             warnings.append(f"{held} are 0 in the base model and have no prior_std: held at 0 (give "
@@ -412,102 +515,161 @@ def _identify(trials, method, options, progress, cancel, base_model) -> Identifi
     if zero:
         raise IdentificationError(f"coefficient(s) {zero} have an initial guess of 0, so prior_fraction gives "
                                   "no prior std: set options['prior_std'] for them")
-    warnings += [w for tr in data for w in tr.warnings]
-    excited = [tr for tr in data if tr.excited]
     lateral = [n for n, i in zip(free_names, free) if np.any(base_model.W[1:, i] != 0)]
-    if not excited and lateral:
+    if lateral and not any(tr.excited for tr in data):
         raise IdentificationError("no trial has excitation (rudder and yaw rate nearly constant in every "
                                   f"trial), so the sway and yaw coefficients {lateral[:4]}"
                                   f"{'...' if len(lateral) > 4 else ''} cannot be identified; add a zig-zag "
                                   "or a turning circle, or free only surge (X) terms")
-    samples = sum(len(tr) for tr in data)
+    return FreeSet(free_names, free, base, prior_std, warnings)
+
+
+def trial_warnings(data) -> list:
+    """What reading the trials found (ident.data: each TrialData's warnings), in trial order."""
+    return [w for tr in data for w in tr.warnings]
+
+
+def uses(method: str, opts: IdentifyOptions) -> tuple[bool, bool]:
+    """(EKF runs, least squares runs) for ``method`` with these options."""
     use_ekf = method == "ekf" or (method == "oe" and opts.oe_start == "ekf")
     use_ls = method == "ls" or (method == "oe" and opts.oe_start == "ls") or opts.initial == "ls"
-    w = stage_work(samples, method, opts, use_ekf, use_ls)
-    prog = _Progress(progress, cancel, sum(w.values()))
-    ekf_work, ident_work = w["ekf"], w["analysis"]
-    prog.report(0.0, f"{method}: {len(data)} trial(s), {samples} samples, {len(free)} free coefficients")
+    return use_ekf, use_ls
 
-    history = []
-    cov_f = None
-    if use_ls:
-        r = lsq.fit_trials(base_model, data, free, base[free] if opts.ls_prior else None,
-                           prior_std if opts.ls_prior else None, opts.ls_window_s)
-        theta, cov_f = r.theta, r.cov
-        extra["ls"] = {"cond": r.cond, "sigma_XYN": r.sigma.tolist(), "rows": r.n_rows, "rank": r.rank}
-        if r.rank < len(free):
-            warnings.append(f"least squares: the design matrix has rank {r.rank} < {len(free)} free "
-                            f"coefficients (condition number {r.cond:.3g}): some are confounded and keep "
-                            "their prior split")
-        prog.report(prog.done + w["ls"], "least squares done")
-    else:
-        theta = base.copy()
-    if method == "ekf" or (method == "oe" and opts.oe_start == "ekf"):
-        theta, cov_f, history, smoothed = _run_ekf(base_model, data, free, theta, prior_std, opts, prog,
-                                                   warnings, w["start"], ekf_work)
-        if smoothed:
-            extra["smoothed"] = smoothed
-        warnings += nis_warnings(history)
-    if method == "oe":
-        done0 = prog.done
 
-        def oe_prog(f, msg):
-            prog.report(done0 + f * w["oe"], msg)
+def estimation_chain(method: str, opts: IdentifyOptions) -> tuple:
+    """The estimators run, in order, each starting from the one before: least squares where
+    the method is "ls", output error starts from it (oe_start "ls") or the EKF starts from it
+    (initial "ls"); the EKF for "ekf" and for "oe" started by it; output error last for "oe"."""
+    use_ekf, use_ls = uses(method, opts)
+    return tuple(s for s, on in (("ls", use_ls), ("ekf", use_ekf), ("oe", method == "oe")) if on)
 
-        theta, cov_f, info = output_error.fit(base_model.with_coefficients(theta), data, free, theta,
-                                              base[free], prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std},
-                                              opts.oe_max_nfev, opts.hold, opts.max_substep, oe_prog, cancel,
-                                              opts.control_delay_s, calibrate=tuple(opts.calibrate))
-        extra["oe"] = info
-        if info.get("segment_s"):
-            warnings.append(f"output error: the start does not fly open loop over whole trials; fitted on "
-                            f"{info['segment_s']:g} s segments, each with its own initial state")
-        if info["status"] == 0:
-            warnings.append(f"output error stopped at the evaluation limit ({opts.oe_max_nfev}); raise "
-                            "oe_max_nfev for a converged fit")
+
+@dataclasses.dataclass
+class Estimate:
+    """What an estimation stage gives: ``theta`` (all coefficients; those not free keep the base
+    values), ``cov`` (free x free, in FreeSet order; None before any estimator ran), the EKF's
+    per-pass ``history``, ``extra`` figures (extra["ls"], extra["smoothed"], extra["oe"]) and
+    warnings."""
+    theta: np.ndarray
+    cov: np.ndarray | None = None
+    history: list = dataclasses.field(default_factory=list)
+    extra: dict = dataclasses.field(default_factory=dict)
+    warnings: list = dataclasses.field(default_factory=list)
+
+
+def estimate(method: str, model: MMGModel, data, free: FreeSet, opts: IdentifyOptions, prog=None, cancel=None,
+             work: dict | None = None) -> Estimate:
+    """Stage "estimate": the estimators of ``estimation_chain`` in turn, from the base values;
+    each one's theta and covariance replace the previous, extra figures and warnings add up.
+    ``work``: each stage's share of the progress (``stage_work``)."""
+    if work is None:
+        work = stage_work(sum(len(tr) for tr in data), method, opts, *uses(method, opts))
+    prog = prog if prog is not None else _Progress(None, cancel, sum(work.values()))
+    est = Estimate(theta=free.base.copy())
+    for step in estimation_chain(method, opts):
+        if step == "ls":
+            nxt = estimate_ls(model, data, free, opts)
+            prog.report(prog.done + work["ls"], "least squares done")
+        elif step == "ekf":
+            nxt = estimate_ekf(model, data, free, est.theta, opts, prog, work["start"], work["ekf"])
+        else:
+            nxt = estimate_oe(model, data, free, est.theta, opts, prog, cancel, work["oe"])
+        est = Estimate(nxt.theta, nxt.cov, nxt.history or est.history, {**est.extra, **nxt.extra},
+                       est.warnings + nxt.warnings)
+    return est
+
+
+def estimate_ls(model: MMGModel, data, free: FreeSet, opts: IdentifyOptions) -> Estimate:
+    """Equation-error least squares (ident.lsq), with the Gaussian prior rows where ls_prior."""
+    r = lsq.fit_trials(model, data, free.index, free.base[free.index] if opts.ls_prior else None,
+                       free.prior_std if opts.ls_prior else None, opts.ls_window_s)
+    warnings = []
+    if r.rank < len(free.index):
+        warnings.append(f"least squares: the design matrix has rank {r.rank} < {len(free.index)} free "
+                        f"coefficients (condition number {r.cond:.3g}): some are confounded and keep "
+                        "their prior split")
+    return Estimate(r.theta, r.cov, extra={"ls": {"cond": r.cond, "sigma_XYN": r.sigma.tolist(), "rows": r.n_rows,
+                                                  "rank": r.rank}}, warnings=warnings)
+
+
+def estimate_ekf(model: MMGModel, data, free: FreeSet, theta0, opts: IdentifyOptions, prog=None,
+                 start_work: float = 0.0, pass_work: float | None = None) -> Estimate:
+    """The augmented EKF's stages and passes from ``theta0`` (``_run_ekf``), with the warnings
+    for trials whose innovations are far above their expectation (``nis_warnings``)."""
+    prog = prog if prog is not None else _Progress(None, None, 1.0)
+    theta, cov, history, smoothed = _run_ekf(model, data, free.index, theta0, free.prior_std, opts, prog,
+                                             [], start_work, pass_work)
+    return Estimate(theta, cov, history, {"smoothed": smoothed} if smoothed else {}, nis_warnings(history))
+
+
+def estimate_oe(model: MMGModel, data, free: FreeSet, theta0, opts: IdentifyOptions, prog=None, cancel=None,
+                work: float = 1.0) -> Estimate:
+    """Output error (ident.output_error.fit) from ``theta0``, prior mean the base values."""
+    prog = prog if prog is not None else _Progress(None, cancel, max(work, 1e-9))
+    done0 = prog.done
+
+    def oe_prog(f, msg):
+        prog.report(done0 + f * work, msg)
+
+    fi = free.index
+    theta, cov, info = output_error.fit(model.with_coefficients(theta0), data, fi, theta0, free.base[fi],
+                                        free.prior_std, {**DEFAULT_MEAS_STD, **opts.meas_std}, opts.oe_max_nfev,
+                                        opts.hold, opts.max_substep, oe_prog, cancel, opts.control_delay_s,
+                                        calibrate=tuple(opts.calibrate))
+    warnings = []
+    if info.get("segment_s"):
+        warnings.append(f"output error: the start does not fly open loop over whole trials; fitted on "
+                        f"{info['segment_s']:g} s segments, each with its own initial state")
+    if info["status"] == 0:
+        warnings.append(f"output error stopped at the evaluation limit ({opts.oe_max_nfev}); raise "
+                        "oe_max_nfev for a converged fit")
+    return Estimate(theta, cov, extra={"oe": info}, warnings=warnings)
+
+
+def assemble_result(method: str, model: MMGModel, data, free: FreeSet, est: Estimate, opts: IdentifyOptions,
+                    warnings: list, extra: dict) -> IdentificationResult:
+    """Stage "result": the estimate over every coefficient of the structure (covariance and
+    prior std zero outside the free set), a warning for each free coefficient the trials did not
+    inform (posterior std above 0.9 of its prior), and the trials' summary."""
+    names = tuple(model.coefficient_names)
+    fi = free.index
     n = len(names)
     cov = np.zeros((n, n))
-    cov[np.ix_(free, free)] = 0.5 * (cov_f + cov_f.T)
+    cov[np.ix_(fi, fi)] = 0.5 * (est.cov + est.cov.T)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     ps_full = np.zeros(n)
-    ps_full[free] = prior_std
-    for n_, i in zip(free_names, free):
+    ps_full[fi] = free.prior_std
+    warnings = list(warnings)
+    for n_, i in zip(free.names, fi):
         if std[i] > 0.9 * ps_full[i]:
             warnings.append(f"{n_}: not informed by these trials (posterior std {std[i] / ps_full[i]:.2f} of the "
                             "prior); its value stays near the initial guess")
-    model = base_model.with_coefficients(theta, name=f"{base_model.name}-{method}")
     trials_info = [{"name": tr.name, "hash": tr.digest, "samples": len(tr), "duration_s": tr.duration,
                     "channels": list(tr.channels), "max_rudder_deg": math.degrees(tr.max_rudder),
                     "channel_samples": {c: int(k) for c, k in zip(tr.channels, tr.observed.sum(axis=0))},
                     "excited": tr.excited} for tr in data]
-    result = IdentificationResult(model=model, names=names, theta=theta, std=std, cov=cov,
-                                  prior_std=ps_full, free=free_names, method=method, warnings=warnings,
-                                  history=history, options=opts.to_dict(), trials=trials_info, extra=extra,
-                                  base_theta=base)
-    if opts.identifiability:
-        prog.report(prog.done, "identifiability analysis")
-        result.identifiability = _identifiability(model, logs, free_names, prior_std, result, opts, warnings)
-        prog.report(prog.done + ident_work, "identifiability analysis done")
-    prog.check()
-    result.elapsed_s = time.perf_counter() - t_start
-    prog.finish(f"{method}: done in {result.elapsed_s:.1f} s")
-    return result
+    return IdentificationResult(model=model.with_coefficients(est.theta, name=f"{model.name}-{method}"),
+                                names=names, theta=est.theta, std=std, cov=cov, prior_std=ps_full, free=free.names,
+                                method=method, warnings=warnings, history=est.history, options=opts.to_dict(),
+                                trials=trials_info, extra=dict(extra), base_theta=free.base)
 
 
-def _identifiability(model, logs, free_names, prior_std, result, opts, warnings):
+def analysis_stage(result: IdentificationResult, logs, free: FreeSet, opts: IdentifyOptions) -> tuple:
+    """Stage "analysis": (ident.identifiability.analyse of the result on the logs, with the
+    method's own statuses (``method_statuses``), or None; warnings).  A failing analysis leaves the
+    estimate standing and says why in a warning; Cancelled passes through."""
     try:
         from . import identifiability
     except ImportError:
-        return None
+        return None, []
     try:
         noise = {**DEFAULT_MEAS_STD, **opts.meas_std}
-        out = identifiability.analyse(model, logs, list(free_names), prior_std, result, noise_std=noise)
-        return method_statuses(out.to_dict(), result)
+        out = identifiability.analyse(result.model, logs, list(free.names), free.prior_std, result, noise_std=noise)
+        return method_statuses(out.to_dict(), result), []
     except Cancelled:
         raise
     except Exception as e:  # noqa: BLE001 - the estimate stands; say why the analysis is missing
-        warnings.append(f"identifiability analysis failed: {type(e).__name__}: {e}")
-        return None
+        return None, [f"identifiability analysis failed: {type(e).__name__}: {e}"]
 
 
 def method_statuses(d: dict, result) -> dict:
