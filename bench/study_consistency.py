@@ -16,14 +16,21 @@ many coefficients ended at exactly +-20%, never moved).
    coefficient next to its misses, and again on ident.trials.informative_set (the issue's
    trials plus the extra trials ident.advice recommends, their noise with their own seeds).
    "Identified" is always the status of each result's own identifiability analysis.
+3. issue 14's three bars on each noisy block (ident.accuracy), against the bound ident.identifiability
+   computes for the noise-free trial set at the truth, with and without the prior: calibration
+   (pooled 95 % coverage 90-99 % over >= 400 intervals; rms(error) / mean(reported std) 0.75-1.33
+   for every identified coefficient and informed combination), efficiency (rms error <= 1.25 x the
+   prior-free bound for output error, 1.5 x for the EKF) and design (the stated chance that an
+   efficient estimator meets 3 % / 15 %, against the measured pass rate and its binomial range).
 
-    python -m bench.study_consistency [--seeds 20] [--methods ekf,oe] [--noisy-methods ekf,oe]
+    python -m bench.study_consistency [--seeds 20] [--methods ekf,oe] [--noisy-methods (default: --methods)]
                                       [--extended pitch,pitch+crosswind]
                                       [--quick] [--no-record]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -35,6 +42,7 @@ import numpy as np
 
 import ident
 import ident.api
+from ident import accuracy
 from ident.ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q
 from ident.report import write_report
 from ident.trials import fit_set, informative_set, reference_model
@@ -46,9 +54,7 @@ Z95 = 1.959963984540054
 def is_linear(model, name) -> bool:
     """Degree at most one in the motion variables and the rudder angle (u, v, r, ua, va, beta,
     delta), no |.| factor: X_Au, X_Hu, Y_Av, Y_Hv, N_Av, N_Ar, N_Hv, N_Hr, N_Hbeta, C_R1, C_R4."""
-    t = {t.name: t for t in model.terms}[name]
-    deg = sum(p for f, p in t.factors if f in ("u", "v", "r", "ua", "va", "beta", "delta"))
-    return deg <= 1 and not any(f in ("av", "ava", "adelta") for f, _ in t.factors)
+    return accuracy.is_linear({t.name: t for t in model.terms}[name])
 
 
 def initial_guess(truth, seed=1):
@@ -77,10 +83,11 @@ def judge(res, truth):
                      "lowered": st == "not identified" and n not in grouped and ratio <= A.get("r_max", 0.3)})
     combos = []
     for g in A["groups"]:
-        for c in g["combinations"]:
+        for j, c in enumerate(g["combinations"]):
             tv = sum(w * truth.coefficients[n] for n, w in c["weights"].items())
             combos.append({"expr": c["expression"], "informed": c["informed"], "rel": (c["estimate"] - tv) / tv,
-                           "cover": abs(c["estimate"] - tv) <= Z95 * c["std"]})
+                           "cover": abs(c["estimate"] - tv) <= Z95 * c["std"], "rel_std": c["std"] / abs(tv),
+                           "key": f"{'/'.join(g['members'])} #{j + 1}"})
     return rows, combos
 
 
@@ -167,15 +174,106 @@ def _expected_misses(stds, bound) -> float:
     return float(sum(math.erfc(bound / (s * math.sqrt(2.0))) for s in stds if s > 0))
 
 
+def design_bound(truth, guess, make_logs):
+    """The analysis of the noise-free trial set at the truth (ident.identifiability: default noise,
+    each trial's initial state unknown, the prior identify gives the guess: prior_fraction 0.5 of
+    |guess|) and its design (ident.accuracy.design, bars relative to the truth): the bound with and
+    without the prior, and the chance that an efficient estimator meets 3 % / 15 %."""
+    from ident.identifiability import analyse
+    free = [n for n, v in guess.coefficients.items() if v != 0.0]
+    prior = {n: 0.5 * abs(guess.coefficients[n]) for n in free}
+    a = analyse(truth, make_logs(truth, None, 0), free=free, prior_std=prior, residual_noise=False).to_dict()
+    return a, accuracy.design(a, truth, samples=200_000, scale=dict(truth.coefficients))
+
+
+def statistical_bars(truth, a, design, method, per_coef, per_combo, design_pass, seeds) -> tuple:
+    """Issue 14's three bars over the seeds (ident.accuracy): calibration (pooled 95 % coverage of
+    identified coefficients and informed combinations; rms(error) / mean(reported std) of each),
+    efficiency (rms error / the Cramer-Rao bound of ``a``, prior-free and with the prior), design
+    (the stated chance against the measured pass rate on the design's identified coefficients).
+    Returns (markdown lines, summary text)."""
+    names = list(a["names"])
+    pf = accuracy.prior_free_cov(a)
+    wp = accuracy.analysis_cov(a)
+    samples = {n: list(zip(pc["rel"], pc["std"])) for n, pc in per_coef.items()}
+    samples.update({f"{k}: {c['expr']}": list(zip(c["rel"], c["std"])) for k, c in per_combo.items()})
+    cal = accuracy.calibration(samples)
+    rel = {n: abs(truth.coefficients[n]) for n in names}
+    b_pf = {n: math.sqrt(max(pf[i, i], 0.0)) / rel[n] for i, n in enumerate(names)}
+    b_wp = {n: math.sqrt(max(wp[i, i], 0.0)) / rel[n] for i, n in enumerate(names)}
+    factor = accuracy.EFFICIENCY_BAR.get(method, 1.25)
+    eff = accuracy.efficiency({n: pc["rel"] for n, pc in per_coef.items()}, b_pf, factor)
+    lo, hi = accuracy.binomial_interval(seeds, design["probability"])
+    k = sum(design_pass)
+    lo_pf, hi_pf = accuracy.binomial_interval(seeds, design["probability_prior_free"])
+    cal_ok, eff_ok = cal["ok"], all(e["ok"] for e in eff.values())
+    agree = lo <= k <= hi
+    r_lo, r_hi = accuracy.RATIO_RANGE
+    c_lo, c_hi = accuracy.COVERAGE_RANGE
+    out = ["#### The three bars (issue 14; ident.accuracy)", "",
+           f"Bound: `ident.identifiability.analyse` of the noise-free trials at the truth (default noise, initial "
+           f"states unknown, prior 50 % of the guess as identify has it), \"with prior\" its posterior std, "
+           f"\"prior-free\" the inverse Fisher information with the confounded groups' unresolved directions "
+           f"left out (ident.accuracy.prior_free_cov). Errors and stds in % of the true value.", "",
+           f"- **Calibration** (pooled 95 % coverage in {100 * c_lo:.0f}-{100 * c_hi:.0f} % over >= "
+           f"{accuracy.MIN_INTERVALS} intervals; rms(error)/mean(reported std) in {r_lo}-{r_hi} for each): coverage "
+           f"**{100 * cal['coverage']:.1f} %** ({cal['covered']}/{cal['intervals']}) -- "
+           f"{'met' if cal['coverage_ok'] else 'NOT met'}; ratios outside {r_lo}-{r_hi}: "
+           + (", ".join(f"{q} {r:.2f}" for q, r in cal["ratios"].items() if not cal["ratios_ok"][q]) or "none")
+           + f" -- calibration bar **{'met' if cal_ok else 'not met'}**",
+           f"- **Efficiency** (rms error <= {factor:g} x the prior-free bound, every identified coefficient): "
+           + ("every coefficient within" if eff_ok else "outside: " + ", ".join(
+               f"{n} {e['ratio']:.2f}x" for n, e in eff.items() if not e["ok"]))
+           + f"; worst {max(eff.items(), key=lambda kv: kv[1]['ratio'])[0]} "
+           f"{max(e['ratio'] for e in eff.values()):.2f}x -- efficiency bar **{'met' if eff_ok else 'not met'}**",
+           f"- **Design** (3 % / 15 % on the {len(design['identified'])} coefficients the analysis identifies): stated "
+           f"chance {100 * design['probability']:.1f} % with the prior ({100 * design['probability_prior_free']:.1f} % "
+           f"prior-free); measured **{k}/{seeds}** seeds; 95 % binomial range of the count {lo}-{hi} (prior-free "
+           f"{lo_pf}-{hi_pf}) -- {'agrees' if agree else 'does NOT agree'}; "
+           f"{'at least' if design['probability'] >= accuracy.DESIGN_TARGET else 'below'} the "
+           f"{100 * accuracy.DESIGN_TARGET:.0f} % target",
+           "", "| identified coefficient | bar | seeds | rms error | mean reported std | rms/mean std | bound with prior "
+           "| prior-free bound | rms / prior-free bound | rms / bound with prior | P(meets bar) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for n, pc in per_coef.items():
+        e = eff[n]
+        dc = design["coefficients"].get(n)
+        p_bar = "—" if dc is None else f"{100 * dc['p']:.1f}%"
+        out.append(f"| {n} | {100 * (0.03 if pc['linear'] else 0.15):g}% | {len(pc['rel'])} | {100 * e['rms']:.2f}% | "
+                   f"{100 * np.mean(pc['std']):.2f}% | {cal['ratios'][n]:.2f}{'' if cal['ratios_ok'][n] else ' **x**'} | "
+                   f"{100 * b_wp[n]:.2f}% | {100 * b_pf[n]:.2f}% | {e['ratio']:.2f}{'' if e['ok'] else ' **x**'} | "
+                   f"{e['rms'] / b_wp[n]:.2f} | {p_bar} |")
+    for key, c in per_combo.items():
+        q = f"{key}: {c['expr']}"
+        e = np.array(c["rel"])
+        out.append(f"| {c['expr']} (combination) | — | {len(e)} | {100 * np.sqrt(np.mean(e ** 2)):.2f}% | "
+                   f"{100 * np.mean(c['std']):.2f}% | {cal['ratios'][q]:.2f}{'' if cal['ratios_ok'][q] else ' **x**'} "
+                   f"| — | — | — | — | — |")
+    summary = (f"calibration {'met' if cal_ok else 'NOT met'} (coverage {100 * cal['coverage']:.1f} % of "
+               f"{cal['intervals']}; ratios outside: "
+               + (", ".join(f"{q.split(':')[0]} {r:.2f}" for q, r in cal["ratios"].items() if not cal["ratios_ok"][q])
+                  or "none")
+               + f"), efficiency {'met' if eff_ok else 'NOT met'} (<= {factor:g}x prior-free bound; worst "
+               f"{max(eff.items(), key=lambda kv: kv[1]['ratio'])[0]} {max(e['ratio'] for e in eff.values()):.2f}x), "
+               f"design: stated {100 * design['probability']:.1f} % (prior-free {100 * design['probability_prior_free']:.1f} %), "
+               f"measured {k}/{seeds} ({'agrees' if agree else 'does NOT agree'}, range {lo}-{hi})")
+    return out + [""], summary
+
+
 def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", short=""):
     """``seeds`` noisy identifications (noise seed 100 s for seed s): (markdown lines, summary line)."""
     lin_ok = lin_n = nl_ok = nl_n = cov_ok = cov_n = 0
-    per_seed, misses, per_coef, lowered = [], {}, {}, {}
+    per_seed, misses, per_coef, lowered, per_combo, design_pass = [], {}, {}, {}, {}, []
     seeds_ok = 0
     t0 = time.perf_counter()
+    a_truth, design = design_bound(truth, guess, make_logs)
+    bar_of = design["bars"]
+    print(f"{title}: {accuracy.design_text(design)}", flush=True)
     for s in range(seeds):
         res = ident.identify(make_logs(truth, NoiseModel(), 100 * s), method=method, base_model=guess)
         rows, combos = judge(res, truth)
+        by_name = {r["name"]: r for r in rows}
+        design_pass.append(all(abs(by_name[n]["rel"]) <= bar_of[n] for n in design["identified"]))
         c1 = c2 = 0
         for r in rows:
             if r["lowered"]:
@@ -205,6 +303,9 @@ def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", sh
             if c["informed"]:
                 cov_n += 1
                 cov_ok += bool(c["cover"])
+                pk = per_combo.setdefault(c["key"], {"expr": c["expr"], "rel": [], "std": []})
+                pk["rel"].append(float(c["rel"]))
+                pk["std"].append(float(c["rel_std"]))
         per_seed.append(c2 / max(c1, 1))
         seeds_ok += all((abs(r["rel"]) <= (0.03 if r["linear"] else 0.15)) for r in rows if r["status"] == "identified")
         print(f"{title} seed {s}: coverage of identified {c2}/{c1}; misses so far "
@@ -250,7 +351,10 @@ def noisy_block(truth, guess, make_logs, seeds, method, title, extra_note="", sh
             f"{n}: {len(misses[n])} of {len(per_coef[n]['rel'])} seeds, median reported std "
             f"{100 * np.median(per_coef[n]['std']):.1f}% (analysis std {100 * np.median(per_coef[n]['ana']):.1f}%), "
             f"expected misses {_expected_misses(per_coef[n]['std'], 0.15):.1f}" for n in nl_miss)]
-    summary = (f"- noise, {short}: linear {lin_ok}/{lin_n} within 3% (bar {'met' if lin_ok == lin_n else 'not met'}), "
+    bars_md, bars_summary = statistical_bars(truth, a_truth, design, method, per_coef, per_combo, design_pass, seeds)
+    out += ["", *bars_md]
+    print("\n".join(bars_md), flush=True)
+    summary = (f"- noise, {short}: {bars_summary}; the old bars: linear {lin_ok}/{lin_n} within 3% (bar {'met' if lin_ok == lin_n else 'not met'}), "
                f"nonlinear {nl_ok}/{nl_n} within 15% (bar {'met' if nl_ok == nl_n else 'not met'}), 95% coverage "
                f"{100 * cover:.1f}% (bar >= 90%: {'met' if cover >= 0.9 else 'not met'}); every bar in "
                f"{seeds_ok}/{seeds} seeds; misses: "
@@ -278,8 +382,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--methods", default="ekf,oe", help="methods for the noise-free part")
-    ap.add_argument("--noisy-methods", default="ekf",
-                    help="methods of the noisy seeds, the default method (ekf) first: its coverage is the bar")
+    ap.add_argument("--noisy-methods", default=None,
+                    help="methods of the noisy seeds (default: --methods), the default method (ekf) first")
     ap.add_argument("--extended", default="pitch,pitch+crosswind",
                     help=f"noisy blocks on ident.trials.informative_set, comma list of {sorted(EXTENDED)} ('' none)")
     ap.add_argument("--tight-passes", type=int, default=3, help="EKF passes of the 'told noise-free' runs")
@@ -287,6 +391,7 @@ def main(argv=None):
     ap.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--report", default=None, help="write the noise-free report of the first method here")
     a = ap.parse_args(argv)
+    a.noisy_methods = a.methods if a.noisy_methods is None else a.noisy_methods
     if a.seeds < 0:
         ap.error("--seeds must be >= 0")
     if a.quick:
@@ -295,7 +400,7 @@ def main(argv=None):
     for e in extended:
         if e not in EXTENDED:
             ap.error(f"unknown --extended {e!r}; known: {sorted(EXTENDED)}")
-    t_all = time.perf_counter()
+    t_all, load0 = time.perf_counter(), os.getloadavg()
     head0, dirty0 = code_state()
     truth = reference_model()
     guess = initial_guess(truth)
@@ -360,7 +465,8 @@ def main(argv=None):
             out += lines
             summary.append(sm)
     dt_all = time.perf_counter() - t_all
-    out += [f"Whole study: {dt_all / 60:.1f} min."]
+    out += [f"Whole study: {dt_all / 60:.1f} min; load average (1, 5, 15 min) at the start "
+            f"{', '.join(f'{x:.2f}' for x in load0)}, at the end {', '.join(f'{x:.2f}' for x in os.getloadavg())}."]
     k = out.index("") + 1      # the summary right after the first paragraph
     out[k:k] = ["### Summary of this run (bars: every identified coefficient of every seed; details below)", "",
                 *summary, ""]

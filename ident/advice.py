@@ -6,6 +6,11 @@ the information it adds along the given data's unresolved directions (singular v
 units: the direction is then known to 1/sqrt(1 + s^2) of its prior) and the statuses after
 re-analysis of the trials plus the candidate.  The best candidate is demonstrated: the status
 of every coefficient before and after adding it.
+
+Design (ident.accuracy.design): the chance that an efficient estimator meets 3 % (linear
+coefficients) / 15 % (nonlinear) on every coefficient the given trials identify, from the
+analysis' covariance (with the prior, and prior-free), in ``design`` and the summary; each
+candidate's ``design_probability`` is the same chance with it added (with the prior).
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from sim.manoeuvres import identification_input, run_schedule
 from sim.triallog import CHANNEL_GROUPS, TrialLog, with_channel_rates
 from sim.wind import WindScenario
 
+from .accuracy import design as design_of, design_text
 from .identifiability import _prior_array, analyse, sensitivity_blocks
 from .trials import turning_trial, zigzag_trial
 
@@ -122,6 +128,7 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
         rows.append({"name": name, "unresolved": len(dirs), "resolved": int(sum(g >= s_res for g in gains)),
                      "min_gain": min(gains) if gains else 0.0, "changed": improved - worse,
                      "improved": improved, "duration_s": float(log.t[-1] - log.t[0]),
+                     "design_probability": design_of(after.to_dict(), model, prior_free=False)["probability"],
                      "gains": [{"members": m, "gain": g} for (m, _), g in zip(dirs, gains)]})
         analyses.append(after)
     order = sorted(range(len(rows)), key=lambda k: (-rows[k]["changed"], -rows[k]["resolved"], rows[k]["duration_s"]))
@@ -137,6 +144,7 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
                 "groups_before": [g["members"] for g in base.groups],
                 "groups_after": [g["members"] for g in a.groups],
                 "counts_before": _counts(base), "counts_after": _counts(a)}
+    design = design_of(base.to_dict(), model)
     left = [(g["members"], g["note"]) for g in (analyses[0].groups if rows else base.groups)]
     summary = (f"The given trials leave {len(todo)} of {len(free)} coefficients not identified on their own "
                f"({len(base.groups)} confounded groups). "
@@ -148,8 +156,10 @@ def advise(model, trials, free=None, prior_std=None, noise_std=None, candidates=
                + (" The candidates are judged as logged with the sensors of the given trials ("
                   + "; ".join([f"no {GROUP_LABEL[g]}" for g in sensors["absent"]]
                               + [f"{GROUP_LABEL[g]} at {r:.3g} Hz" for g, r in sensors["hz"].items()])
-                  + ")." if same and candidates is None else ""))
-    return {"summary": summary, "candidates": rows, "demonstration": demo, "sensors": sensors}
+                  + ")." if same and candidates is None else "")
+               + " " + design_text(design)
+               + (f" With {rows[0]['name']} added: {100 * rows[0]['design_probability']:.1f} %." if rows else ""))
+    return {"summary": summary, "candidates": rows, "demonstration": demo, "sensors": sensors, "design": design}
 
 
 def advise_result(result, trials, candidates=None) -> dict:

@@ -37,6 +37,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
 from sim.mmg import STRUCTURES, MMGModel
 
 from . import lsq, output_error
+from .accuracy import is_linear
 from .data import CHANNELS, prepare_trials
 from .ekf import DEFAULT_MEAS_STD, DEFAULT_STATE_Q, KERNELS, AugmentedEKF, FilterSettings
 from .errors import Cancelled, IdentificationError
@@ -280,18 +281,6 @@ def nis_warnings(history) -> list:
                        + " times their expected variance on the last pass (1 when model and noise fit"
                        + (f"; {rest}" if rest else "") + f"): {hint}")
     return out
-
-
-def is_linear(term) -> bool:
-    """A term of degree at most one in the motion variables (u, v, r, beta, delta and the
-    air-relative ua, va), with no absolute value; Pd (known dynamic pressure) counts 0."""
-    degree = 0
-    for f, p in term.factors:
-        if f in ("av", "ava", "adelta"):
-            return False
-        if f != "Pd":
-            degree += p
-    return degree <= 1
 
 
 # What each stage costs, measured (python -m bench.ident_stage_costs: CPU seconds on the project's
@@ -655,17 +644,21 @@ def assemble_result(method: str, model: MMGModel, data, free: FreeSet, est: Esti
 
 
 def analysis_stage(result: IdentificationResult, logs, free: FreeSet, opts: IdentifyOptions) -> tuple:
-    """Stage "analysis": (ident.identifiability.analyse of the result on the logs, with the
-    method's own statuses (``method_statuses``), or None; warnings).  A failing analysis leaves the
-    estimate standing and says why in a warning; Cancelled passes through."""
+    """Stage "analysis": (ident.identifiability.analyse of the result on the logs, with its design
+    probability (ident.accuracy.design: the chance that an efficient estimator meets 3 % / 15 % on
+    the coefficients these trials identify, in ["design"]) and the method's own statuses
+    (``method_statuses``), or None; warnings).  A failing analysis leaves the estimate standing and
+    says why in a warning; Cancelled passes through."""
     try:
-        from . import identifiability
+        from . import accuracy, identifiability
     except ImportError:
         return None, []
     try:
         noise = {**DEFAULT_MEAS_STD, **opts.meas_std}
         out = identifiability.analyse(result.model, logs, list(free.names), free.prior_std, result, noise_std=noise)
-        return method_statuses(out.to_dict(), result), []
+        d = out.to_dict()
+        d["design"] = accuracy.design(d, result.model)
+        return method_statuses(d, result), []
     except Cancelled:
         raise
     except Exception as e:  # noqa: BLE001 - the estimate stands; say why the analysis is missing

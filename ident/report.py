@@ -246,6 +246,33 @@ def _validation_md(validation, figs) -> list:
     return lines
 
 
+SHOWN_P = 0.995      # the design table lists the coefficients less likely than this to meet their bar
+
+
+def _design_md(design) -> list:
+    """The design probability (ident.accuracy.design, computed by the analysis stage of identify)."""
+    if not design:
+        return []
+    from .accuracy import design_text
+    lines = ["## Design: the chance of meeting 3 % / 15 %", "", design_text(design), "",
+             "An efficient estimator's errors are Gaussian with the analysis' covariance; the chance is that every "
+             "identified coefficient is within its bar at once (" + design.get("method", "") + "). The bound "
+             "\"with prior\" is the analysis' posterior std (the estimators use the prior), \"prior-free\" the "
+             "inverse Fisher information alone (ident.accuracy.prior_free_cov). Stds in % of the estimate.", ""]
+    rows = [(n, c) for n, c in design.get("coefficients", {}).items() if c["p"] < SHOWN_P]
+    if rows:
+        lines += ["| identified coefficient | bar | std with prior | prior-free bound | P(within its bar) |",
+                  "|---|---:|---:|---:|---:|"]
+        for n, c in sorted(rows, key=lambda nc: nc[1]["p"]):
+            v = abs(c["value"]) or float("nan")
+            pf = "—" if c.get("prior_free_std") is None else f"{100 * c['prior_free_std'] / v:.2f}%"
+            lines.append(f"| {n} | {100 * c['bar']:g}% | {100 * c['std'] / v:.2f}% | {pf} | {100 * c['p']:.1f}% |")
+        lines.append("")
+    lines.append(f"The other identified coefficients are within their bar with a chance of at least "
+                 f"{100 * SHOWN_P:g} % each." if len(rows) < len(design.get("coefficients", {})) else "")
+    return lines + [""]
+
+
 def _advice_md(advice) -> list:
     if not advice:
         return []
@@ -254,12 +281,16 @@ def _advice_md(advice) -> list:
     if cands:
         lines += ["Per candidate: how many of the given trials' unresolved directions it alone informs to "
                   "s >= 3.2 (prior units: posterior/prior <= 0.3 along that direction), the least information "
-                  "it adds to any of them, and the net number of coefficient statuses improved when it is added.", "",
-                  "| candidate trial | unresolved directions informed | least information on them | statuses improved |",
-                  "|---|---:|---:|---:|"]
+                  "it adds to any of them, the net number of coefficient statuses improved when it is added, and "
+                  "the design probability with it (ident.accuracy: the chance that an efficient estimator meets "
+                  "3 % / 15 % on every coefficient identified with it).", "",
+                  "| candidate trial | unresolved directions informed | least information on them | statuses improved "
+                  "| design probability with it |",
+                  "|---|---:|---:|---:|---:|"]
         for c in cands:
+            dp = c.get("design_probability")
             lines.append(f"| {c['name']} | {c['resolved']} / {c['unresolved']} | {c['min_gain']:.3g} | "
-                         f"{c.get('changed', '—')} |")
+                         f"{c.get('changed', '—')} | {'—' if dp is None else f'{100 * dp:.1f}%'} |")
     demo = advice.get("demonstration")
     if demo:
         lines += ["", f"Demonstration: adding **{demo['trial']}** to the trials.", "",
@@ -395,6 +426,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
             ex = "; ".join(c["expression"] for c in g.get("combinations", [])) or "none"
             md.append(f"- confounded: {', '.join(g['members'])}: {g.get('note', '')}; identifiable: {ex}"
                       + ("" if g.get("informed", True) else " (but not informed by these trials)"))
+        md += [""] + _design_md(ident.get("design"))
     compare_rows = None
     if compare:
         cm, compare_rows = _compare_md(result, compare, truth)

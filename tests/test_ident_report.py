@@ -70,3 +70,16 @@ def test_validation_section_and_figures(fitted, tmp_path):
     assert md.startswith("# My title\n") and json.loads((tmp_path / "f.json").read_text())["title"] == "My title"
     assert "## Validation on the fitted trials (none held out)" in md and "| fitted trial |" in md
     assert "## Validation on held-out manoeuvres" not in md
+
+
+def test_design_section_states_the_analysis_design_probability(fitted, tmp_path):
+    truth, res = fitted
+    d = res.identifiability["design"]
+    assert 0.0 < d["probability"] <= 1.0 and d["identified"]
+    write_report(res, tmp_path / "r.md", truth=truth)
+    md = (tmp_path / "r.md").read_text()
+    assert "## Design: the chance of meeting 3 % / 15 %" in md
+    assert f"is {100 * d['probability']:.1f} % with the prior ({100 * d['probability_prior_free']:.1f} % without)" in md
+    weakest = min(d["coefficients"].items(), key=lambda kv: kv[1]["p"])
+    if weakest[1]["p"] < 0.995:                 # listed in the table with its chance
+        assert f"| {weakest[0]} | {100 * weakest[1]['bar']:g}% |" in md and f"{100 * weakest[1]['p']:.1f}% |" in md

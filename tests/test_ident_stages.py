@@ -209,6 +209,9 @@ def test_analysis_stage_alone_and_when_it_fails(truth, logs):
     a, notes = analysis_stage(res, logs, fs, o)
     assert notes == [] and a["names"] == LATERAL and set(a["status"].values()) <= {"identified", "combination",
                                                                                     "not identified"}
+    # its design probability, over the coefficients the Fisher analysis identifies (the method may lower some)
+    assert 0.0 < a["design"]["probability"] <= 1.0
+    assert set(a["design"]["identified"]) >= {n for n, s in a["status"].items() if s == "identified"}
     a, notes = analysis_stage(res, [], fs, o)                   # no trials: the analysis fails, the estimate stands
     assert a is None and notes == ["identifiability analysis failed: IdentifiabilityError: no trials given"]
 
