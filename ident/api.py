@@ -25,6 +25,7 @@ With ``smoother`` the last pass is followed by a Rauch-Tung-Striebel smoother of
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
