@@ -169,6 +169,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recordings = Recordings(Store(settings.db_path), settings.track_s,
                                 int(settings.recordings_max_mb * 2**20))
         recordings.close_unfinished()
+        telemetry.recordings = recordings                   # a training session as a stream's source
+        telemetry.close_unfinished()                        # streams a crash left open
 
         def on_frame(frame):
             recordings.on_frame(frame)

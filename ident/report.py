@@ -301,6 +301,42 @@ _UNITS = {"u": ("m/s", 1.0), "v": ("m/s", 1.0), "r": ("deg/s", 180.0 / math.pi),
           "x": ("m", 1.0), "y": ("m", 1.0)}
 
 
+def online_rows(result, online: dict) -> list:
+    """The online estimate against this (batch) one, per coefficient both give: name, online
+    value and std, batch value and std (None where the batch does not identify it: the report
+    shows no value there), and the difference in stds, (online - batch) / std_batch (the two use
+    the same data: where they agree it is well under 1)."""
+    rows = coefficient_rows(result)
+    by = {r["name"]: r for r in rows}
+    out = []
+    for n, o in (online.get("coefficients") or {}).items():
+        r = by.get(n)
+        if r is None:
+            continue
+        b, sb = r.get("estimate"), r.get("std")
+        d = None
+        if b is not None and sb is not None:
+            d = (float(o["value"]) - float(b)) / float(sb) if float(sb) > 0 else None
+        out.append({"name": n, "online": float(o["value"]), "online_std": float(o["std"]), "batch": b,
+                    "batch_std": sb, "status": r["status"], "difference_in_std": d})
+    return out
+
+
+def _online_md(online: dict, rows: list) -> list:
+    lines = ["## Online estimate against this one", "",
+             f"The live stream {online.get('stream_id', '?')}'s estimate at t = {float(online.get('t_s') or 0):.1f} s "
+             f"({online.get('samples', '?')} samples) against this batch estimate on its stored trial. Difference in "
+             "stds: (online - batch) / batch std; a batch value is shown only where the "
+             "batch identifies the coefficient.", "",
+             "| coefficient | online value ± std | batch value ± std | difference in stds |", "|---|---|---|---|"]
+    for r in rows:
+        batch = (f"{_num(r['batch'])} ± {_num(r['batch_std'], '{:.2g}')}" if r["batch"] is not None
+                 else ("in combination" if r["status"] == "combination" else r["status"]))
+        diff = f"{r['difference_in_std']:+.2f}" if r["difference_in_std"] is not None else "—"
+        lines.append(f"| {r['name']} | {_num(r['online'])} ± {_num(r['online_std'], '{:.2g}')} | {batch} | {diff} |")
+    return lines
+
+
 def _noise_md(result) -> list:
     """One line: the measurement noise std the method used per channel the trials log, and where
     it came from."""
@@ -339,9 +375,11 @@ def _trials_md(result) -> list:
 
 def write_report(result, out_md, out_json=None, figures_dir=None, validation=None, truth=None,
                  advice=None, title: str = "Identification report", notes: list | None = None,
-                 compare: list | None = None) -> dict:
+                 compare: list | None = None, online: dict | None = None) -> dict:
     """Write the report (markdown; JSON and figures when asked); returns the JSON-able dict.
-    ``compare``: other results on the same data (e.g. the other methods), shown side by side."""
+    ``compare``: other results on the same data (e.g. the other methods), shown side by side;
+    ``online``: a live stream's estimate ({"stream_id", "t_s", "samples", "coefficients": {name:
+    {"value", "std"}}}) compared with this one, coefficient by coefficient (``online_rows``)."""
     out_md = Path(out_md)
     rows = coefficient_rows(result, truth)
     combos = combination_rows(result, truth)
@@ -399,6 +437,10 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
     if compare:
         cm, compare_rows = _compare_md(result, compare, truth)
         md += [""] + cm
+    online_cmp = None
+    if online:
+        online_cmp = online_rows(result, online)
+        md += [""] + _online_md(online, online_cmp)
     md += [""] + _advice_md(advice)
     figs = []
     if validation:
@@ -417,7 +459,7 @@ def write_report(result, out_md, out_json=None, figures_dir=None, validation=Non
            "trials": list(getattr(result, "trials", None) or []),
            "identifiability": {k: v for k, v in ident.items() if k not in ("singular_vectors", "correlation")},
            "advice": advice, "validation": strip_series(validation) if validation else None,
-           "compare": compare_rows,
+           "compare": compare_rows, "online": online_cmp,
            "figures": [p for _, p in figs]}
     doc = _jsonable(doc)
     if out_json is not None:

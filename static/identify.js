@@ -1,6 +1,10 @@
 // Identification page: upload trial logs (drag and drop), see each file's validation, choose the
 // method, start a job, follow its progress (server-sent events), read the coefficient table and
-// the validation plots, fly the model in a training session.
+// the validation plots, fly the model in a training session. Live streams (telemetry during a sea
+// trial, or a training session streamed in): the track, each coefficient's estimate and ±2 std band
+// against time with its status, the innovation levels, which manoeuvre next (polled every
+// LIVE_POLL_MS from GET /api/telemetry/{id}); freeze a model, fly it; at the end a batch
+// identification of the stored trial whose report compares the two.
 // URL: /identify?token=<instructor token>  (a trainee token can read results but not upload or start)
 "use strict";
 (() => {
@@ -9,6 +13,8 @@
   const el = ACV.el;
   const trials = new Map();          // id -> {rec, use: "fit" | "hold" (held out: validated on, not fitted) | "skip"}
   let jobId = null, source = null, modelId = null;
+  const LIVE_POLL_MS = 2000, LIST_POLL_MS = 3000;
+  let liveId = null, liveTimer = null, liveBusy = false;
 
   function log(text) {
     const l = $("log");
@@ -183,7 +189,12 @@
       el("td", {}, c.expression), el("td", { class: "n" }, c.informed ? num(c.estimate) : "not informed"),
       el("td", { class: "n" }, c.informed ? num(c.std) : "–"), el("td", { class: "n" }, num(c.posterior_over_prior)),
       el("td", {}, c.note || ""))));
-    $("warnings").replaceChildren(...(rep.warnings || []).map((w) => el("li", {}, w)));
+    const on = rep.online || [];
+    $("online-cmp").hidden = !on.length;
+    $("online-cmp").querySelector("tbody").replaceChildren(...on.map((r) => el("tr", { "data-coef": r.name },
+      el("td", {}, r.name), el("td", { class: "n" }, `${num(r.online)} ± ${num(r.online_std)}`),
+      el("td", { class: "n" }, r.batch != null ? `${num(r.batch)} ± ${num(r.batch_std)}` : (STATUS[r.status] || r.status)),
+      el("td", { class: "n" }, r.difference_in_std != null ? r.difference_in_std.toFixed(2) : "–"))));
     $("advice").textContent = rep.advice && rep.advice.summary ? rep.advice.summary : "no experiment advice in this report";
     const v = rep.validation;
     $("validation-title").textContent = !v ? "Validation: none" : v.held_out === false
@@ -217,6 +228,151 @@
     }));
   }
 
+
+  // -- live streams ---------------------------------------------------------------------------
+  const SVG = "http://www.w3.org/2000/svg";
+  const svgEl = (tag, attrs = {}) => { const e = document.createElementNS(SVG, tag); for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v); return e; };
+  const STATUS = { identified: "identified", combination: "in combination", "not identified": "not identified" };
+  const statusClass = (s) => s === "identified" ? "st-identified" : s === "combination" ? "st-combination" : "st-not";
+
+  async function loadStreams() {
+    let list;
+    try { list = await ACV.api("/api/telemetry", { token }); } catch (e) { return; }
+    const tb = $("streams");
+    if (!list.length) return;
+    tb.replaceChildren(...list.map((s) => {
+      const b = el("button", { onclick: () => selectStream(s.stream_id) }, "view");
+      return el("tr", { "data-stream": s.stream_id, class: s.stream_id === liveId ? "selected" : "" },
+        el("td", {}, s.name), el("td", {}, s.source || "websocket"), el("td", {}, s.state), el("td", { class: "n" }, String(s.samples)),
+        el("td", { class: "n" }, ACV.fmt(s.t_s, 1)), el("td", {}, b));
+    }));
+    if (!liveId) {                          // follow the newest running stream (else the newest)
+      const pick = list.find((s) => s.state === "running") || list[0];
+      if (pick) selectStream(pick.stream_id);
+    }
+  }
+  async function loadSessions() {
+    const sel = $("stream-session");
+    try {
+      const list = await ACV.api("/api/sessions", { token });
+      const keep = sel.value;
+      sel.replaceChildren(...(list.length ? list.map((s) => el("option", { value: s.id }, `${s.name} (${s.id})`))
+                                         : [el("option", { value: "" }, "(no running session)")]));
+      if (keep && list.some((s) => s.id === keep)) sel.value = keep;
+    } catch (e) { /* a trainee token may not list them */ }
+  }
+  $("stream-session-start").addEventListener("click", async () => {
+    const sid = $("stream-session").value;
+    if (!sid) { log("no session to stream: start one on the instructor or trainee page"); return; }
+    try {
+      const st = await ACV.api("/api/telemetry", { method: "POST", token, body: { session_id: sid } });
+      log(`session ${sid} streamed into ${st.stream_id} (trial ${st.trial_id})`);
+      selectStream(st.stream_id);
+      loadStreams();
+    } catch (e) { log(e.message); }
+  });
+
+  function selectStream(id) {
+    liveId = id;
+    for (const tr of document.querySelectorAll("#streams tr[data-stream]")) tr.classList.toggle("selected", tr.dataset.stream === id);
+    $("live").hidden = false;
+    $("live-frozen").replaceChildren();
+    pollLive();
+  }
+  async function pollLive() {
+    if (!liveId || liveBusy) return;
+    liveBusy = true;
+    try { showLive(await ACV.api(`/api/telemetry/${liveId}`, { token })); }
+    catch (e) { $("live-state").textContent = e.message; }
+    finally { liveBusy = false; }
+  }
+
+  // a small plot of one coefficient: the estimate and its ±2 std band against stream time
+  function spark(hist, name, w = 260, h = 54) {
+    const svg = svgEl("svg", { class: "spark", width: w, height: h, viewBox: `0 0 ${w} ${h}` });
+    const pts = hist.filter((e) => e.coefficients[name]).map((e) => [e.t_s, ...e.coefficients[name]]);
+    if (pts.length < 2) return svg;
+    const t0 = pts[0][0], t1 = pts[pts.length - 1][0];
+    let lo = Infinity, hi = -Infinity;
+    for (const [, v, s] of pts) { lo = Math.min(lo, v - 2 * s); hi = Math.max(hi, v + 2 * s); }
+    if (!(hi > lo)) { hi = lo + 1; }
+    const X = (t) => 2 + (w - 4) * (t - t0) / Math.max(t1 - t0, 1e-9), Y = (v) => h - 2 - (h - 4) * (v - lo) / (hi - lo);
+    const up = pts.map(([t, v, s]) => `${X(t).toFixed(1)},${Y(v + 2 * s).toFixed(1)}`);
+    const dn = pts.slice().reverse().map(([t, v, s]) => `${X(t).toFixed(1)},${Y(v - 2 * s).toFixed(1)}`);
+    svg.append(svgEl("polygon", { class: "band", points: up.concat(dn).join(" ") }),
+               svgEl("polyline", { class: "line", points: pts.map(([t, v]) => `${X(t).toFixed(1)},${Y(v).toFixed(1)}`).join(" ") }));
+    const lab = svgEl("text", { class: "axis", x: 3, y: 10 }); lab.textContent = `${num(hi)} … ${num(lo)}; ${t0.toFixed(0)}–${t1.toFixed(0)} s`;
+    svg.append(lab);
+    return svg;
+  }
+  function trackSvg(track) {
+    const svg = $("live-track"), W = 240;
+    svg.replaceChildren();
+    if (track.length < 2) return;
+    let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+    for (const [, x, y] of track) { x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y); }
+    const span = Math.max(x1 - x0, y1 - y0, 10), k = (W - 20) / span;
+    const cx = (y0 + y1) / 2, cy = (x0 + x1) / 2;      // east to the right, north up
+    const P = ([, x, y]) => `${(W / 2 + (y - cx) * k).toFixed(1)},${(W / 2 - (x - cy) * k).toFixed(1)}`;
+    svg.append(svgEl("polyline", { class: "trackline", points: track.map(P).join(" ") }));
+    const end = track[track.length - 1], [ex, ey] = P(end).split(",");
+    svg.append(svgEl("circle", { cx: ex, cy: ey, r: 3, fill: "#ff9a8a" }));
+    const lab = svgEl("text", { class: "axis", x: 4, y: W - 4 }); lab.textContent = `${span.toFixed(0)} m across`;
+    svg.append(lab);
+  }
+  function showLive(s) {
+    $("live-name").textContent = `${s.name} (${s.stream_id})`;
+    const e = s.estimate;
+    $("live-state").textContent = `${s.state}: ${s.samples} samples, t = ${ACV.fmt(s.t_s, 1)} s` +
+      (e ? `, estimate at ${ACV.fmt(e.t_s, 1)} s` : "") + (s.filter_error ? ` — the filter stopped: ${s.filter_error}` : "");
+    $("live-state").dataset.state = s.state;
+    $("live-end").hidden = s.state !== "running";
+    $("live-batch").hidden = s.state === "running";
+    trackSvg(s.track || []);
+    const coefs = e ? e.coefficients : {};
+    $("live-coef").querySelector("tbody").replaceChildren(...Object.entries(coefs).map(([n, c]) =>
+      el("tr", { "data-coef": n },
+        el("td", {}, n), el("td", { class: "n value", "data-value": String(c.value) }, num(c.value)),
+        el("td", { class: "n", "data-std": String(c.std) }, num(c.std)),
+        el("td", { class: "status " + statusClass(c.status) }, STATUS[c.status] || c.status),
+        el("td", {}, spark(s.history || [], n)))));
+    const inn = e ? e.innovation : {};
+    $("live-innovation").querySelector("tbody").replaceChildren(...Object.entries(inn).map(([ch, v]) =>
+      el("tr", { "data-channel": ch }, el("td", {}, ch), el("td", { class: "n" + (v > 3 ? " lvl-bad" : "") }, num(v)))));
+    const a = s.advice;
+    $("live-advice").textContent = !a ? "not yet (the advice is computed every few seconds in a worker once the stream has 50 samples)"
+      : a.error ? `no advice: ${a.error}` : `${a.summary} (on the first ${ACV.fmt(a.t_s, 0)} s)`;
+    if (s.frozen && s.frozen.length && !$("live-frozen").childElementCount) showFrozen(s.frozen[s.frozen.length - 1].model_id);
+  }
+  function showFrozen(mid) {
+    $("live-frozen").replaceChildren(`frozen: model ${mid} `,
+      el("button", { id: "live-fly", onclick: () => fly(mid) }, "fly it in a training session"));
+  }
+  $("live-freeze").addEventListener("click", async () => {
+    if (!liveId) return;
+    try {
+      const r = await ACV.api(`/api/telemetry/${liveId}/freeze`, { method: "POST", token });
+      log(`stream ${liveId} frozen at t = ${ACV.fmt(r.t_s, 1)} s: model ${r.model_id}`);
+      showFrozen(r.model_id);
+      loadModels();
+    } catch (e) { log(e.message); }
+  });
+  $("live-end").addEventListener("click", async () => {
+    if (!liveId) return;
+    try { showLive(await ACV.api(`/api/telemetry/${liveId}/end`, { method: "POST", token })); loadStreams(); }
+    catch (e) { log(e.message); }
+  });
+  $("live-batch").addEventListener("click", async () => {
+    if (!liveId) return;
+    try {
+      const j = await ACV.api(`/api/telemetry/${liveId}/identify`, { method: "POST", token });
+      log(`job ${j.id} queued: batch ekf on the trial of stream ${liveId} (the report compares it with the online estimate)`);
+      $("result").hidden = true;
+      showJob(j);
+      follow(j.id);
+    } catch (e) { log(e.message); }
+  });
+
   async function init() {
     $("nav").append(el("a", { href: q("/instructor") }, "instructor"), el("a", { href: "/docs" }, "API docs"));
     if (!token) { setStatus("no token", false); $("job-msg").textContent = "open the identification link the server printed (it carries ?token=...)"; return; }
@@ -225,6 +381,10 @@
       setStatus("ready", true);
       const running = (await ACV.api("/api/identifications", { token })).find((j) => j.status === "queued" || j.status === "running");
       if (running) { showJob(running); follow(running.id); }
+      loadStreams(); loadSessions();
+      setInterval(loadStreams, LIST_POLL_MS);
+      setInterval(loadSessions, 10000);
+      liveTimer = setInterval(pollLive, LIVE_POLL_MS);
     } catch (e) { setStatus("error", false); $("job-msg").textContent = e.message; }
   }
   init();

@@ -195,3 +195,111 @@ def test_acv_sim_stream_sends_a_simulated_trial(server):
     stored = read_trial_log((server.data_dir / "trials" / f"stream-{tid}.csv").read_bytes())
     assert len(stored.t) == 201 and int(line.split(" samples")[0].rsplit(" ", 1)[1]) == 201
     assert "estimates, 0 errors" in line and "coefficients identified" in r.stdout
+
+
+def hdr():
+    return {"Authorization": f"Bearer {INSTRUCTOR}"}
+
+
+def wait_stream(server, sid, pred, timeout=60.0):
+    t_end = time.monotonic() + timeout
+    while True:
+        st = httpx.get(server.url(f"/api/telemetry/{sid}"), headers=hdr()).json()
+        if pred(st) or time.monotonic() > t_end:
+            return st
+        time.sleep(0.25)
+
+
+def test_a_training_session_streams_into_an_identification(server):
+    r = httpx.post(server.url("/api/sessions"), headers=hdr(), json={"name": "trainee run", "speed_kn": 20.0})
+    assert r.status_code == 201, r.text
+    sess = r.json()["id"]
+    opts = {"free": ["N_Hr", "Y_Hv"]}
+    assert httpx.post(server.url("/api/telemetry"), headers=hdr(),
+                      json={"session_id": "nope"}).status_code == 404
+    bad = httpx.post(server.url("/api/telemetry"), headers=hdr(), json={"session_id": sess, "options": {"free": ["Bogus"]}})
+    assert bad.status_code == 422 and "Bogus" in bad.text, bad.text
+    r = httpx.post(server.url("/api/telemetry"), headers=hdr(), json={"session_id": sess, "options": opts})
+    assert r.status_code == 201, r.text
+    st = r.json()
+    assert st["source"] == f"session {sess}" and st["session_id"] == sess
+    again = httpx.post(server.url("/api/telemetry"), headers=hdr(), json={"session_id": sess})
+    assert again.status_code == 409 and "already" in again.text
+    # the session's states at the trial-log rate feed the same path: trial file, filter, estimates
+    got = wait_stream(server, st["stream_id"], lambda s: (s.get("estimate") or {}).get("samples", 0) >= 60)
+    assert got["estimate"]["samples"] >= 60, got
+    assert set(got["estimate"]["coefficients"]) == {"N_Hr", "Y_Hv"}
+    assert got["history"] and got["track"]
+    # the session ending ends the stream; the trial holds its rows at 10 Hz
+    assert httpx.delete(server.url(f"/api/sessions/{sess}"), headers=hdr()).status_code in (200, 204)
+    done = wait_stream(server, st["stream_id"], lambda s: s["state"] != "running", timeout=30)
+    assert done["state"] == "ended", done
+    stored = read_trial_log((server.data_dir / "trials" / f"stream-{st['trial_id']}.csv").read_bytes())
+    assert len(stored.t) == done["samples"] >= 60
+    dt = np.diff(stored.t)
+    assert 0.07 < np.median(dt) < 0.13 and (dt > 0).all()
+    assert np.nanmax(np.hypot(stored.u, stored.v)) > 5.0            # 20 kn: a moving craft, in m/s
+    rec = httpx.get(server.url(f"/api/trials/{st['trial_id']}"), headers=hdr()).json()
+    assert rec["rows"] == len(stored.t)
+    # which manoeuvre next: computed in the advisor process, on the trial so far
+    adv = wait_stream(server, st["stream_id"], lambda s: s.get("advice") is not None, timeout=180)["advice"]
+    assert adv is not None and "summary" in adv and "most informative" in adv["summary"], adv
+
+
+def test_batch_identification_of_a_stream_compares_the_online_estimate(server, hidden):
+    rows = rows_of(NoiseModel(seed=13).apply(zigzag_trial(hidden, 15.0, duration_s=60.0)))
+    started, _, msgs = stream(server, "to batch", rows, speed=100.0)
+    sid = started["stream_id"]
+    last = [m for m in msgs if m["type"] == "estimate"][-1]["coefficients"]
+    r = httpx.post(server.url(f"/api/telemetry/{sid}/identify"), headers=hdr())
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["trial_ids"] == [started["trial_id"]] and job["method"] == "ekf"
+    t_end = time.monotonic() + 240
+    while job["status"] not in ("done", "failed", "cancelled") and time.monotonic() < t_end:
+        time.sleep(0.5)
+        job = httpx.get(server.url(f"/api/identifications/{job['id']}"), headers=hdr()).json()
+    assert job["status"] == "done", job
+    rep = httpx.get(server.url(f"/api/models/{job['model_id']}/report"), headers=hdr()).json()
+    rows_cmp = {r["name"]: r for r in rep["online"]}
+    assert set(rows_cmp) == set(FREE)
+    for n, c in rows_cmp.items():
+        assert c["online"] == pytest.approx(last[n]["value"]) and c["online_std"] == pytest.approx(last[n]["std"])
+        if c["batch"] is not None:
+            assert c["difference_in_std"] == pytest.approx((c["online"] - c["batch"]) / c["batch_std"])
+    md = httpx.get(server.url(f"/api/models/{job['model_id']}/report?format=md"), headers=hdr())
+    if md.status_code == 200 and "text" in md.headers.get("content-type", ""):
+        assert "Online estimate against this one" in md.text
+    assert httpx.post(server.url("/api/telemetry/s-000000000000/identify"), headers=hdr()).status_code == 404
+
+
+def test_a_server_crash_mid_stream_leaves_a_trial_completed_at_the_next_start(tmp_path, hidden):
+    """SIGKILL in the middle of a stream: the trial row said rows=0 (only a clean end or a
+    disconnect completed it); the next start completes it from the file, a partial last line cut."""
+    from servers import start_server
+    rows = rows_of(NoiseModel(seed=14).apply(zigzag_trial(hidden, 15.0, duration_s=30.0)))[:250]
+    srv = start_server(tmp_path / "data", viser=False)
+    try:
+        ws = websockets_sync.connect(srv.ws_url(f"/ws/telemetry?token={INSTRUCTOR}"), max_size=2 ** 22)
+        ws.send(json.dumps({"type": "start", "name": "crash", "options": OPTIONS, "columns": list(rows[0])}))
+        started = json.loads(ws.recv(timeout=60))
+        for i in range(0, len(rows), 50):
+            ws.send(json.dumps({"type": "samples", "rows": rows[i:i + 50]}))
+        wait_stream(srv, started["stream_id"], lambda s: s["samples"] == len(rows), timeout=30)
+        srv.kill()                                        # SIGKILL: no shutdown code runs
+        ws.close_socket()
+    finally:
+        srv.kill()
+    path = srv.data_dir / "trials" / f"stream-{started['trial_id']}.csv"
+    with open(path, "a") as f:
+        f.write("123.4,5")                                # a line the crash cut in the middle
+    srv = start_server(tmp_path / "data", viser=False)
+    try:
+        rec = httpx.get(srv.url(f"/api/trials/{started['trial_id']}"), headers=srv.headers()).json()
+        assert rec["rows"] == len(rows), rec
+        assert rec["duration_s"] == pytest.approx(rows[-1]["time_s"] - rows[0]["time_s"])
+        assert set(rec["channels"]) >= {"x", "y", "psi", "u", "v", "r"}
+        stored = read_trial_log(path.read_bytes())
+        np.testing.assert_array_equal(stored.t, [r["time_s"] for r in rows])
+    finally:
+        srv.stop()

@@ -6,6 +6,10 @@ WS  /ws/telemetry?token=<instructor token>: ``start`` -> ``started``; ``sample``
 GET /api/telemetry                  the streams with their state (any role)
 GET /api/telemetry/{stream_id}      one, with its estimate history and track (live view)
 POST /api/telemetry/{stream_id}/freeze   the current estimate as a model -> {"model_id"} (instructor)
+POST /api/telemetry {"session_id", ...}  a training session as the source -> 201 the stream (instructor)
+POST /api/telemetry/{stream_id}/end      end a stream (instructor)
+POST /api/telemetry/{stream_id}/identify a batch identification of the ended stream's trial whose
+                                         report compares the online estimate -> 202 the job (instructor)
 """
 from __future__ import annotations
 
@@ -14,7 +18,9 @@ import json
 import secrets
 import time
 
-from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect, status
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
 
 from ident.online import SampleError, check_columns, parse_sample
 from ident.options import StreamOptions, options_error_text
@@ -40,27 +46,117 @@ def list_streams(request: Request, role: Role = Depends(require_any)) -> list[di
     return [s.public() for s in sorted(hub.streams.values(), key=lambda s: -s.created_at)]
 
 
-@router.get("/api/telemetry/{stream_id}")
+@router.get("/api/telemetry/{stream_id}", responses={404: {"description": "no such stream"}})
 def get_stream(stream_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
-    st = hub_of(request.app).streams.get(stream_id)
-    if st is None:
-        raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
-    return st.public(full=True)
+    """One stream with its estimate history, track and advice (the live view polls it)."""
+    return _stream(request, stream_id).public(full=True)
 
 
-@router.post("/api/telemetry/{stream_id}/freeze")
+@router.post("/api/telemetry/{stream_id}/freeze", responses={404: {"description": "no such stream"},
+                                                             409: {"description": "no estimate yet"}})
 def freeze_stream(stream_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
     """Store the stream's current estimate as a model (covariance and provenance: stream, time)."""
     hub = hub_of(request.app)
-    st = hub.streams.get(stream_id)
-    if st is None:
-        raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
+    st = _stream(request, stream_id)
     _, base = request.app.state.sessions_models(st.base_model_id)
     try:
         mid = hub.freeze(st, base)
     except ValueError as e:
         raise HTTPException(409, str(e)) from None
     return {"model_id": mid, "t_s": st.frozen[-1]["t_s"]}
+
+
+class SessionStream(BaseModel):
+    """A training session streamed into an identification (its recording's rows at 10 Hz)."""
+    model_config = ConfigDict(extra="forbid", strict=True)
+    session_id: str = Field(min_length=1, max_length=64, description="a running session (GET /api/sessions)")
+    name: str | None = Field(None, max_length=100, description="the stream's (and trial's) name")
+    base_model_id: str | None = Field(None, max_length=100, description="the model the filter starts from "
+                                                                     "(default 'default')")
+    options: StreamOptions = Field(default_factory=StreamOptions,
+                                   description="ident.options.StreamOptions: free, prior, filter settings")
+
+
+def _stream(request: Request, stream_id: str):
+    st = hub_of(request.app).streams.get(stream_id)
+    if st is None:
+        raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
+    return st
+
+
+@router.post("/api/telemetry", status_code=status.HTTP_201_CREATED,
+             responses={404: {"description": "no such session or base model"},
+                        409: {"description": "the stream limit is reached, the session is already streamed, "
+                                             "or the recordings are off"},
+                        422: {"description": "invalid options or free coefficients not in the base model"}})
+async def stream_session(body: SessionStream, request: Request, role: Role = Depends(require_instructor)):
+    """Stream a running training session into an identification: its states at the trial-log
+    rate (the recording's rows) feed the same filter and trial file as a data logger's samples;
+    the stream ends with the session or POST /api/telemetry/{id}/end."""
+    app = request.app
+    hub = hub_of(app)
+    sess = app.state.sessions.get(body.session_id)
+    if sess is None:
+        raise HTTPException(404, f"no session {body.session_id[:64]!r} (GET /api/sessions lists them)")
+    if hub.running() >= hub.limits.max_streams:
+        raise HTTPException(409, f"{hub.limits.max_streams} streams are running (the limit): end one first")
+    name = body.name or f"session {getattr(sess, 'name', '') or body.session_id}"
+    if not name.isprintable():
+        raise HTTPException(422, "name must be printable")
+    try:
+        base_id, base = app.state.sessions_models(body.base_model_id or "default")
+    except Exception as e:  # noqa: BLE001 - UnknownModel
+        raise HTTPException(404, f"base_model_id: {e}") from None
+    opts = body.options
+    if opts.free:
+        unknown = [n for n in opts.free if n not in base.coefficient_names]
+        if unknown:
+            raise HTTPException(422, f"options.free: coefficient(s) {unknown} are not in the base model {base_id!r}")
+    from sim.modelfile import model_to_dict
+    try:
+        st = hub.open_session(body.session_id, name.replace(",", " "), base_id,
+                              opts.model_dump(exclude_unset=True), model_to_dict(base))
+    except RuntimeError as e:
+        raise HTTPException(409, str(e)) from None
+    return JSONResponse(st.public(), status_code=201, headers={"Location": f"/api/telemetry/{st.id}"})
+
+
+@router.post("/api/telemetry/{stream_id}/end", responses={404: {"description": "no such stream"}})
+def end_stream(stream_id: str, request: Request, role: Role = Depends(require_instructor)) -> dict:
+    """End a running stream (its trial is complete up to its last sample); an ended one as is."""
+    st = _stream(request, stream_id)
+    if st.state == "running":
+        hub_of(request.app).end(st, "ended")
+    return st.public()
+
+
+@router.post("/api/telemetry/{stream_id}/identify", status_code=status.HTTP_202_ACCEPTED,
+             responses={404: {"description": "no such stream"},
+                        409: {"description": "the stream is still running, or has no estimate"},
+                        429: {"description": "the job queue is full"}})
+def identify_stream(stream_id: str, request: Request, role: Role = Depends(require_instructor)):
+    """A batch identification (ekf) of the ended stream's stored trial, with the stream's base
+    model, free coefficients, prior and filter settings; its report compares the online estimate
+    (the stream's last) with the batch one."""
+    from .jobs import JobOptions, QueueFull
+    app = request.app
+    st = _stream(request, stream_id)
+    if st.state == "running":
+        raise HTTPException(409, "the stream is still running: end it first")
+    est = st.estimate
+    if not est or est.get("t_s") is None:
+        raise HTTPException(409, "the stream has no estimate to compare (no sample reached the filter)")
+    base = None if st.base_model_id == "default" else st.base_model_id
+    opts = JobOptions.model_validate({**st.options, "free": list(est["free"]), "base_model_id": base,
+                                      "compare_online": {"stream_id": st.id, "t_s": est["t_s"],
+                                                         "samples": est["samples"],
+                                                         "coefficients": {n: {"value": c["value"], "std": c["std"]}
+                                                                          for n, c in est["coefficients"].items()}}})
+    try:
+        job = app.state.jobs.submit([st.trial_id], "ekf", opts, [])
+    except QueueFull as e:
+        return JSONResponse({"detail": str(e)}, status_code=429, headers={"Retry-After": "10"})
+    return JSONResponse(job, status_code=202, headers={"Location": f"/api/identifications/{job['id']}"})
 
 
 class _Bucket:

@@ -44,9 +44,9 @@ from pathlib import Path
 
 from typing import Annotated
 
-from pydantic import ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ident.options import IdentifyOptions, options_error_text
+from ident.options import MAX_COEFFICIENTS, CoefficientName, IdentifyOptions, _int, _num, options_error_text
 
 from ..core.store import Store
 
@@ -64,9 +64,25 @@ class QueueFull(RuntimeError):
     pass
 
 
+class OnlineValue(BaseModel):
+    model_config = ConfigDict(extra="forbid", title="OnlineValue")
+    value: _num(-1e12, 1e12)
+    std: _num(0.0, 1e12)
+
+
+class OnlineEstimate(BaseModel):
+    """A live stream's estimate, which the job's report compares with its own (set by POST
+    /api/telemetry/{stream_id}/identify)."""
+    model_config = ConfigDict(extra="forbid", title="OnlineEstimate")
+    stream_id: Annotated[str, Field(strict=True, pattern=r"^s-[0-9a-f]{12}$")]
+    t_s: _num(-1e9, 1e9)
+    samples: _int(0, 10**9)
+    coefficients: Annotated[dict[CoefficientName, OnlineValue], Field(max_length=MAX_COEFFICIENTS)]
+
+
 class JobOptions(IdentifyOptions):
     """The ``options`` of an identification job: ident.options.IdentifyOptions (the one schema of
-    the identification options) and the service's ``base_model_id``."""
+    the identification options) and the service's ``base_model_id`` and ``compare_online``."""
 
     model_config = ConfigDict(extra="forbid", title="JobOptions")
 
@@ -74,9 +90,13 @@ class JobOptions(IdentifyOptions):
         None, description="a stored model (GET /api/models) that gives the structure, the constants, the "
                           "initial guess and the coefficients not freed; default: 'default'")
 
+    compare_online: OnlineEstimate | None = Field(
+        None, description="a live stream's estimate (coefficient: value, std) that the report compares with "
+                          "the batch one (POST /api/telemetry/{stream_id}/identify sets it)")
+
     def ident_options(self) -> dict:
-        """What ``identify`` gets: the options given, without base_model_id."""
-        return self.model_dump(exclude_unset=True, exclude={"base_model_id"})
+        """What ``identify`` gets: the options given, without the service's fields."""
+        return self.model_dump(exclude_unset=True, exclude={"base_model_id", "compare_online"})
 
 
 def printable(value):
@@ -247,7 +267,8 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         out.send((jid, "progress", {"fraction": JOB_PROGRESS["advice"], "message": "writing the report"}))
         from ident.report import write_report
         write_report(result, tmp / "report.md", tmp / "report.json", tmp / "figures", validation,
-                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes)
+                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes,
+                     online=job.get("online"))
         for f in [tmp / "model.json", tmp / "result.json", tmp / "report.md", tmp / "report.json"]:
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
@@ -626,7 +647,8 @@ class JobManager:
             base_path = str(base_path)
         spec = {"id": jid, "method": job["method"], "options": options, "trials": trials, "held_out": held_out,
                 "models_dir": str(self.models.dir), "function": self.settings.ident_function,
-                "base_model_path": base_path}
+                "base_model_path": base_path,
+                "online": opts.compare_online.model_dump() if opts.compare_online is not None else None}
         cancel = self.ctx.Event()
         reader, writer = self.ctx.Pipe(duplex=False)
         proc = self.ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()),

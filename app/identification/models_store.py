@@ -143,6 +143,7 @@ class ModelStore:
                            for t in rep.get("trials", [])],
                 "advice": _advice_brief(rep.get("advice")),
                 "combinations": rep.get("combinations", []), "figures": figures, "markdown": md,
+                "online": rep.get("online"),                 # a live stream's estimate against this one
                 "html": markdown_to_html(md, lambda src: figure_url(Path(src).name))}
 
     # -- the sessions' model resolver -----------------------------------------------------

@@ -19,12 +19,26 @@ through a pipe from a sender thread (never blocking the event loop), estimates c
 the pipe, read on the event loop when it is readable (``loop.add_reader``) -- at least one a
 second of stream time.  Nothing of the filter runs on the event loop or the physics loop.
 Bounds: TelemetryLimits (streams, samples per stream, rows per message, message size and rate).
+
+Which manoeuvre next: one advisor process for all streams (``advice_worker``, niced below the
+filters) runs ident.online_advice.stream_advice on a stream's trial so far with its current
+estimate, at most every ADVICE_EVERY_S of wall time per stream and once more at its end, one
+stream at a time (a request is sent only when the advisor is idle, so the event loop never waits).
+
+A training session as the source (``open_session``): the session's recording rows (10 Hz,
+app.training.recordings, sampled from the frames the clients get: nothing added to the physics
+loop) are handed over by the recordings' writer thread at each flush (``Recordings.tap``) and go
+the same way as a logger's samples (parse_sample, the trial file, the filter).
+
+A crash leaves a stream's trial row open (``stream_state`` "open" in its meta): ``close_unfinished``
+at the next start completes it from the file (its complete lines), as the recordings do.
 """
 from __future__ import annotations
 
 import asyncio
 import json
 import logging
+import math
 import multiprocessing as mp
 import os
 import queue
@@ -37,6 +51,8 @@ from pathlib import Path
 log = logging.getLogger("acv.telemetry")
 
 ESTIMATE_EVERY_S = 1.0           # stream time between estimates
+ADVICE_EVERY_S = 5.0             # wall time between two advices of one stream
+ADVICE_MIN_SAMPLES = 50          # no advice on fewer samples
 HISTORY = 900                    # estimates kept per stream for the live view (15 min at 1 a second)
 TRACK = 3000                     # track points kept per stream (decimated)
 
@@ -84,6 +100,49 @@ def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: st
             return
 
 
+def advice_worker(conn) -> None:
+    """The advisor process: ("advise", stream_id, model_dict, theta, free, prior_std, meas_std,
+    path) in, ("advice", stream_id, result) out, until ("stop",) or the pipe closes."""
+    try:
+        os.nice(10)                       # below the filters, the server and the physics loop
+    except OSError:
+        pass
+    from sim.modelfile import model_from_dict
+    from ident.online_advice import stream_advice
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg[0] != "advise":
+            return
+        _, sid, model_dict, theta, free, prior, meas, path = msg
+        try:
+            out = stream_advice(model_from_dict(model_dict), theta, free, prior, meas, Path(path).read_bytes())
+        except Exception as e:  # noqa: BLE001 - said on the page; the stream goes on
+            out = {"error": f"{type(e).__name__}: {e}"}
+        try:
+            conn.send(("advice", sid, out))
+        except (OSError, BrokenPipeError):
+            return
+
+
+# the recordings' rows (app.training.recorder.COLUMNS, SI) as trial-log columns
+SESSION_COLUMNS = ("time_s", "x_m", "y_m", "heading_deg", "u_mps", "v_mps", "r_degps", "rudder_deg",
+                   "pitch_port", "pitch_stbd", "bow_thruster", "wind_speed_mps", "wind_from_deg")
+
+
+def session_row(r) -> dict:
+    """A recording row (t, x, y, psi, u, v, r, rudder, pitch_p, pitch_s, bow, wind_speed,
+    wind_from; SI, heading continuous) as a stream sample (degrees; heading and wind direction
+    in [0, 360): the filter unwraps the heading)."""
+    deg = 180.0 / math.pi
+    return {"time_s": float(r[0]), "x_m": float(r[1]), "y_m": float(r[2]), "heading_deg": (r[3] * deg) % 360.0,
+            "u_mps": float(r[4]), "v_mps": float(r[5]), "r_degps": r[6] * deg, "rudder_deg": r[7] * deg,
+            "pitch_port": float(r[8]), "pitch_stbd": float(r[9]), "bow_thruster": float(r[10]),
+            "wind_speed_mps": float(r[11]), "wind_from_deg": (r[12] * deg) % 360.0}
+
+
 @dataclass
 class Stream:
     id: str
@@ -106,12 +165,18 @@ class Stream:
     frozen: list = field(default_factory=list)
     listeners: list = field(default_factory=list)
     ended_at: float | None = None
+    source: str = "websocket"            # or "session <id>"
+    session_id: str | None = None
+    model_dict: dict | None = None       # the base model (the advisor flies the estimate on it)
+    advice: dict | None = None           # {"summary", "best", "t_s", "samples"} or {"error"}
+    advice_due: float | None = 0.0       # monotonic time of the next advice (None: not now)
 
     def public(self, full: bool = False) -> dict:
         d = {"stream_id": self.id, "trial_id": self.trial_id, "name": self.name, "state": self.state,
              "base_model_id": self.base_model_id, "samples": self.samples, "t_s": self.last_t,
              "created_at": self.created_at, "ended_at": self.ended_at, "frozen": list(self.frozen),
-             "filter_error": self.filter_error}
+             "filter_error": self.filter_error, "source": self.source, "session_id": self.session_id,
+             "advice": self.advice}
         if self.estimate:
             d["estimate"] = {k: self.estimate[k] for k in ("t_s", "samples", "coefficients", "innovation")}
         if full:
@@ -131,18 +196,22 @@ class TelemetryHub:
         self.streams: dict[str, Stream] = {}
         self._procs: dict[str, tuple] = {}
         self._lock = threading.Lock()
+        self._advisor = None             # (process, connection), started with the first stream
+        self._advising: str | None = None
+        self.recordings = None           # app.training.recordings.Recordings: sessions as sources
 
     def running(self) -> int:
         return sum(s.state == "running" for s in self.streams.values())
 
     # -- a stream's life --------------------------------------------------------------------
-    def open(self, name: str, base_model_id: str, options: dict, columns: tuple, model_dict: dict) -> Stream:
+    def open(self, name: str, base_model_id: str, options: dict, columns: tuple, model_dict: dict,
+             source: str = "websocket") -> Stream:
         sid = "s-" + secrets.token_hex(6)
         tid = secrets.token_hex(8)
         path = self.trials.dir / f"stream-{tid}.csv"
         with open(path, "x", encoding="utf-8") as f:
             f.write("# format: acv-trial-log 1\n")
-            f.write(f"# source: telemetry stream {sid}\n")
+            f.write(f"# source: telemetry stream {sid} ({source})\n")
             f.write(f"# name: {name}\n")
             f.write(f"# base_model: {base_model_id}\n")
             f.write(",".join(columns) + "\n")
@@ -150,10 +219,9 @@ class TelemetryHub:
             db.execute("INSERT INTO trials (id, sha256, filename, size_bytes, rows, duration_s, channels_json, "
                        "samples_json, warnings_json, meta_json, created_at) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                        (tid, f"stream-{tid}", f"{name}.csv", path.stat().st_size, 0, 0.0, json.dumps([]),
-                        json.dumps({}), json.dumps([]), json.dumps({"source": f"telemetry stream {sid}"}),
-                        time.time()))
+                        json.dumps({}), json.dumps([]), json.dumps(self._meta(sid, source, "open")), time.time()))
         st = Stream(id=sid, trial_id=tid, name=name, base_model_id=base_model_id, options=options,
-                    columns=tuple(columns), path=path)
+                    columns=tuple(columns), path=path, source=source, model_dict=model_dict)
         st._file = open(path, "a", encoding="utf-8")
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
@@ -167,7 +235,12 @@ class TelemetryHub:
         loop = asyncio.get_running_loop()
         loop.add_reader(parent.fileno(), self._readable, st, parent, loop)
         self.streams[sid] = st
+        self._start_advisor(loop)
         return st
+
+    @staticmethod
+    def _meta(sid: str, source: str, state: str) -> dict:
+        return {"source": f"telemetry stream {sid} ({source})", "stream_state": state}
 
     @staticmethod
     def _sender(conn, q) -> None:
@@ -212,9 +285,12 @@ class TelemetryHub:
                                                           ("u_mps", "u"), ("v_mps", "v"), ("r_degps", "r"))
                            if ch == c)]
         with self.store.transaction() as db:
-            db.execute("UPDATE trials SET rows = ?, duration_s = ?, size_bytes = ?, channels_json = ? WHERE id = ?",
+            db.execute("UPDATE trials SET rows = ?, duration_s = ?, size_bytes = ?, channels_json = ?, "
+                       "meta_json = ? WHERE id = ?",
                        (st.samples, (st.last_t - st.first_t) if st.samples else 0.0, st.path.stat().st_size,
-                        json.dumps(channels), st.trial_id))
+                        json.dumps(channels), json.dumps(self._meta(st.id, st.source, state)), st.trial_id))
+        if st.session_id is not None and self.recordings is not None:
+            self.recordings.untap(st.session_id, st.id)
         self._procs[st.id][2].put(("end",))
 
     def _readable(self, st: Stream, conn, loop) -> None:
@@ -237,6 +313,136 @@ class TelemetryHub:
             loop.remove_reader(conn.fileno())
             proc = self._procs[st.id][0]
             proc.join(timeout=0)
+            st.advice_due = 0.0                  # one more on the whole trial
+        self._advise_next()
+
+    # -- which manoeuvre next (the advisor process) --------------------------------------------
+    def _start_advisor(self, loop) -> None:
+        if self._advisor is not None:
+            return
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=advice_worker, args=(child,), daemon=True, name="acv-telemetry-advice")
+        proc.start()
+        child.close()
+        self._advisor = (proc, parent)
+        loop.add_reader(parent.fileno(), self._advice_readable, parent, loop)
+
+    def _advise_next(self) -> None:
+        """Ask the advisor about the stream whose advice is most overdue, if it is idle."""
+        if self._advisor is None or self._advising is not None:
+            return
+        now = time.monotonic()
+        due = [s for s in self.streams.values()
+               if s.advice_due is not None and s.advice_due <= now and s.estimate and s.estimate.get("t_s") is not None
+               and s.samples >= ADVICE_MIN_SAMPLES and not s.estimate.get("error")]
+        if not due:
+            return
+        st = min(due, key=lambda s: s.advice_due)
+        est = st.estimate
+        prior = {n: c["prior_std"] for n, c in est["coefficients"].items()}
+        try:
+            self._advisor[1].send(("advise", st.id, st.model_dict, est["theta"], est["free"], prior,
+                                   st.options.get("meas_std") or {}, str(st.path)))
+        except (OSError, BrokenPipeError):
+            return
+        self._advising = st.id
+        st.advice_due = None
+
+    def _advice_readable(self, conn, loop) -> None:
+        try:
+            _, sid, out = conn.recv()
+        except (EOFError, OSError, ValueError):
+            loop.remove_reader(conn.fileno())
+            self._advisor = None
+            return
+        self._advising = None
+        st = self.streams.get(sid)
+        if st is not None:
+            st.advice = out
+            if st.advice_due is None and st.state == "running":      # (the end asks for one more)
+                st.advice_due = time.monotonic() + ADVICE_EVERY_S
+        self._advise_next()
+
+    # -- a training session as the source -----------------------------------------------------
+    def open_session(self, session_id: str, name: str, base_model_id: str, options: dict, model_dict: dict) -> Stream:
+        """A stream fed by a training session's recording rows (see the module's docstring)."""
+        rec = self.recordings
+        if rec is None or not rec.enabled:
+            raise RuntimeError("the recordings are off (setting track_s = 0): a session cannot be streamed")
+        if any(s.session_id == session_id and s.state == "running" for s in self.streams.values()):
+            raise RuntimeError(f"session {session_id} is already streamed into an identification")
+        st = self.open(name, base_model_id, options, SESSION_COLUMNS, model_dict, source=f"session {session_id}")
+        st.session_id = session_id
+        loop = asyncio.get_running_loop()
+
+        def rows_in(rows):                   # the recordings' writer thread; None: the session ended
+            loop.call_soon_threadsafe(self._session_rows, st, rows)
+
+        rec.tap(session_id, st.id, rows_in)
+        return st
+
+    def _session_rows(self, st: Stream, rows) -> None:
+        if st.state != "running":
+            return
+        if rows is None:
+            self.end(st, "ended")
+            return
+        from ident.online import SampleError, parse_sample
+        good, last = [], st.last_t
+        for r in rows:
+            if st.samples + len(good) >= self.limits.max_samples:
+                st.errors.append(f"the stream reached its {self.limits.max_samples} samples (the limit)")
+                self.end(st, "ended")
+                break
+            try:
+                row = parse_sample(session_row(r), st.columns, last)
+            except SampleError as e:
+                st.errors.append(f"session row at t={r[0]:.2f} s refused: {e}")
+                del st.errors[:-100]
+                continue
+            good.append(row)
+            last = row["time_s"]
+        if good:
+            self.add(st, good)
+
+    # -- after a crash ------------------------------------------------------------------------
+    def close_unfinished(self) -> int:
+        """At start: the trial rows of streams a crash left open get their rows, duration and
+        channels from their file (up to its last complete line; a partial line is cut off)."""
+        from sim.triallog import TrialLogError, read_trial_log
+        from ident.online_advice import complete_lines
+        from .trials import summary
+        n = 0
+        for r in self.store.query("SELECT id, sha256, meta_json, rows FROM trials WHERE sha256 LIKE 'stream-%'"):
+            try:
+                meta = json.loads(r["meta_json"] or "{}")
+            except ValueError:
+                meta = {}
+            if meta.get("stream_state", "open" if r["rows"] == 0 else "ended") != "open":
+                continue
+            path = self.trials.dir / f"{r['sha256']}.csv"
+            rows, duration, channels, samples = 0, 0.0, [], {}
+            if path.exists():
+                data = path.read_bytes()
+                good = complete_lines(data)
+                if len(good) != len(data):
+                    with open(path, "r+b") as f:
+                        f.truncate(len(good))
+                try:
+                    s = summary(read_trial_log(good, name=path.name))
+                    rows, duration, channels, samples = s["rows"], s["duration_s"], s["channels"], s["samples"]
+                except TrialLogError:
+                    pass                          # no sample yet (a header only)
+            meta = {**meta, "stream_state": "broken", "closed": "the server stopped during the stream"}
+            with self.store.transaction() as db:
+                db.execute("UPDATE trials SET rows = ?, duration_s = ?, size_bytes = ?, channels_json = ?, "
+                           "samples_json = ?, meta_json = ? WHERE id = ?",
+                           (rows, duration, path.stat().st_size if path.exists() else 0, json.dumps(channels),
+                            json.dumps(samples), json.dumps(meta), r["id"]))
+            log.warning("telemetry trial %s left open by a crash: completed from its file (%d rows)", r["id"], rows)
+            n += 1
+        return n
 
     def _tell(self, st: Stream, msg: dict) -> None:
         for q in list(st.listeners):
@@ -253,6 +459,15 @@ class TelemetryHub:
                 except Exception:  # noqa: BLE001
                     log.exception("stream %s not closed cleanly", st.id)
         for proc, conn, q, _ in self._procs.values():
+            proc.join(timeout=2.0)
+            if proc.is_alive():
+                proc.terminate()
+        if self._advisor is not None:
+            proc, conn = self._advisor
+            try:
+                conn.send(("stop",))
+            except (OSError, BrokenPipeError):
+                pass
             proc.join(timeout=2.0)
             if proc.is_alive():
                 proc.terminate()

@@ -79,6 +79,7 @@ class Recordings:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._taps: dict[str, dict] = {}    # session id -> {key: callback(rows or None)}
         row = store.one("SELECT COALESCE(SUM(bytes), 0) AS b FROM recordings")
         self.bytes_total = int(row["b"]) if row else 0
 
@@ -195,6 +196,36 @@ class Recordings:
         self.flush()
         return rid
 
+    def tap(self, session_id: str, key: str, callback) -> None:
+        """``callback(rows)`` with the session's rows (tuples of COLUMNS) as each flush writes
+        them, and ``callback(None)`` once when the session ends; called on the writer thread
+        (keep it short: app.identification.telemetry hands the rows to the event loop)."""
+        with self._lock:
+            self._taps.setdefault(session_id, {})[key] = callback
+
+    def untap(self, session_id: str, key: str) -> None:
+        with self._lock:
+            taps = self._taps.get(session_id)
+            if taps is not None:
+                taps.pop(key, None)
+                if not taps:
+                    del self._taps[session_id]
+
+    def _tell_taps(self, work) -> None:
+        for sid, lv, rows, *_ in work:
+            with self._lock:
+                taps = list((self._taps.get(sid) or {}).values())
+                if lv.closing is not None:
+                    self._taps.pop(sid, None)
+            for cb in taps:
+                try:
+                    if rows:
+                        cb(rows)
+                    if lv.closing is not None:
+                        cb(None)
+                except Exception:  # noqa: BLE001 - a tap never stops the recordings
+                    log.exception("a recording tap of session %s failed", sid)
+
     # -- the writer ---------------------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.wait(self.flush_s):
@@ -260,6 +291,8 @@ class Recordings:
                     db.execute("UPDATE recordings SET score_json = ? WHERE id = ?",
                                (json.dumps(score, allow_nan=False), rid))
                 self.bytes_total += size
+        if self._taps:
+            self._tell_taps(work)
         return n
 
     # -- reading ------------------------------------------------------------------------------
