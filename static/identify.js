@@ -334,7 +334,7 @@
       el("tr", { "data-coef": n },
         el("td", {}, n), el("td", { class: "n value", "data-value": String(c.value) }, num(c.value)),
         el("td", { class: "n", "data-std": String(c.std) }, num(c.std)),
-        el("td", { class: "status " + statusClass(c.status) }, STATUS[c.status] || c.status),
+        el("td", { class: "cstatus " + statusClass(c.status) }, STATUS[c.status] || c.status),
         el("td", {}, spark(s.history || [], n)))));
     const inn = e ? e.innovation : {};
     $("live-innovation").querySelector("tbody").replaceChildren(...Object.entries(inn).map(([ch, v]) =>

@@ -72,7 +72,7 @@ def test_live_view_shows_coefficients_moving_and_freezes_a_model(browser, srv, a
         # each coefficient's band and estimate are drawn, and its status in the report's words
         page.wait_for_function("document.querySelectorAll('#live-coef svg.spark polygon.band').length === 6",
                                timeout=30000)
-        statuses = page.locator("#live-coef td.status").all_inner_texts()
+        statuses = page.locator("#live-coef td.cstatus").all_inner_texts()
         assert set(statuses) <= {"identified", "in combination", "not identified"}, statuses
         assert page.locator("#live-innovation tr[data-channel]").count() >= 4
         assert page.locator("#live-track polyline").count() == 1

@@ -25,6 +25,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 RUNNABLE = ("acv-sim ", "acv-ident ", "printf ")
+NEEDS_SERVICE = ("acv-sim stream ",)   # sends to a running service: tests/test_app_telemetry.py runs it
 IDENT_S = 60.0           # seconds of each log acv-ident reads here
 
 # the README's metric-table rows -> the keys acv-sim prints
@@ -53,10 +54,11 @@ def readme_commands(text: str) -> list[str]:
     for block in re.findall(r"^```[a-z]*\n(.*?)^```", text, flags=re.S | re.M):
         for line in block.splitlines():
             line = re.sub(r"\s+#.*$", "", line).strip()
-            if line.startswith(RUNNABLE):
+            if line.startswith(RUNNABLE) and not line.startswith(NEEDS_SERVICE):
                 out.append(line)
     prose = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
-    out += [c for c in re.findall(r"`((?:acv-sim|acv-ident) [^`]+)`", prose) if c not in out]
+    out += [c for c in re.findall(r"`((?:acv-sim|acv-ident) [^`]+)`", prose)
+            if c not in out and not c.startswith(NEEDS_SERVICE)]
     return out
 
 
