@@ -2,12 +2,12 @@
 real-time loop keeps its timing while streams run.
 
 1. Filter alone (this process, one core): ident.online.OnlineIdentifier.add over a long noisy trial
-   (a 15/15 zig-zag and a 25 deg turning circle in wind, 10 Hz, 6 free coefficients, compiled
-   kernel): samples per second.
+   (a 15/15 zig-zag of --trial-s seconds, 10 Hz, 6 free coefficients, compiled kernel): samples
+   per second.
 2. One stream through a real server (``python -m app``): the trial sent over /ws/telemetry as fast
    as the protocol's limits allow (1000 rows a message, under 50 messages a second), from the
-   first message to the estimate of its last sample: samples per second end to end (WebSocket,
-   checks, trial file, pipe, filter process).
+   first message to the estimate of its last sample (read on the same socket): samples per second
+   end to end (WebSocket, checks, trial file, pipe, filter process, estimates back).
 3. Loop timing: a real server with N training sessions (one WebSocket client each, a command every
    0.5 s, as bench/bench_load.py), tick lateness p50/p99/max from /api/health over a window
    without streams, then over a window with S telemetry streams at real time (10 Hz each,
@@ -43,14 +43,13 @@ OPTIONS = {"free": FREE, "control_delay_s": 0.01}
 
 
 def long_trial(duration_s: float = 600.0):
-    """A zig-zag and a turning circle in wind, back to back in one log (noisy, 10 Hz)."""
+    """A 15/15 zig-zag and a 25 deg turning circle in wind, each ``duration_s`` long (noisy, 10 Hz)."""
     from ident.trials import STEADY_WIND, turning_trial, zigzag_trial
     from sim.modelfile import default_model
     from sim.noise import NoiseModel
     m = default_model()
-    half = duration_s / 2
-    a = NoiseModel(seed=1).apply(zigzag_trial(m, 15.0, duration_s=half))
-    b = NoiseModel(seed=2).apply(turning_trial(m, 25.0, wind=STEADY_WIND, duration_s=half))
+    a = NoiseModel(seed=1).apply(zigzag_trial(m, 15.0, duration_s=duration_s))
+    b = NoiseModel(seed=2).apply(turning_trial(m, 25.0, wind=STEADY_WIND, duration_s=duration_s))
     return a, b
 
 
@@ -66,8 +65,6 @@ def filter_alone(logs) -> dict:
     from ident.online import OnlineIdentifier, parse_sample
     from sim.modelfile import default_model
     cols, rows = rows_of(logs[0])
-    _, more = rows_of(logs[1], rows[-1]["time_s"] + 0.1)
-    rows += more
     oi = OnlineIdentifier(default_model(), OPTIONS, cols)
     parsed, last = [], None
     for r in rows:
@@ -89,30 +86,20 @@ def through_server(srv, logs) -> dict:
     import json
     from websockets.sync.client import connect
     cols, rows = rows_of(logs[0])
-    _, more = rows_of(logs[1], rows[-1]["time_s"] + 0.1)
-    rows += more
     with connect(srv.ws_url(f"/ws/telemetry?token={INSTRUCTOR}"), max_size=2 ** 22) as ws:
         ws.send(json.dumps({"type": "start", "name": "bench", "options": OPTIONS, "columns": cols}))
         started = json.loads(ws.recv(timeout=120))
         assert started["type"] == "started", started
         t0 = time.perf_counter()
-        for i in range(0, len(rows), 1000):
-            ws.send(json.dumps({"type": "samples", "rows": rows[i:i + 1000]}))
-            time.sleep(0.025)                   # under the 50 messages a second
+        for i in range(0, len(rows), 150):      # under 64 KiB a message
+            ws.send(json.dumps({"type": "samples", "rows": rows[i:i + 150]}))
+            time.sleep(0.021)                   # under the 50 messages a second
         ws.send(json.dumps({"type": "end"}))
-        last = None
-        while True:
+        t_last = rows[-1]["time_s"]
+        while True:                             # until the estimate of the last sample
             m = json.loads(ws.recv(timeout=300))
-            if m["type"] == "estimate":
-                last = m
-            if m["type"] == "ended":
+            if m["type"] == "estimate" and m.get("t_s") == t_last:
                 break
-        sid = started["stream_id"]
-        while True:                             # the estimate of the last sample
-            st = httpx.get(srv.url(f"/api/telemetry/{sid}"), headers=srv.headers(), timeout=30).json()
-            if (st.get("estimate") or {}).get("samples") == len(rows):
-                break
-            time.sleep(0.02)
         el = time.perf_counter() - t0
     return {"samples": len(rows), "s": el, "per_s": len(rows) / el}
 
@@ -132,7 +119,7 @@ def loop_windows(n_sessions: int, n_streams: int, window_s: float, logs) -> dict
             def one(k):
                 try:
                     stream_log(srv.ws_url(""), INSTRUCTOR, logs[k % 2], speed=1.0, name=f"bench {k}",
-                               options=OPTIONS)
+                               options=OPTIONS, stop=stop)
                 except Exception as e:  # noqa: BLE001 - reported
                     errors.append(f"{type(e).__name__}: {e}")
 
@@ -148,8 +135,7 @@ def loop_windows(n_sessions: int, n_streams: int, window_s: float, logs) -> dict
             streaming = asyncio.run(phase(srv, sessions, window_s))
             lst = httpx.get(srv.url("/api/telemetry"), headers=hdr, timeout=30).json()
             running = sum(s["state"] == "running" for s in lst)
-            for s in lst:
-                httpx.post(srv.url(f"/api/telemetry/{s['stream_id']}/end"), headers=hdr, timeout=30)
+            stop.set()                            # the senders end their streams
             for t in threads:
                 t.join(60)
         finally:

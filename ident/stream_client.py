@@ -11,6 +11,8 @@ import time
 
 from sim.triallog import TrialLog, trial_log_to_csv
 
+MAX_MESSAGE_BYTES = 60_000       # under the server's 64 KiB a message
+
 
 def rows_of(log: TrialLog) -> tuple[list, list]:
     """(columns, rows) of a trial log in its trial-log columns (empty cells None)."""
@@ -22,9 +24,10 @@ def rows_of(log: TrialLog) -> tuple[list, list]:
 
 def stream_log(url: str, token: str, log: TrialLog, speed: float = 1.0, name: str = "acv-sim stream",
                options: dict | None = None, base_model_id: str | None = None, batch_s: float = 0.1,
-               on_message=None) -> dict:
+               on_message=None, stop=None) -> dict:
     """Send ``log`` sample by sample (a ``samples`` message every ``batch_s`` of wall time) at
-    ``speed`` times real time; returns {"started", "estimates", "errors", "last"}."""
+    ``speed`` times real time, until its end or ``stop`` (a threading.Event) is set, then
+    ``end``; returns {"started", "estimates", "errors", "last"}."""
     from websockets.sync.client import connect
     cols, rows = rows_of(log)
     if "lat_deg" in cols:
@@ -50,14 +53,19 @@ def stream_log(url: str, token: str, log: TrialLog, speed: float = 1.0, name: st
                 on_message(m)
 
         t0, s0, i = time.monotonic(), rows[0]["time_s"], 0
-        while i < len(rows):
+        while i < len(rows) and not (stop is not None and stop.is_set()):
             now = s0 + (time.monotonic() - t0) * speed
             j = i
             while j < len(rows) and rows[j]["time_s"] <= now and j - i < 1000:
                 j += 1
-            if j > i:
-                ws.send(json.dumps({"type": "samples", "rows": rows[i:j]}))
-                i = j
+            while j > i:                 # messages within the server's 64 KiB (docs/protocol.md)
+                k = j
+                text = json.dumps({"type": "samples", "rows": rows[i:k]})
+                while len(text) > MAX_MESSAGE_BYTES and k - i > 1:
+                    k = i + (k - i) // 2
+                    text = json.dumps({"type": "samples", "rows": rows[i:k]})
+                ws.send(text)
+                i = k
             deadline = time.monotonic() + batch_s
             while True:
                 try:

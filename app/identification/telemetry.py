@@ -62,7 +62,7 @@ class TelemetryLimits:
     max_streams: int = 4                 # running at once (one instructor token)
     max_samples: int = 360_000           # per stream: 10 h at 10 Hz
     max_rows_per_message: int = 1000
-    max_message_bytes: int = 512 * 1024
+    max_message_bytes: int = 64 * 1024     # the server's WebSocket frame cap (app/__main__.py ws_max_size)
     max_messages_per_s: float = 50.0     # sustained; bursts of twice that
     auth_timeout_s: float = 10.0
 
