@@ -41,9 +41,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Annotated
 
-from pydantic import ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ident.options import IdentifyOptions, options_error_text
+from ident.options import MAX_COEFFICIENTS, CoefficientName, IdentifyOptions, _int, _num, options_error_text
 
 from ..core.store import Store
 from .executors import make_executor
@@ -63,9 +63,25 @@ class QueueFull(RuntimeError):
     pass
 
 
+class OnlineValue(BaseModel):
+    model_config = ConfigDict(extra="forbid", title="OnlineValue")
+    value: _num(-1e12, 1e12)
+    std: _num(0.0, 1e12)
+
+
+class OnlineEstimate(BaseModel):
+    """A live stream's estimate, which the job's report compares with its own (set by POST
+    /api/telemetry/{stream_id}/identify)."""
+    model_config = ConfigDict(extra="forbid", title="OnlineEstimate")
+    stream_id: Annotated[str, Field(strict=True, pattern=r"^s-[0-9a-f]{12}$")]
+    t_s: _num(-1e9, 1e9)
+    samples: _int(0, 10**9)
+    coefficients: Annotated[dict[CoefficientName, OnlineValue], Field(max_length=MAX_COEFFICIENTS)]
+
+
 class JobOptions(IdentifyOptions):
     """The ``options`` of an identification job: ident.options.IdentifyOptions (the one schema of
-    the identification options) and the service's ``base_model_id``."""
+    the identification options) and the service's ``base_model_id`` and ``compare_online``."""
 
     model_config = ConfigDict(extra="forbid", title="JobOptions")
 
@@ -73,9 +89,13 @@ class JobOptions(IdentifyOptions):
         None, description="a stored model (GET /api/models) that gives the structure, the constants, the "
                           "initial guess and the coefficients not freed; default: 'default'")
 
+    compare_online: OnlineEstimate | None = Field(
+        None, description="a live stream's estimate (coefficient: value, std) that the report compares with "
+                          "the batch one (POST /api/telemetry/{stream_id}/identify sets it)")
+
     def ident_options(self) -> dict:
-        """What ``identify`` gets: the options given, without base_model_id."""
-        return self.model_dump(exclude_unset=True, exclude={"base_model_id"})
+        """What ``identify`` gets: the options given, without the service's fields."""
+        return self.model_dump(exclude_unset=True, exclude={"base_model_id", "compare_online"})
 
 
 def printable(value):
@@ -466,7 +486,8 @@ class JobManager:
             base_path = str(base_path)
         spec = {"id": jid, "method": job["method"], "options": options, "trials": trials, "held_out": held_out,
                 "models_dir": str(self.models.dir), "function": self.settings.ident_function,
-                "base_model_path": base_path}
+                "base_model_path": base_path,
+                "online": opts.compare_online.model_dump() if opts.compare_online is not None else None}
         with self.lock:
             self.live.setdefault(jid, _Live()).progress = 0.0
         self.store.execute("UPDATE jobs SET status='running', started_at=?, progress=0, message=?, executor=? "

@@ -136,7 +136,8 @@ def run_job(job: dict, send, cancel, out_dir: Path) -> tuple[str, dict]:
         send("progress", {"fraction": JOB_PROGRESS["advice"], "message": "writing the report"})
         from ident.report import write_report
         write_report(result, out_dir / "report.md", out_dir / "report.json", out_dir / "figures", validation,
-                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes)
+                     advice=advice, title=f"Identification report ({job['method']}, job {jid})", notes=notes,
+                     online=job.get("online"))
         for f in [out_dir / "model.json", out_dir / "result.json", out_dir / "report.md", out_dir / "report.json"]:
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
