@@ -143,12 +143,16 @@ def test_huge_integers_at_the_ident_api_are_a_clear_error(options, field):
 
 def test_ident_options_are_one_typed_schema():
     """ident.api.IdentifyOptions is the schema: the service's request options are it (plus the
-    service's base_model_id), the report's options are its dump."""
+    service's base_model_id and compare_online, which identify never gets), the report's
+    options are its dump."""
     from app.identification.api_identifications import IdentificationCreate, JobOptions
     from ident.api import IdentifyOptions
     assert issubclass(JobOptions, IdentifyOptions)
     assert IdentificationCreate.model_fields["options"].annotation is JobOptions
-    assert set(JobOptions.model_fields) - set(IdentifyOptions.model_fields) == {"base_model_id"}
+    assert set(JobOptions.model_fields) - set(IdentifyOptions.model_fields) == {"base_model_id", "compare_online"}
+    given = JobOptions.model_validate({"passes": 2, "base_model_id": "m-1", "compare_online": {
+        "stream_id": "s-0123456789ab", "t_s": 1.0, "samples": 10, "coefficients": {"N_Hr": {"value": -1.0, "std": 0.1}}}})
+    assert given.ident_options() == {"passes": 2}
     d = IdentifyOptions(passes=2).to_dict()
     assert d["passes"] == 2 and json.loads(json.dumps(d)) == d
 

@@ -25,6 +25,8 @@ BAD = [
     ("put", "/api/wind", {"speed_mps": 2.0, "from_deg": 10.0, "seed": 1.5}, "seed"),
     ("post", "/api/sessions", {"speed_kn": True}, "speed_kn"),
     ("post", "/api/identifications", {"trial_ids": "abc"}, "trial_ids"),
+    ("post", "/api/telemetry", {"session_id": 5}, "session_id"),
+    ("post", "/api/telemetry", {"session_id": "x", "options": {"theta_q": True}}, "theta_q"),
 ]
 
 
