@@ -157,6 +157,9 @@ def test_instructor_creates_and_deletes_a_session(browser, srv):
     page.goto(srv.url(f"/trainee?session={s['id']}&control={s['control_token']}"))
     page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
     assert page.locator("#craft").inner_text() == "Echo"
+    # the helm takes keys once the first state has set the controls (on a loaded machine that
+    # can come well after "connected")
+    page.wait_for_function("window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30000)
     page.keyboard.press("d")
     wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).json()
              ["state"]["rudder_cmd_deg"] == 5.0)

@@ -33,7 +33,9 @@ def cluster(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory, cluster):
-    env = {"ACV_DASK_SCHEDULER": cluster.address, "ACV_IDENT_QUEUE_SIZE": "2"}
+    # a cancel grace long enough that, on a loaded machine, the task's own stop comes first (the
+    # test tells it from the release after the grace by the final message)
+    env = {"ACV_DASK_SCHEDULER": cluster.address, "ACV_IDENT_QUEUE_SIZE": "2", "ACV_IDENT_CANCEL_GRACE_S": "45"}
     with running_server(tmp_path_factory.mktemp("acv-dask"), viser=False, env=env) as s:
         yield s
 

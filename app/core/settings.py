@@ -70,6 +70,10 @@ class Settings(BaseModel):
                                                             "with dask_scheduler: the cluster's worker threads)")
     ident_queue_size: int = Field(8, ge=1, le=1000,
                                   description="identification jobs waiting to run; more get 429")
+    ident_cancel_grace_s: float = Field(5.0, gt=0.0, le=600.0,
+                                        description="a cancelled running job that has not stopped this long "
+                                                    "after the cancel is ended: its local worker terminated, "
+                                                    "its Dask task released")
     ident_function: str = Field("ident:identify", pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
                                 description="identification entry point (module:function) the workers call")
     dask_scheduler: str | None = Field(

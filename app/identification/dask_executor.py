@@ -14,7 +14,7 @@ no shared disk.
   topic (``Client.subscribe_topic``) and the monitor thread reads what the handler queued.
 - **Cancellation** through a ``distributed.Event`` per job (``cancel_event_name``): the service
   sets it; a thread in the task waits on it and sets the ``threading.Event`` that the
-  identification checks (its ``cancel`` hook).  When the task has not ended ``CANCEL_GRACE_S``
+  identification checks (its ``cancel`` hook).  When the task has not ended ``settings.ident_cancel_grace_s`` (default 5 s)
   after, the job is marked cancelled and its future released (a thread on a Dask worker cannot
   be killed; it ends at its next check).
 - **A lost worker.**  The scheduler runs the task again on another worker (a new "started"

@@ -22,7 +22,7 @@ this runs on the event loop or the real-time thread: the work is in other proces
 
 Cancelling a running job sets its event (the identification stops at its next check) and
 terminates the process (Dask: releases the task) if it has not ended within
-``CANCEL_GRACE_S``.  A local worker whose parent dies (SIGKILL of the service) exits by itself
+``settings.ident_cancel_grace_s`` (default 5 s).  A local worker whose parent dies (SIGKILL of the service) exits by itself
 (a Dask task of a dead service is cancelled when the service starts again).  At start, jobs
 left "running" by a process that died are marked failed ("interrupted by a restart"); queued
 jobs are queued again.  A clean stop terminates the running jobs and queues them again, so a
@@ -53,7 +53,7 @@ log = logging.getLogger("acv.jobs")
 
 METHODS = ("ekf", "ls", "oe")
 TERMINAL = ("done", "failed", "cancelled")
-CANCEL_GRACE_S = 5.0
+CANCEL_GRACE_S = 5.0       # the default of settings.ident_cancel_grace_s
 DEAD_GRACE_S = 1.0          # a dead worker's last message may still be in the pipe
 PROGRESS_DB_INTERVAL_S = 1.0
 RESTART_ERROR = "interrupted by a restart: the service stopped while the job was running"
@@ -250,7 +250,7 @@ class JobManager:
                 r.cancel_requested = True
                 self.executor.request_cancel(r.handle)
                 if r.cancel_deadline is None:
-                    r.cancel_deadline = time.monotonic() + CANCEL_GRACE_S
+                    r.cancel_deadline = time.monotonic() + self.settings.ident_cancel_grace_s
                 self._set_live(jid, message="cancelling")
         return self.get(jid)
 
