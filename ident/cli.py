@@ -80,7 +80,9 @@ class TerminalProgress:
     def _plain(self, fraction: float, message: str):
         now = self.clock()
         since = None if self.plain_t is None else now - self.plain_t
-        due = (since is None or fraction >= 1.0 or since >= PLAIN_INTERVAL_S
+        # (reaching 100 % is not a reason of its own: the stages now reach it just before the
+        # final message, which close() writes, so two lines came out at the same moment)
+        due = (since is None or since >= PLAIN_INTERVAL_S
                or (message != self.plain_msg and since >= PLAIN_MIN_GAP_S))
         if not due:
             self.pending = (fraction, message, now)

@@ -61,7 +61,9 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     sent = page.evaluate("window.__sent")
     page.keyboard.up("ArrowRight")
     assert sent and sent[0]["by"] == "keydown" and sent[0]["rudder_deg"] == 5, sent
-    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "5", timeout=5)
+    # (the page sets it in the key's handler; 15 s: with two browsers rendering in software on a
+    # loaded 2-core machine the handler itself once ran more than 5 s late)
+    wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "5", timeout=15)
     page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=15000)
     # the gauges are drawn from each state as it arrives: read in one go (one JS task), the
     # rudder needle, the commanded marker and the compass card agree with the latest state frame
