@@ -264,7 +264,10 @@ def test_sea_under_and_sky_over_a_craft_20_km_out_and_the_overview_frames_20_km(
                headers=srv.headers("trainee")).raise_for_status()
     # ?isolate=0: the viewer in the page's process (headless Chromium's software WebGL composites a
     # cross-site viewer washed out in screenshots; static/trainee.js)
-    page, errors = open_trainee(browser, srv, f"session={far['id']}&control={far['control_token']}&isolate=0")
+    # viewfps=15&viewdpr=1: the full-quality view these colour bounds were set on (in software
+    # rendering the viewer's own default is 5 frames/s at half the pixel ratio)
+    page, errors = open_trainee(browser, srv, f"session={far['id']}&control={far['control_token']}"
+                                              "&isolate=0&viewfps=15&viewdpr=1")
     assert last(page)["x_m"] > 19999
     wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60)
     time.sleep(8.0)                                           # the scene, the sea and the camera settle
