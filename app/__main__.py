@@ -98,7 +98,8 @@ def main(argv=None) -> int:
     # The protocol counts the client's ping frames against the connection's rate limit.
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
                             ws=limited_ws_protocol(settings), ws_max_size=64 * 1024, ws_ping_interval=20,
-                            ws_ping_timeout=20, timeout_graceful_shutdown=3, lifespan="on")
+                            ws_ping_timeout=20, timeout_graceful_shutdown=3, lifespan="on",
+                            ws_per_message_deflate=settings.ws_compression)
     redact.install()           # after uvicorn configured its loggers: no tokens in the access log
     server = uvicorn.Server(config)
     try:

@@ -196,8 +196,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.recordings = recordings
         app.state.scene = None
         app.state.ended = {}              # session id -> record of a session ended for want of clients
-        from .training.predictor import Predictor
-        predictor = Predictor(manager, hub, settings.predictor_hz)
+        from .training.predictor import Predictor, PredictorWorker
+        predictor = Predictor(manager, hub, settings.predictor_hz,
+                              worker=PredictorWorker() if settings.predictor_process else None)
         app.state.predictor = predictor
         restored = restore_sessions(store, manager, recordings)
         recordings.start_writer()

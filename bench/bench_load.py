@@ -61,27 +61,34 @@ async def client(url: str, token: str, stop: asyncio.Event, lat: list, counts: l
                 await ws.send(json.dumps({"type": "command", "seq": seq, "rudder_deg": rudder}))
                 await asyncio.sleep(COMMAND_PERIOD_S)
 
-        task = asyncio.create_task(sender())
+        async def closer():
+            await stop.wait()
+            await ws.close()
+
+        task, stopper = asyncio.create_task(sender()), asyncio.create_task(closer())
         try:
-            while not stop.is_set():
-                try:
-                    raw = await asyncio.wait_for(ws.recv(), 0.5)
-                except asyncio.TimeoutError:
-                    continue
+            # The clients stand in for 100 browsers but share one process and the server's 2 cores:
+            # only the state messages (the measured ones) are parsed; the others (objective,
+            # predictor) are told apart by their type, at the start of the text.
+            async for raw in ws:
                 now = time.perf_counter()
-                m = json.loads(raw)
-                if m.get("type") == "objective":
-                    OBJECTIVE_MSGS[0] += 1
-                if m.get("type") != "state":
+                head = raw[:24]
+                if '"state"' not in head:
+                    if '"objective"' in head:
+                        OBJECTIVE_MSGS[0] += 1
                     continue
+                m = json.loads(raw)
                 counts[idx] += 1
                 a = m.get("ack_seq")
                 if a is not None and a in sent:
                     lat.append(now - sent.pop(a))
                     for k in [k for k in sent if k < a]:     # superseded before being seen
                         sent.pop(k)
+        except websockets.ConnectionClosed:
+            pass
         finally:
             task.cancel()
+            stopper.cancel()
 
 
 async def phase(srv, sessions: list[dict], seconds: float) -> dict:
@@ -190,7 +197,7 @@ class IdentJobs:
 
 def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice: int = 0,
         job_kind: str = "ident", physics_nice: int | None = None, track_s: float | None = None,
-        exercise: str | None = None) -> list[tuple]:
+        exercise: str | None = None, env: dict | None = None) -> list[tuple]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="acv-bench-") as d:
         for with_job, ns in ((False, sizes), (True, job_sizes)):
@@ -201,7 +208,7 @@ def run(sizes, job_sizes, phase_s: float, job_nice: int = JOB_NICE, server_nice:
                                                  if physics_nice is not None else ()),
                                                *(("--track-s", str(track_s)) if track_s is not None else ())),
                                    prefix=("nice", "-n", str(server_nice)) if server_nice else (),
-                                   timeout=180.0)
+                                   timeout=180.0, env=env)
                 job = ident = None
                 try:
                     hdr = srv.headers("instructor")
@@ -308,6 +315,8 @@ def main(argv=None) -> int:
     p.add_argument("--exercise", default=None,
                    help="every session runs this exercise (e.g. lane): scored in the server at 10 Hz, "
                         "objective messages to every client at 2 Hz")
+    p.add_argument("--env", action="append", default=[], metavar="ACV_NAME=VALUE",
+                   help="a setting of the server as its environment variable (repeatable), e.g. ACV_PREDICTOR_HZ=0")
     p.add_argument("--record-name", default="service-load", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true")
     a = p.parse_args(argv)
@@ -319,7 +328,14 @@ def main(argv=None) -> int:
         p.error("sizes must be within 1..500")
     load0 = os.getloadavg()[0]
     steps = step_table(sorted(set(sizes + job_sizes)))
-    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice, a.track_s, a.exercise)
+    env = {}
+    for kv in a.env:
+        k, sep, v = kv.partition("=")
+        if not sep or not k.startswith("ACV_"):
+            p.error(f"--env {kv!r}: give ACV_NAME=VALUE")
+        env[k] = v
+    rows = run(sizes, job_sizes, a.phase_s, a.job_nice, a.server_nice, a.job, a.physics_nice, a.track_s, a.exercise,
+               env or None)
     if not a.no_record:
         from bench._record import record
         record(a.record_name, markdown(rows, a.phase_s, a.job_nice, a.server_nice, a.job, load0, a.physics_nice) + "\n" + steps, "python bench/bench_load.py " + " ".join(argv or sys.argv[1:]))

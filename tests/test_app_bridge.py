@@ -186,6 +186,46 @@ def test_the_predictor_batch_path_equals_the_scalar_one():
         assert np.allclose(a["points"], b["points"], atol=0.02)
 
 
+def test_the_predictor_worker_process_gives_the_same_messages_and_starts_again_when_killed():
+    """The predictor integrates in a worker process of its own (app/training/predictor.py): the
+    same messages as in the server's thread, the models sent once, a killed worker replaced."""
+    import os
+    import signal
+    from app.training import predictor as P
+    m = SessionManager(dt=0.02)
+    ss = [m.create(f"c{i}", heading_deg=30.0 * i, wind=WindScenario(6.0, 40.0 * i)) for i in range(4)]
+    for i, s in enumerate(ss):
+        s.submit({"rudder": (i - 1.5) * 6 * DEG})
+    for _ in range(100):
+        m.step_all()
+    here = {m_["session_id"]: m_ for m_ in P.predict_sessions(ss)}
+    w = P.PredictorWorker(nice=0)
+    try:
+        got = dict(w.run(ss, m.actuators))
+        assert set(got) == {s.id for s in ss}
+        for sid, text in got.items():
+            assert json.loads(text) == here[sid]              # the same model, numbers and rounding
+        assert len(w._sent) == 1                              # one model, sent once
+        pid = next(iter(w._pool._processes))
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(0.5)
+        assert w.run(ss, m.actuators) == [] and w.restarts == 1    # this run is lost, said in the log
+        again = dict(w.run(ss, m.actuators))                       # a new worker, the model sent again
+        assert json.loads(again[ss[0].id]) == here[ss[0].id]
+    finally:
+        w.close()
+
+
+def test_the_websocket_is_not_compressed_by_default(srv):
+    """permessage-deflate is not negotiated (setting ws_compression, off): compressing 20 small
+    state messages a second a client cost the event loop more than it saved."""
+    from websockets.sync.client import connect
+    s = httpx.post(srv.url("/api/sessions"), json={"name": "Plain"}, headers=srv.headers("trainee")).json()
+    with connect(srv.ws_url(f"/ws/sessions/{s['id']}"), open_timeout=10) as ws:     # offers deflate
+        assert "permessage-deflate" in ws.request.headers.get("Sec-WebSocket-Extensions", "")
+        assert ws.response.headers.get("Sec-WebSocket-Extensions") is None
+
+
 def test_predictor_messages_on_the_websocket(srv):
     from websockets.sync.client import connect
     s = httpx.post(srv.url("/api/sessions"), json={"name": "Pred", "x_m": 20000, "heading_deg": 90},

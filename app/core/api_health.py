@@ -30,4 +30,5 @@ def health(request: Request,
                      "process_policy": getattr(loop, "policy", None),
                      "error": repr(loop.error) if loop.error else None},
             "viser": scene.info() if scene else None,
-            "exercises": st.exercises.info() if getattr(st, "exercises", None) else None}
+            "exercises": st.exercises.info() if getattr(st, "exercises", None) else None,
+            "predictor": st.predictor.info() if getattr(st, "predictor", None) else None}

@@ -34,6 +34,8 @@ class Settings(BaseModel):
     scene_hz: float = Field(20.0, ge=0.5, le=60.0, description="3D scene update rate [Hz]")
     predictor_hz: float = Field(1.0, ge=0.0, le=5.0, description="rate of the predictor messages (where each "
                                 "watched craft will be in 30 and 60 s) [Hz]; 0: none")
+    predictor_process: bool = Field(True, description="integrate the predictor in a worker process of its "
+                                    "own (its own GIL: the event loop is not held up); else in a thread of the server")
     session_idle_s: float = Field(1800.0, ge=0.0, le=7 * 86400.0,
                                   description="a session without any WebSocket client for this long is ended "
                                               "(its track is kept for the debrief) [s]; 0: never")
@@ -115,6 +117,9 @@ class Settings(BaseModel):
     switch_interval_s: float = Field(0.001, gt=0.0, le=0.1,
                                      description="Python thread switch interval (sys.setswitchinterval): "
                                                  "bounds how long the physics thread waits for the GIL")
+    ws_compression: bool = Field(False, description="offer permessage-deflate on the WebSockets: state messages "
+                                 "of a few hundred bytes, 20 a second a client, gain little from it, and "
+                                 "compressing them costs the event loop CPU (off by default)")
     ws_impl: Literal["websockets", "websockets-sansio"] = Field(
         "websockets-sansio", description="uvicorn's WebSocket implementation")
     static_dir: Path | None = Field(None, description="the pages' directory (default: static/ beside app/)")

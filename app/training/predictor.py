@@ -8,10 +8,14 @@ foreseen: a real predictor does not know them either).  RK4 with ``STEP_S`` step
 CPU for one craft with the scalar derivative; groups of ``BATCH_MIN`` or more sessions of one
 model use its vectorised ``deriv_batch``.
 
-It runs in a thread of the server process at ``settings.predictor_hz`` (default 1 Hz), never in
-the physics process, so it cannot delay a tick; between RK4 steps it yields the GIL
-(``time.sleep(0)``) so that the event loop's WebSocket traffic is not held up behind it.  Only
-sessions somebody watches (a WebSocket subscriber) are predicted; the result goes to their
+A thread of the server runs it at ``settings.predictor_hz`` (default 1 Hz): it takes the watched
+sessions' numbers (``request``) and has a ``PredictorWorker`` process integrate them
+(``settings.predictor_process``, the default), never the physics process, so it cannot delay a
+tick.  The worker has its own GIL: integrating 100 crafts in a thread of the server (about 0.4 s
+of CPU a second) held up the event loop's WebSocket traffic each time, and the command-to-state
+p99 of 100 sessions went from 36 ms to 200-340 ms (bench/bench_load.py, docs/benchmarks.md).
+The worker's model is rebuilt from the session model's file dict, as the physics process's is.
+Only sessions somebody watches (a WebSocket subscriber) are predicted; the result goes to their
 subscribers as a ``predictor`` message (docs/protocol.md).
 """
 from __future__ import annotations
@@ -19,6 +23,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import multiprocessing as mp
+import os
 import threading
 import time
 
@@ -97,37 +103,142 @@ def message(session_id: str, t_s: float, states: np.ndarray, point_s: float = PO
             "at_30s": at(int(round(30.0 / point_s))), "at_60s": at(int(round(60.0 / point_s)))}
 
 
-def predict_sessions(sessions, actuators: Actuators = DEFAULT_ACTUATORS, yield_gil: bool = False) -> list[dict]:
-    """``predictor`` messages of the given sessions (Session or RemoteSession objects)."""
-    groups: dict[int, list] = {}
-    for s in sessions:
-        if getattr(s, "diverged", None) or getattr(s, "model", None) is None:
-            continue
-        groups.setdefault(id(s.model), []).append(s)
+def request(session) -> tuple | None:
+    """What the integration needs of one session, as plain numbers: (session id, t [s], state
+    (x, y, psi, u, v, r), actuators (4), command (4), held wind (speed, from)); None for a session
+    that cannot be predicted (diverged, or no model)."""
+    if getattr(session, "diverged", None) or getattr(session, "model", None) is None:
+        return None
+    sn = session.snapshot()
+    return (session.id, sn["t"], (sn["x"], sn["y"], sn["psi"], sn["u"], sn["v"], sn["r"]),
+            tuple(sn["act"]), tuple(sn["cmd"]), held_wind(session))
+
+
+def predict_requests(models: dict, reqs: list, actuators: Actuators = DEFAULT_ACTUATORS,
+                     yield_gil: bool = False) -> list[dict]:
+    """``predictor`` messages of requests ``(model key, request(session))``, ``models``: key -> model
+    object.  Pure: the same numbers give the same messages wherever it runs."""
+    groups: dict = {}
+    for key, rq in reqs:
+        groups.setdefault(key, []).append(rq)
     out = []
-    for group in groups.values():
-        snaps = [s.snapshot() for s in group]
-        X = [(sn["x"], sn["y"], sn["psi"], sn["u"], sn["v"], sn["r"]) for sn in snaps]
-        winds = [held_wind(s) for s in group]
-        model = group[0].model
+    for key, group in groups.items():
+        model = models[key]
         if len(group) >= BATCH_MIN and hasattr(model, "deriv_batch"):
-            P = predict_batch(model, np.array(X).T, np.array([sn["act"] for sn in snaps]).T,
-                              np.array([sn["cmd"] for sn in snaps]).T, np.array(winds).T,
-                              actuators=actuators, yield_gil=yield_gil)
+            X, A, C, W = (np.array([rq[i] for rq in group], dtype=float).T for i in (2, 3, 4, 5))
+            P = predict_batch(model, X, A, C, W, actuators=actuators, yield_gil=yield_gil)
             per = [P[:, :, j] for j in range(len(group))]
         else:
-            per = [predict(model, x, sn["act"], sn["cmd"], w, actuators=actuators, yield_gil=yield_gil)
-                   for x, sn, w in zip(X, snaps, winds)]
-        for s, sn, states in zip(group, snaps, per):
-            out.append(message(s.id, sn["t"], states))
+            per = [predict(model, rq[2], rq[3], rq[4], rq[5], actuators=actuators, yield_gil=yield_gil)
+                   for rq in group]
+        out += [message(rq[0], rq[1], states) for rq, states in zip(group, per)]
     return out
 
 
-class Predictor:
-    """A thread: every 1/hz seconds, the predictor messages of the watched sessions to the hub."""
+def predict_sessions(sessions, actuators: Actuators = DEFAULT_ACTUATORS, yield_gil: bool = False) -> list[dict]:
+    """``predictor`` messages of the given sessions (Session or RemoteSession objects), here."""
+    models, reqs = {}, []
+    for s in sessions:
+        rq = request(s)
+        if rq is not None:
+            models[id(s.model)] = s.model
+            reqs.append((id(s.model), rq))
+    return predict_requests(models, reqs, actuators, yield_gil)
 
-    def __init__(self, manager, hub, hz: float = 1.0):
+
+# -- the worker process ----------------------------------------------------------------------
+_WORKER_MODELS: dict = {}          # in the worker: model key -> model object
+
+
+def _worker_init(nice: int) -> None:
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def _worker_predict(new_models: dict, reqs: list, actuators: Actuators) -> list[tuple[str, str]]:
+    """In the worker process: take the models it has not seen yet (key -> model dict), predict,
+    and give back (session id, message as JSON text)."""
+    from sim.modelfile import model_from_dict
+    for key, d in new_models.items():
+        _WORKER_MODELS[key] = model_from_dict(d)
+    return [(m["session_id"], json.dumps(m, separators=(",", ":")))
+            for m in predict_requests(_WORKER_MODELS, reqs, actuators)]
+
+
+class PredictorWorker:
+    """The integration in a process of its own (spawned on first use, niceness ``nice`` above the
+    server's): the server's GIL is never held by it, so the event loop's WebSocket traffic and the
+    physics frames are not held up behind it.  Each model goes to the worker once (as its model
+    file dict); a worker that died is started again on the next run and gets every model anew."""
+
+    def __init__(self, nice: int = 5, timeout_s: float = 30.0):
+        self.nice, self.timeout_s = nice, timeout_s
+        self._pool = None
+        self._sent: dict[int, tuple[str, object]] = {}     # id(model) -> (key, model): the model is held, so
+        self.restarts = 0                                   # its id is not reused while it is known
+
+    def _key(self, model, new: dict) -> str:
+        got = self._sent.get(id(model))
+        if got is None:
+            from sim.modelfile import model_to_dict
+            got = (f"m{len(self._sent)}", model)
+            self._sent[id(model)] = got
+            new[got[0]] = model_to_dict(model)
+        return got[0]
+
+    def _ensure(self):
+        if self._pool is None:
+            from concurrent.futures import ProcessPoolExecutor
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                             initializer=_worker_init, initargs=(self.nice,))
+            self._sent.clear()
+        return self._pool
+
+    def warm(self) -> None:
+        """Start the worker and have it import what it integrates with (before the first run)."""
+        try:
+            self._ensure().submit(_worker_predict, {}, [], DEFAULT_ACTUATORS).result(self.timeout_s)
+        except Exception as e:  # noqa: BLE001 -- the first run tries again
+            log.warning("the predictor's worker did not start: %s", e)
+            self.close()
+
+    def run(self, sessions, actuators: Actuators) -> list[tuple[str, str]]:
+        from concurrent.futures.process import BrokenProcessPool
+        pool = self._ensure()
+        new: dict = {}
+        reqs = []
+        for s in sessions:
+            rq = request(s)
+            if rq is not None:
+                reqs.append((self._key(s.model, new), rq))
+        if not reqs:
+            return []
+        try:
+            return pool.submit(_worker_predict, new, reqs, actuators).result(self.timeout_s)
+        except (BrokenProcessPool, TimeoutError, OSError) as e:
+            log.warning("the predictor's worker failed (%s: %s): it starts again on the next run",
+                        type(e).__name__, e)
+            self.close()
+            self.restarts += 1
+            return []
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+class Predictor:
+    """A thread: every 1/hz seconds, the predictor messages of the watched sessions to the hub,
+    integrated in a ``PredictorWorker`` process (``worker=None``: in this thread, yielding the GIL
+    between RK4 steps)."""
+
+    def __init__(self, manager, hub, hz: float = 1.0, worker: PredictorWorker | None = None):
         self.manager, self.hub, self.hz = manager, hub, float(hz)
+        self.worker = worker
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.runs = 0
@@ -143,10 +254,20 @@ class Predictor:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5)
+        if self.worker is not None:
+            self.worker.close()
 
     def _run(self) -> None:
         period = 1.0 / self.hz
-        while not self._stop.wait(period):
+        if self.worker is not None:
+            self.worker.warm()
+        t_next = time.monotonic()
+        while True:                              # at a fixed rate: every period from the start
+            t_next += period
+            if self._stop.wait(max(0.0, t_next - time.monotonic())):
+                break
+            if time.monotonic() - t_next > period:          # far behind: do not burst
+                t_next = time.monotonic()
             t0 = time.perf_counter()
             try:
                 self.run_once()
@@ -160,10 +281,16 @@ class Predictor:
         watched = [s for s in watched if s is not None]
         if not watched:
             return 0
-        msgs = predict_sessions(watched, getattr(self.manager, "actuators", DEFAULT_ACTUATORS), yield_gil=True)
-        self.hub.publish_side([(m["session_id"], json.dumps(m, separators=(",", ":"))) for m in msgs])
-        return len(msgs)
+        actuators = getattr(self.manager, "actuators", DEFAULT_ACTUATORS)
+        if self.worker is not None:
+            out = self.worker.run(watched, actuators)
+        else:
+            out = [(m["session_id"], json.dumps(m, separators=(",", ":")))
+                   for m in predict_sessions(watched, actuators, yield_gil=True)]
+        self.hub.publish_side(out)
+        return len(out)
 
     def info(self) -> dict:
-        return {"hz": self.hz, "runs": self.runs,
+        return {"hz": self.hz, "runs": self.runs, "in_process": self.worker is None,
+                "worker_restarts": self.worker.restarts if self.worker is not None else 0,
                 "run_ms_mean": round(1e3 * self.run_s / self.runs, 3) if self.runs else None}

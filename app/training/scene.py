@@ -3,7 +3,8 @@
 World frame of the scene: X east, Y north, Z up (metres); a craft's heading psi (from north,
 clockwise) is a rotation of pi/2 - psi about Z of the body mesh (x forward, y port).
 
-A thread updates the scene at ``settings.scene_hz`` from the sessions' latest states, grouping
+A thread updates the scene at ``settings.scene_hz`` (IDLE_HZ while no viewer is connected: the
+scene is kept for the next viewer, which wakes the thread at once) from the sessions' latest states, grouping
 each update with ``server.atomic()``: the hovercraft meshes of all crafts as instanced meshes
 (one node per hull part: an update of every pose is a few messages, whatever the number of
 crafts); the wind arrows of all crafts as one node; per craft a label (name and speed, within a
@@ -43,6 +44,7 @@ from .craft_mesh import hovercraft_parts
 log = logging.getLogger("acv.scene")
 
 TRACK_DT_S = 1.0          # s between track points
+IDLE_HZ = 2.0             # scene updates per second while no viewer is connected (>= 1 / TRACK_DT_S)
 LABEL_BUDGET_HZ = 300.0   # label updates per second, all crafts together (labels lag when many)
 LABEL_UP = np.array([0.0, 0.0, 12.0])
 TRACK_UP = np.array([0.0, 0.0, 0.3])
@@ -165,6 +167,7 @@ class Scene:
         self.follow: dict[int, str | None] = {}        # viser client id -> session id
         self._dropdowns: dict[int, object] = {}
         self._stop = threading.Event()
+        self._wake = threading.Event()          # set by stop() and by a viewer connecting
         self._thread: threading.Thread | None = None
         self.parts = hovercraft_parts()
         self.updates = 0
@@ -210,6 +213,7 @@ class Scene:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(5)
         if self.server is not None:
@@ -265,6 +269,8 @@ class Scene:
         def _(_event, cid=client.client_id, dd=dd):
             self.follow[cid] = self._sid_of(dd.value)
 
+        self._wake.set()             # leave the idle rate at once
+
     def _on_disconnect(self, client) -> None:
         self.follow.pop(client.client_id, None)
         self._dropdowns.pop(client.client_id, None)
@@ -291,16 +297,21 @@ class Scene:
 
     # -- updates ----------------------------------------------------------------------------
     def _run(self) -> None:
-        period = 1.0 / self.settings.scene_hz
-        t_next = time.perf_counter()
         known_options = None
+        t_next = time.perf_counter()
         while not self._stop.is_set():
+            # Nobody watching: IDLE_HZ (the tracks' points, TRACK_DT_S apart, are still all taken);
+            # a viewer connecting wakes the loop for an update at once.
+            period = 1.0 / (self.settings.scene_hz if self.follow else min(IDLE_HZ, self.settings.scene_hz))
             t_next += period
             delay = t_next - time.perf_counter()
             if delay < -period:                 # far behind: do not burst
                 t_next = time.perf_counter()
-            elif delay > 0 and self._stop.wait(delay):
-                break
+            elif delay > 0 and self._wake.wait(delay):
+                self._wake.clear()
+                if self._stop.is_set():
+                    break
+                t_next = time.perf_counter()
             t0 = time.perf_counter()
             try:
                 snaps = [s.snapshot() for s in self.manager.list()]

@@ -23,6 +23,7 @@ import logging
 import math
 import threading
 import time
+import zlib
 from collections import OrderedDict
 from pathlib import Path
 
@@ -77,15 +78,16 @@ def recording_score(app_state, session_id: str, score: dict) -> None:
 class _Run:
     """One session's exercise: its definition and evaluator, and the session time its t = 0 is."""
 
-    def __init__(self, exercise: Exercise, epoch: int):
+    def __init__(self, exercise: Exercise, epoch: int, phase: int = 0):
         self.exercise = exercise
+        self.phase = phase          # the round (mod publish_every, and mod 10) of its messages and scores
         self.ev = Evaluator(exercise)
         self.epoch = epoch          # frames of an older epoch are from before the (re)start: skipped
         self.t0: float | None = None
         self.last_epoch = epoch
         self.last_t: float | None = None
         self.finished_sent = False
-        self.rounds_since_score = 10
+        self.rounds_since_score = 10 - phase % 10
         self.lock = threading.Lock()
 
 
@@ -150,7 +152,7 @@ class ExerciseService:
             self.store.execute("INSERT OR REPLACE INTO session_exercises (session_id, exercise_id, definition_json) "
                                "VALUES (?, ?, ?)", (session.id, exercise.id, exercise.model_dump_json()))
         with self._lock:
-            self.runs[session.id] = _Run(exercise, getattr(session, "epoch", 0))
+            self.runs[session.id] = _Run(exercise, getattr(session, "epoch", 0), _phase(session.id))
 
     def restore(self) -> int:
         """Re-attach the exercises of the sessions the store restored (each starts again)."""
@@ -177,7 +179,7 @@ class ExerciseService:
         with self._lock:
             run = self.runs.get(session.id)
             if run is not None:
-                self.runs[session.id] = _Run(run.exercise, getattr(session, "epoch", 0))
+                self.runs[session.id] = _Run(run.exercise, getattr(session, "epoch", 0), run.phase)
 
     def score(self, session_id: str) -> dict | None:
         run = self.runs.get(session_id)
@@ -220,7 +222,6 @@ class ExerciseService:
     def step(self) -> None:
         """One scoring round over every session that runs an exercise."""
         self.rounds += 1
-        publish = self.rounds % self.publish_every == 0
         sessions, hub = self.st.sessions, self.st.hub
         out = []
         for sid, run in list(self.runs.items()):
@@ -240,6 +241,7 @@ class ExerciseService:
                 run.finished_sent = True
                 sc = run.ev.score()
                 recording_event(self.st, sid, s.t, "finished", {"total": sc["total"], "collision": sc["collision"]})
+            publish = (self.rounds + run.phase) % self.publish_every == 0     # spread over the rounds
             if (publish or decided) and hub.watchers(sid):
                 out.append((sid, self.message(sid, run)))
         if out:
@@ -272,6 +274,13 @@ class ExerciseService:
             self.ended.popitem(last=False)
         if self.st.sessions.get(sid) is None:
             self.store.execute("DELETE FROM session_exercises WHERE session_id = ?", (sid,))
+
+
+def _phase(session_id: str) -> int:
+    """A session's phase in the scoring rounds: the sessions' objective messages and recorded
+    scores are spread over the rounds instead of all coming in the same one (a burst of 100
+    messages every 0.5 s held up the event loop's state messages)."""
+    return zlib.crc32(session_id.encode()) % 1000
 
 
 def notify(app_state, session_id: str, kind: str, detail: str) -> None:
