@@ -99,7 +99,7 @@ class _FilterpyEKF:
         m = len(self.idx)
         f = ExtendedKalmanFilter(n, m)
         s, var = initial_dynamic_state(trial, nd)
-        Rm = np.diag([st.meas_std[c] ** 2 for c in trial.channels])
+        Rm = np.diag([st.noise_std[c] ** 2 for c in trial.channels])
         P = np.zeros((n, n))
         for i in range(nd):
             P[i, i] = var[i] if var[i] is not None else Rm[self.idx.index(i), self.idx.index(i)]
@@ -107,7 +107,7 @@ class _FilterpyEKF:
         f.x = np.concatenate([s, ours.z])
         f.P = P
         f.R = Rm
-        self.qs = np.array([st.state_q[c] ** 2 for c in ("u", "v", "r", "psi")])
+        self.qs = np.array([st.process_std[c] ** 2 for c in ("u", "v", "r", "psi")])
         self.H = np.zeros((m, n))
         for i, j in enumerate(self.idx):
             self.H[i, j] = 1.0
