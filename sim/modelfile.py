@@ -60,6 +60,10 @@ def load_model(path: str | Path):
         d = json.loads(Path(path).read_text())
     except json.JSONDecodeError as e:
         raise ModelFileError(f"{path}: not valid JSON ({e})") from e
+    except OSError as e:
+        raise ModelFileError(f"{path}: cannot read the model file ({e.strerror or e})") from e
+    except UnicodeDecodeError as e:
+        raise ModelFileError(f"{path}: not a text file ({e.reason} at byte {e.start})") from e
     return model_from_dict(d)
 
 

@@ -117,6 +117,17 @@ def test_validate(files, capsys):
     assert json.loads(out.read_text())
 
 
+def test_missing_files_exit_1_with_a_message_naming_them(files, capsys):
+    d, base, paths, _ = files
+    assert main(["validate", str(d / "none.json"), str(paths[0])]) == 1
+    err = capsys.readouterr().err
+    assert "acv-ident: error:" in err and "none.json" in err and "Traceback" not in err
+    assert main(["fit", str(paths[0]), "--base", str(d / "nobase.json"), "--out", str(d / "x.json")]) == 1
+    assert "nobase.json" in capsys.readouterr().err
+    assert main(["validate", str(base), str(d / "none.csv")]) == 1
+    assert "none.csv" in capsys.readouterr().err
+
+
 def test_progress_bar_uses_carriage_returns():
     import io
     s = io.StringIO()
