@@ -228,6 +228,10 @@ def statistical_bars(truth, a, design, method, per_coef, per_combo, design_pass,
     k = sum(design_pass)
     lo_pf, hi_pf = accuracy.binomial_interval(seeds, design["probability_prior_free"])
     cal_ok, eff_ok = cal["ok"], all(e["ok"] for e in eff.values())
+    # the chance that an exactly efficient and calibrated estimator meets the per-coefficient bars
+    # with this many seeds (ident.accuracy.seed_bars_chance, over the coefficients judged here)
+    kk = [names.index(n) for n in per_coef if n in names]
+    chance = accuracy.seed_bars_chance(pf[np.ix_(kk, kk)], seeds, factor)
     agree = lo <= k <= hi
     r_lo, r_hi = accuracy.RATIO_RANGE
     c_lo, c_hi = accuracy.COVERAGE_RANGE
@@ -241,12 +245,15 @@ def statistical_bars(truth, a, design, method, per_coef, per_combo, design_pass,
            f"**{100 * cal['coverage']:.1f} %** ({cal['covered']}/{cal['intervals']}) -- "
            f"{'met' if cal['coverage_ok'] else 'NOT met'}; ratios outside {r_lo}-{r_hi}: "
            + (", ".join(f"{q} {r:.2f}" for q, r in cal["ratios"].items() if not cal["ratios_ok"][q]) or "none")
-           + f" -- calibration bar **{'met' if cal_ok else 'not met'}**",
+           + f" -- calibration bar **{'met' if cal_ok else 'not met'}** (an exactly efficient, calibrated estimator "
+           f"has every one of these {len(kk)} coefficients' ratios inside {r_lo}-{r_hi} in "
+           f"{100 * chance['calibration_ratios']:.0f} % of {seeds}-seed studies; the combinations lower it further)",
            f"- **Efficiency** (rms error <= {factor:g} x the prior-free bound, every identified coefficient): "
            + ("every coefficient within" if eff_ok else "outside: " + ", ".join(
                f"{n} {e['ratio']:.2f}x" for n, e in eff.items() if not e["ok"]))
            + f"; worst {max(eff.items(), key=lambda kv: kv[1]['ratio'])[0]} "
-           f"{max(e['ratio'] for e in eff.values()):.2f}x -- efficiency bar **{'met' if eff_ok else 'not met'}**",
+           f"{max(e['ratio'] for e in eff.values()):.2f}x -- efficiency bar **{'met' if eff_ok else 'not met'}** "
+           f"(an exactly efficient estimator meets it in {100 * chance['efficiency']:.0f} % of {seeds}-seed studies)",
            f"- **Design** (3 % / 15 % on the {len(design['identified'])} coefficients the analysis identifies): stated "
            f"chance {100 * design['probability']:.1f} % with the prior ({100 * design['probability_prior_free']:.1f} % "
            f"prior-free); measured **{k}/{seeds}** seeds; 95 % binomial range of the count {lo}-{hi} (prior-free "
@@ -277,7 +284,10 @@ def statistical_bars(truth, a, design, method, per_coef, per_combo, design_pass,
                + f"), efficiency {'met' if eff_ok else 'NOT met'} (<= {factor:g}x prior-free bound; worst "
                f"{max(eff.items(), key=lambda kv: kv[1]['ratio'])[0]} {max(e['ratio'] for e in eff.values()):.2f}x), "
                f"design: stated {100 * design['probability']:.1f} % (prior-free {100 * design['probability_prior_free']:.1f} %), "
-               f"measured {k}/{seeds} ({'agrees' if agree else 'does NOT agree'}, range {lo}-{hi})")
+               f"measured {k}/{seeds} ({'agrees' if agree else 'does NOT agree'}, range {lo}-{hi}); "
+               f"an exactly efficient, calibrated estimator meets the ratio bars in "
+               f"{100 * chance['calibration_ratios']:.0f} % (calibration) and {100 * chance['efficiency']:.0f} % "
+               f"(efficiency) of {seeds}-seed studies")
     return out + [""], summary
 
 

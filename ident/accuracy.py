@@ -234,6 +234,41 @@ def efficiency(errors: dict, bound: dict, factor: float) -> dict:
     return out
 
 
+def seed_bars_chance(cov, seeds: int, factor: float, ratio_range: tuple = RATIO_RANGE,
+                     samples: int = 20_000, seed: int = 0) -> dict:
+    """The chance that an estimator which is exactly efficient and calibrated -- errors e ~ N(0, C)
+    in every seed, C the bound, its reported std sqrt(C_ii) -- meets the per-coefficient bars of a
+    study of ``seeds`` noise seeds: ratio_i = rms over the seeds of e_i / sqrt(C_ii), which is both
+    the calibration ratio (rms / reported std) and the efficiency ratio (rms / bound).  With 20
+    seeds each ratio is sqrt(chi2_20 / 20), so one coefficient falls outside 0.75-1.33 about 8 %
+    of the time; a bar over every one of 20-30 coefficients is then met far less often than that.
+    Monte-Carlo (``samples`` studies, seed ``seed``).  Returns {"calibration_ratios": P(every ratio
+    in ratio_range), "efficiency": P(every ratio <= factor), "both", "samples", "seeds", "n"}."""
+    C = np.asarray(cov, dtype=float)
+    n = C.shape[0]
+    if n == 0 or seeds < 1:
+        return {"calibration_ratios": 1.0, "efficiency": 1.0, "both": 1.0, "samples": 0, "seeds": seeds, "n": n}
+    sd = np.sqrt(np.clip(np.diag(C), 1e-300, None))
+    R = C / np.outer(sd, sd)
+    w, U = np.linalg.eigh(0.5 * (R + R.T))
+    L = U * np.sqrt(np.clip(w, 0.0, None))
+    rng = np.random.default_rng(seed)
+    cal = eff = both = done = 0
+    lo, hi = ratio_range
+    while done < samples:
+        m = min(2000, samples - done)
+        e = rng.standard_normal((m, seeds, n)) @ L.T           # unit-variance errors, correlated as C
+        r = np.sqrt(np.mean(e ** 2, axis=1))                    # (m, n) ratios
+        c_ok = np.all((r >= lo) & (r <= hi), axis=1)
+        e_ok = np.all(r <= factor, axis=1)
+        cal += int(c_ok.sum())
+        eff += int(e_ok.sum())
+        both += int((c_ok & e_ok).sum())
+        done += m
+    return {"calibration_ratios": cal / samples, "efficiency": eff / samples, "both": both / samples,
+            "samples": samples, "seeds": seeds, "n": n}
+
+
 def binomial_interval(n: int, p: float, level: float = 0.95) -> tuple:
     """(lo, hi): the central ``level`` interval of Binomial(n, p): the smallest lo and largest hi
     with P(X < lo) <= (1 - level) / 2 and P(X > hi) <= (1 - level) / 2."""

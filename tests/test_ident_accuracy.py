@@ -133,6 +133,23 @@ def test_efficiency_against_the_bound():
     assert math.isclose(e["a"]["ratio"], 1.6) and not e["a"]["ok"]
 
 
+def test_seed_bars_chance_against_the_chi_square_law():
+    """One coefficient: its ratio over 20 seeds is sqrt(chi2_20 / 20); independent coefficients
+    multiply; fully correlated ones are one coefficient."""
+    from scipy import stats
+    n, lo, hi = 20, 0.75, 1.33
+    one = stats.chi2.cdf(hi ** 2 * n, n) - stats.chi2.cdf(lo ** 2 * n, n)
+    eff = stats.chi2.cdf(1.25 ** 2 * n, n)
+    r = accuracy.seed_bars_chance(np.eye(1), n, 1.25, (lo, hi), samples=40_000, seed=3)
+    se = math.sqrt(0.25 / 40_000)
+    assert abs(r["calibration_ratios"] - one) < 4 * se and abs(r["efficiency"] - eff) < 4 * se
+    r5 = accuracy.seed_bars_chance(np.diag([1.0, 4.0, 9.0, 0.01, 2.0]), n, 1.25, (lo, hi), samples=40_000, seed=4)
+    assert abs(r5["calibration_ratios"] - one ** 5) < 4 * se and abs(r5["efficiency"] - eff ** 5) < 4 * se
+    same = accuracy.seed_bars_chance(np.ones((5, 5)) + 1e-12 * np.eye(5), n, 1.25, (lo, hi), samples=40_000, seed=5)
+    assert abs(same["calibration_ratios"] - one) < 4 * se
+    assert accuracy.seed_bars_chance(np.eye(3), n, 1.25)["both"] <= accuracy.seed_bars_chance(np.eye(3), n, 1.25)["efficiency"]
+
+
 @pytest.mark.parametrize("n,p", [(20, 0.597), (20, 0.95), (20, 0.02), (50, 0.5), (20, 1.0)])
 def test_binomial_interval_against_scipy(n, p):
     lo, hi = accuracy.binomial_interval(n, p)
