@@ -531,6 +531,9 @@ def _run_ekf(model, data, free, theta, prior_std, opts, prog, warnings, start_wo
         for p in range(opts.passes):
             if p > 0 and opts.between_passes == "reinflate":
                 ekf.Pzz = Pzz0.copy()
+            if p > 0 and opts.between_passes == "relinearise":
+                ekf.linearise_at(ekf.theta)          # the previous pass's estimate
+                ekf.z, ekf.Pzz = np.zeros(len(sfree)), Pzz0.copy()      # the stage's prior
             last = si == len(stages) - 1 and p == opts.passes - 1
             rec = {"stage": stage, "pass": p + 1, "trials": []}
             for tr in strials:

@@ -433,6 +433,13 @@ class AugmentedEKF:
         self._WsM = model.W[:, self.free] * self.scale[None, :] * self._Minv[:, None]
         self._theta = self.theta0.copy()
         self._all_free = np.array_equal(self.free, np.arange(len(self.theta0)))
+        self.theta_lin = None      # None: the model is evaluated at the running estimate (the EKF)
+
+    def linearise_at(self, theta_lin) -> None:
+        """Evaluate the model (RK4, Jacobians) at the fixed coefficients ``theta_lin`` (all of
+        them) instead of the running estimate, the prediction linear in z about them (``TrialFilter.
+        predict``); None: back to the EKF's running estimate."""
+        self.theta_lin = None if theta_lin is None else np.asarray(theta_lin, dtype=float).copy()
 
     def warm(self) -> None:
         """Load the compiled code (numba's cache) with one call of each function the filter runs."""
@@ -627,6 +634,10 @@ class TrialFilter:
         self.thv = ekf.theta0.copy()
         self.thv[ekf.free] = ekf.theta0[ekf.free] + ekf.scale * self.z     # theta = theta0 + scale z
         self.th = self.thv if self._array_theta else self.thv.tolist()
+        self.z_lin = None
+        if ekf.theta_lin is not None:     # the model at theta_lin = theta0 + scale z_lin (linearise_at)
+            self.z_lin = (ekf.theta_lin[ekf.free] - ekf.theta0[ekf.free]) / ekf.scale
+            self.th = ekf.theta_lin.copy() if self._array_theta else ekf.theta_lin.tolist()
         m = len(self.idx)
         self.csum, self.ccount = np.zeros(m), np.zeros(m, dtype=np.int64)
         self._nis, self._dof, self._t, self._states = [], [], [], []
@@ -695,6 +706,12 @@ class TrialFilter:
                 predict_dense(P, Ftot, self.qs * h, qzh)                      # P = Phi P Phi^T + Q
             else:
                 kern.predict(P, Ftot, Mbuf, qsh, qzh)                         # the same, block-wise
+        if self.z_lin is not None:        # X(k|k-1) += G (z - z_lin): linear in z about theta_lin
+            ds = np.dot(Ftot[:, nd:], self.z - self.z_lin)
+            if self._in_sa:
+                self.sa[:nd] += ds
+            else:
+                self.s = [a + b for a, b in zip(self.s, ds.tolist())] + self.s[nd:]
         if self.smoother:
             self._Fs.append(Ftot.copy())
             self._xs_p.append(np.concatenate([self.s[:nd], self.z]))
@@ -719,7 +736,7 @@ class TrialFilter:
             self._fail("the innovation covariance C P C^T + R is not positive definite")
         if x is self.sa:
             self.s = self.sa.tolist()
-        if not self._array_theta:
+        if not self._array_theta and self.z_lin is None:
             self.th = self.thv.tolist()
         return e, mk
 

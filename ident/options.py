@@ -226,7 +226,7 @@ class IdentifyOptions(PriorOptions, FilterSettings):
 
     initial: Literal["base", "ls"] = "base"
     passes: _int(1, 50) = 3
-    between_passes: Literal["reinflate", "carry"] = "reinflate"
+    between_passes: Literal["reinflate", "carry", "relinearise"] = "reinflate"
     staged: StrictBool = False
     smoother: StrictBool = False
     noise: Literal["given", "estimate"] = "given"
