@@ -17,10 +17,23 @@ estimates the linear coefficients (terms of degree one in the motion variables, 
 the mildest excited trial (smallest rudder), stage 2 all free coefficients from the other
 trials, the linear ones starting from the stage-1 posterior (mean and covariance) -- the
 seed's batch scheme (section 3.2).  Without staging (default; or with one trial) one joint
-stage runs over all trials.  Each stage makes ``passes`` passes over its trials; between passes the
-estimate is carried and the coefficient covariance is re-inflated to the stage's prior
-(``between_passes="reinflate"``, default: the last pass sees every sample once, so its
-covariance is not over-confident) or carried (``"carry"``: counts the data again each pass).
+stage runs over all trials.  Each stage makes ``passes`` passes over its trials.  Between passes
+(``between_passes``):
+
+- ``"relinearise"`` (default): every pass after the first starts again from the stage's prior
+  (z = 0, its covariance) with the model evaluated at the previous pass's estimate theta_lin
+  (AugmentedEKF.linearise_at): RK4 and the Jacobians at theta_lin, the prediction linear in z
+  about it, X(k|k-1) = RK4(X, theta_lin) + G (z - z_lin).  The model is linear in the
+  coefficients, so such a pass is (to first order in the state) the Kalman filter of the problem
+  linearised about theta_lin -- a Gauss-Newton step of the whole batch -- and its covariance counts
+  each sample once.  The first pass is the plain EKF (the model at its running estimate), whose
+  early samples are linearised about a still poor estimate; on the informative trial sets its
+  errors came out closer to output error's with these passes (bench.ekf_efficiency,
+  docs/benchmarks.md).
+- ``"reinflate"``: the estimate carried, the coefficient covariance re-inflated to the stage's
+  prior (each sample seen once by the last pass, which starts at the previous estimate).
+- ``"carry"``: estimate and covariance carried (counts the data again each pass: over-confident).
+
 With ``smoother`` the last pass is followed by a Rauch-Tung-Striebel smoother of the states.
 """
 from __future__ import annotations

@@ -69,6 +69,12 @@ loops over a stored trial with it, ident.online over a live stream), and a step 
     record    the pass's bookkeeping: NIS history, divergence checks, state and coefficient
               history, the smoother's inputs.
 
+With ``AugmentedEKF.linearise_at(theta_lin)`` (ident.api's passes after the first, between_passes
+"relinearise") the model is evaluated at the fixed coefficients theta_lin = theta0 + scale z_lin
+instead of the running estimate: RK4 and [F | G] at theta_lin, and the predicted state linear in z
+about it, X(k|k-1) = RK4(X(k-1), theta_lin) + G (z - z_lin) (exact to first order: the forces are
+linear in the coefficients).
+
 ``transition``, ``predict`` and ``update`` are three functions with one signature in two
 modules: ident.ekf_numpy (numpy, line by line with the equations above) and ident.ekf_kernel
 (compiled with numba, the same equations; FilterSettings.kernel), the default where numba is

@@ -41,8 +41,13 @@ except ImportError:             # pragma: no cover - sim.noise is part of sim
     DEFAULT_MEAS_STD = {"x": 0.5, "y": 0.5, "psi": 0.2 * DEG, "u": 0.05, "v": 0.05, "r": 0.1 * DEG}
 
 # Process noise (continuous, std per sqrt(s)) on the dynamic states: small, it stands for the
-# model's own discretisation error and keeps P well conditioned on noise-free data.
-DEFAULT_STATE_Q = {"u": 1e-3, "v": 1e-3, "r": 1e-5, "psi": 1e-6, "x": 1e-3, "y": 1e-3}
+# model's own discretisation error and keeps P well conditioned on noise-free data.  It also sets
+# how long the filter remembers: a random walk of q^2 t reaches the variance of the mean of the
+# measurements over t after t ~ sqrt(R / (rate q^2)), about 50 s for u and v at these values
+# (16 s at the 10x larger values before issue 14) -- a shorter memory discards the information
+# of the long trials (a 240 s identification input: the EKF's reported std 1.6x the Cramer-Rao
+# bound at the old values, 1.0x at these; python -m bench.ekf_efficiency).
+DEFAULT_STATE_Q = {"u": 1e-4, "v": 1e-4, "r": 1e-6, "psi": 1e-7, "x": 1e-4, "y": 1e-4}
 HOLDS = ("linear", "zoh", "staircase")
 KERNELS = ("auto", "numba", "numpy")
 CALIBRATION_NAMES = ("gnss_offset", "heading_bias")    # ident.output_error.CALIBRATIONS' keys
@@ -195,7 +200,7 @@ class IdentifyOptions(PriorOptions, FilterSettings):
     initial: "base" (the base model's values, default) or "ls" (the least-squares estimate)
         as the initial guess of the EKF; the prior mean stays the base value for ls and oe.
     passes: passes over the data per EKF stage (3).
-    between_passes: "reinflate" (default) or "carry" (see ident.api's docstring).
+    between_passes: "relinearise" (default), "reinflate" or "carry" (see ident.api's docstring).
     staged: EKF staging as in the seed, linear coefficients from the mildest trial first (False:
         one joint stage over all trials -- staging fixes the linear terms while the nonlinear
         ones are still wrong and was measured worse: noise-free fit set, 30 free, 5 passes,
@@ -226,7 +231,7 @@ class IdentifyOptions(PriorOptions, FilterSettings):
 
     initial: Literal["base", "ls"] = "base"
     passes: _int(1, 50) = 3
-    between_passes: Literal["reinflate", "carry", "relinearise"] = "reinflate"
+    between_passes: Literal["relinearise", "reinflate", "carry"] = "relinearise"
     staged: StrictBool = False
     smoother: StrictBool = False
     noise: Literal["given", "estimate"] = "given"

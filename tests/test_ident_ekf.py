@@ -294,3 +294,26 @@ def test_nan_inside_the_filter_is_caught(truth, logs):
         ekf.run_trial(bad)
     assert ei.value.trial == "poisoned" and 19.0 < ei.value.time_s < 20.5
     assert "NaN" in ei.value.reason or "positive definite" in ei.value.reason
+
+
+def test_relinearised_passes_converge_without_counting_the_data_twice(truth, logs):
+    """between_passes "relinearise": every pass after the first starts from the stage's prior with
+    the model at the previous pass's estimate (Gauss-Newton passes), so more passes leave the
+    reported std where it is and move the estimate by a small fraction of it; "carry" counts the
+    data once more each pass (its std shrinks about as 1 / sqrt(passes))."""
+    free = ["Y_Hv", "N_Hv", "N_Hr", "C_R4"]
+    base = perturbed(truth, free)
+    noisy = [NoiseModel(seed=20 + k).apply(lg) for k, lg in enumerate(logs[1:])]
+    idx = [truth.coefficient_names.index(n) for n in free]
+    out = {}
+    for mode in ("relinearise", "carry"):
+        for passes in (3, 4):
+            r = identify(noisy, "ekf", {"free": free, "passes": passes, "between_passes": mode,
+                                        "identifiability": False}, base_model=base)
+            out[mode, passes] = (r.theta[idx], r.std[idx])
+    (th3, sd3), (th4, sd4) = out["relinearise", 3], out["relinearise", 4]
+    np.testing.assert_allclose(sd4, sd3, rtol=0.01)
+    assert np.all(np.abs(th4 - th3) < 0.05 * sd3)
+    assert np.all(np.abs(th3 / truth.theta[idx] - 1) < 5 * sd3 / np.abs(truth.theta[idx]))
+    c3, c4 = out["carry", 3][1], out["carry", 4][1]
+    assert np.all(c4 < 0.95 * c3)

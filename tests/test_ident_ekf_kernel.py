@@ -30,11 +30,15 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / max(1e-300, np.max(np.abs(b))))
 
 
-def _run(model, trial, free, kernel, **kw):
+def _run(model, trial, free, kernel, relinearise=False, **kw):
     base = model.theta.copy()
     base[free] *= 1.2
     scale = 0.5 * np.abs(base[free])
     ekf = AugmentedEKF(model, free, base, scale, FilterSettings(kernel=kernel, **kw))
+    if relinearise:      # the model at coefficients 10 % off the truth the other way (ident.api's later passes)
+        lin = model.theta.copy()
+        lin[free] *= 0.9
+        ekf.linearise_at(lin)
     run = ekf.run_trial(trial, smoother=kw.pop("_smooth", False))
     return ekf, run
 
@@ -48,6 +52,11 @@ CASES = {
     "no u v, subset free": dict(log="zz", channels=("u", "v"), free="subset", kw={}),
     # two sub-steps per sample (composition of [F | G]), random-walk coefficients
     "sub-steps, theta_q": dict(log="zz", channels=("x", "y"), free="all", kw={"max_substep": 0.05, "theta_q": 1e-4}),
+    # the model at fixed coefficients, the prediction linear in z (between_passes "relinearise"):
+    # one sub-step (the fused compiled prediction) and two
+    "relinearised": dict(log="turn", channels=None, free="all", kw={"relinearise": True}),
+    "relinearised, sub-steps": dict(log="zz", channels=("x", "y"), free="subset",
+                                    kw={"relinearise": True, "max_substep": 0.05}),
 }
 
 
