@@ -204,7 +204,9 @@ class IdentifyOptions(PriorOptions, FilterSettings):
     staged: EKF staging as in the seed, linear coefficients from the mildest trial first (False:
         one joint stage over all trials -- staging fixes the linear terms while the nonlinear
         ones are still wrong and was measured worse: noise-free fit set, 30 free, 5 passes,
-        13 coefficients off by more than 1 % staged against 3 joint).
+        13 coefficients off by more than 1 % staged against 3 joint; with between_passes
+        "relinearise" stage 2 keeps the stage-1 posterior as its prior, bias and all: use "reinflate"
+        with staging).
     smoother: Rauch-Tung-Striebel smoothing of the states on the last pass (False).
     noise: "given" (default: meas_std and the defaults; the logs' own noise is checked and a
         channel whose noise is more than twice the assumed std gets a warning, ident.noise.check:

@@ -103,8 +103,12 @@ def test_ekf_recovers_perturbed_subset(truth, logs):
 def test_staged_ekf_linear_first_then_nonlinear(truth, logs):
     free = SUBSET + ["Y_Hvv", "N_Hvrr"]
     base = perturbed(truth, free)
-    res = identify(logs, "ekf", {"free": free, "meas_std": TIGHT, "identifiability": False, "staged": True},
-                   base_model=base)
+    # between_passes "reinflate": the stage-1 posterior (linear terms from the mildest trial with the
+    # nonlinear ones still 20 % off, so biased, and tight on noise-free data) is the prior of stage 2;
+    # "relinearise" keeps that prior on every pass and ends with Y_Hvv +1.7 %, "reinflate" re-centres it
+    # on each pass's estimate and forgets the bias
+    res = identify(logs, "ekf", {"free": free, "meas_std": TIGHT, "identifiability": False, "staged": True,
+                                 "between_passes": "reinflate"}, base_model=base)
     stages = [(h["stage"], sorted(h["theta"])) for h in res.history]
     assert stages[0] == ("linear", sorted(SUBSET))
     assert stages[-1] == ("all", sorted(free))
