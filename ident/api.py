@@ -27,9 +27,10 @@ stage runs over all trials.  Each stage makes ``passes`` passes over its trials.
   coefficients, so such a pass is (to first order in the state) the Kalman filter of the problem
   linearised about theta_lin -- a Gauss-Newton step of the whole batch -- and its covariance counts
   each sample once.  The first pass is the plain EKF (the model at its running estimate), whose
-  early samples are linearised about a still poor estimate; on the informative trial sets its
-  errors came out closer to output error's with these passes (bench.ekf_efficiency,
-  docs/benchmarks.md).
+  early samples are linearised about a still poor estimate.  With these passes (and state_q at
+  its present defaults) the EKF's estimates come within about 0.1 bound of output error's on the
+  same data and its reported std at the Cramer-Rao bound (python -m bench.ekf_efficiency
+  --reference; bench.study_consistency for the bars over 20 seeds).
 - ``"reinflate"``: the estimate carried, the coefficient covariance re-inflated to the stage's
   prior (each sample seen once by the last pass, which starts at the previous estimate).
 - ``"carry"``: estimate and covariance carried (counts the data again each pass: over-confident).
