@@ -28,12 +28,12 @@ import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
 import shutil
-import threading
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..core.children import watch_parent_thread
 from .runner import internal_error, model_id_for, run_job
 
 WORKER_NICE = 10   # identification workers run at a lower CPU priority than the server
@@ -47,18 +47,6 @@ def make_executor(settings):
 
 
 # -- local worker processes ------------------------------------------------------------------
-def _watch_parent(parent_pid: int) -> None:
-    while True:
-        if os.getppid() != parent_pid:
-            os._exit(3)
-        time.sleep(0.5)
-
-
-def watch_parent_thread(parent_pid: int) -> None:
-    """Start a daemon thread that ends this (child) process when its parent has died."""
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
-
-
 def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job in a child process (runner.run_job), its model directory first
     in ``<models_dir>/.tmp-<model id>``, renamed to ``<models_dir>/<model id>`` when done.  ``out``

@@ -197,7 +197,7 @@ class TrialStore:
     def _parser(self) -> ProcessPoolExecutor:
         with self._pool_lock:
             if self._pool is None:
-                from .executors import watch_parent_thread
+                from ..core.children import watch_parent_thread
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
                                                  initializer=watch_parent_thread, initargs=(os.getpid(),))
             return self._pool

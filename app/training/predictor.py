@@ -150,7 +150,9 @@ def predict_sessions(sessions, actuators: Actuators = DEFAULT_ACTUATORS, yield_g
 _WORKER_MODELS: dict = {}          # in the worker: model key -> model object
 
 
-def _worker_init(nice: int) -> None:
+def _worker_init(nice: int, parent_pid: int) -> None:
+    from ..core.children import watch_parent_thread
+    watch_parent_thread(parent_pid)          # a killed server leaves no worker behind
     if nice:
         try:
             os.nice(nice)
@@ -193,7 +195,7 @@ class PredictorWorker:
         if self._pool is None:
             from concurrent.futures import ProcessPoolExecutor
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                             initializer=_worker_init, initargs=(self.nice,))
+                                             initializer=_worker_init, initargs=(self.nice, os.getpid()))
             self._sent.clear()
         return self._pool
 
