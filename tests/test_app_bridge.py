@@ -212,6 +212,9 @@ def test_the_predictor_worker_process_gives_the_same_messages_and_starts_again_w
         assert w.run(ss, m.actuators) == [] and w.restarts == 1    # this run is lost, said in the log
         again = dict(w.run(ss, m.actuators))                       # a new worker, the model sent again
         assert json.loads(again[ss[0].id]) == here[ss[0].id]
+        w.MAX_MODELS = 0                                           # bounded: beyond it, a fresh worker
+        first = w._pool
+        assert dict(w.run(ss, m.actuators)) == again and w._pool is not first and len(w._sent) == 1
     finally:
         w.close()
 

@@ -191,7 +191,11 @@ class PredictorWorker:
             new[got[0]] = model_to_dict(model)
         return got[0]
 
+    MAX_MODELS = 64          # models held for the worker; beyond, the worker starts afresh
+
     def _ensure(self):
+        if len(self._sent) > self.MAX_MODELS:
+            self.close()
         if self._pool is None:
             from concurrent.futures import ProcessPoolExecutor
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
