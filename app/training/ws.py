@@ -166,7 +166,7 @@ class Connection:
             occ.leave(client)
 
     async def _run(self, query_token: str | None, occ: Occupancy) -> None:
-        ws, st = self.ws, self.st
+        st = self.st
         try:
             # Authenticate first: a client without a valid token gets 4401 whether the session
             # exists or not (so a stranger cannot probe which sessions exist).
