@@ -11,9 +11,10 @@ model use its vectorised ``deriv_batch``.
 A thread of the server runs it at ``settings.predictor_hz`` (default 1 Hz): it takes the watched
 sessions' numbers (``request``) and has a ``PredictorWorker`` process integrate them
 (``settings.predictor_process``, the default), never the physics process, so it cannot delay a
-tick.  The worker has its own GIL: integrating 100 crafts in a thread of the server (about 0.4 s
-of CPU a second) held up the event loop's WebSocket traffic each time, and the command-to-state
-p99 of 100 sessions went from 36 ms to 200-340 ms (bench/bench_load.py, docs/benchmarks.md).
+tick.  The worker has its own GIL: integrating 100 crafts in a thread of the server (the stalls came
+every 1.3-1.5 s: 1 s of wait plus the run) held up the event loop's WebSocket traffic each time,
+and the command-to-state p99 of 100 sessions was 200-340 ms against 36-38 ms without the
+predictor (bench/bench_load.py, docs/benchmarks.md).
 The worker's model is rebuilt from the session model's file dict, as the physics process's is.
 Only sessions somebody watches (a WebSocket subscriber) are predicted; the result goes to their
 subscribers as a ``predictor`` message (docs/protocol.md).
