@@ -273,3 +273,30 @@ def test_a_job_on_huge_sample_gaps_fails_at_once_naming_the_trial(tmp_path):
     assert kind == "failed", (kind, payload)
     err = payload["error"]
     assert "internal error" not in err and "bad.csv" in err and "t=" in err.replace(" ", "") and "sub-step" in err, err
+
+
+def test_the_identification_worker_runs_at_idle_priority(tmp_path):
+    """A job's worker takes the CPU only when nothing else wants it (SCHED_IDLE) and at niceness
+    10: with 100 sessions on a 2-core machine a niceness of 10 alone doubled their
+    command-to-state p99 (docs/benchmarks.md, service-load-exercises)."""
+    from app.identification.executors import worker_main
+    p = zigzag_log(tmp_path / "zz.csv")
+    spec = {"id": "j-0000000000fe", "method": "ekf", "options": {**FAST, "passes": 3}, "trials": [("t1", str(p), "zz.csv")],
+            "held_out": [], "models_dir": str(tmp_path / "models"), "function": "ident:identify",
+            "base_model_path": None}
+    ctx = mp.get_context("spawn")
+    reader, writer = ctx.Pipe(duplex=False)
+    cancel = ctx.Event()
+    proc = ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()), daemon=True)
+    proc.start()
+    writer.close()
+    try:
+        assert reader.poll(120.0), "no message from the worker"
+        jid, kind, payload = reader.recv()
+        assert kind == "progress", (kind, payload)
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_IDLE
+        assert os.getpriority(os.PRIO_PROCESS, proc.pid) >= 10
+    finally:
+        cancel.set()
+        proc.terminate()
+        proc.join(5)

@@ -47,6 +47,18 @@ def make_executor(settings):
 
 
 # -- local worker processes ------------------------------------------------------------------
+def idle_priority() -> str:
+    """SCHED_IDLE for this process where the system has it: the worker takes the CPU only when
+    the real-time loop, the server, the clients and a browser do not want it (a niceness of 10
+    still took enough of a 2-core machine to double the command-to-state p99 of 100 sessions).
+    Lowering a process's priority needs no privilege.  Returns the policy in force."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return "idle"
+    except (AttributeError, OSError):
+        return "normal"
+
+
 def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
     """Run one identification job in a child process (runner.run_job), its model directory first
     in ``<models_dir>/.tmp-<model id>``, renamed to ``<models_dir>/<model id>`` when done.  ``out``
@@ -58,6 +70,7 @@ def worker_main(job: dict, out, cancel, parent_pid: int) -> None:
         os.nice(max(0, WORKER_NICE - os.nice(0)))
     except OSError:
         pass
+    idle_priority()
     watch_parent_thread(parent_pid)
     jid = job["id"]
     models_dir = Path(job["models_dir"])
