@@ -167,14 +167,22 @@ def test_the_predictor_bends_to_starboard_and_matches_a_fine_integration():
     assert np.linalg.norm(np.array([msg["at_60s"]["x_m"], msg["at_60s"]["y_m"]]) - tr.x[-1, :2]) < 5.0
 
 
+def stepped_sessions(n: int, heading_step_deg: float, wind_mps: float, wind_step_deg: float,
+                     rudder_step_deg: float, ticks: int = 100):
+    """n sessions on differing headings, winds and rudders (centred on 0), stepped ``ticks`` ticks."""
+    m = SessionManager(dt=0.02)
+    ss = [m.create(f"c{i}", heading_deg=heading_step_deg * i, wind=WindScenario(wind_mps, wind_step_deg * i))
+          for i in range(n)]
+    for i, s in enumerate(ss):
+        s.submit({"rudder": (i - (n - 1) / 2) * rudder_step_deg * DEG})
+    for _ in range(ticks):
+        m.step_all()
+    return m, ss
+
+
 def test_the_predictor_batch_path_equals_the_scalar_one():
     from app.training import predictor as P
-    m = SessionManager(dt=0.02)
-    ss = [m.create(f"c{i}", heading_deg=10.0 * i, wind=WindScenario(4.0, 20.0 * i)) for i in range(3)]
-    for i, s in enumerate(ss):
-        s.submit({"rudder": (i - 1) * 8 * DEG})
-    for _ in range(100):
-        m.step_all()
+    m, ss = stepped_sessions(3, heading_step_deg=10.0, wind_mps=4.0, wind_step_deg=20.0, rudder_step_deg=8.0)
     scalar = P.predict_sessions(ss)
     old = P.BATCH_MIN
     P.BATCH_MIN = 1
@@ -192,12 +200,7 @@ def test_the_predictor_worker_process_gives_the_same_messages_and_starts_again_w
     import os
     import signal
     from app.training import predictor as P
-    m = SessionManager(dt=0.02)
-    ss = [m.create(f"c{i}", heading_deg=30.0 * i, wind=WindScenario(6.0, 40.0 * i)) for i in range(4)]
-    for i, s in enumerate(ss):
-        s.submit({"rudder": (i - 1.5) * 6 * DEG})
-    for _ in range(100):
-        m.step_all()
+    m, ss = stepped_sessions(4, heading_step_deg=30.0, wind_mps=6.0, wind_step_deg=40.0, rudder_step_deg=6.0)
     here = {m_["session_id"]: m_ for m_ in P.predict_sessions(ss)}
     w = P.PredictorWorker(nice=0)
     try:

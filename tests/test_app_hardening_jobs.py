@@ -211,11 +211,10 @@ def test_old_bad_records_do_not_break_the_list(tmp_path):
 
 
 # -- item 13: a job that fails on its data says which trial and what ----------------------------
-def _run_worker(tmp_path: Path, csv: bytes, method: str, options: dict, timeout: float = 120.0) -> tuple:
+def _start_worker(tmp_path: Path, log: Path, method: str, options: dict, jid: str = "j-0000000000ff"):
+    """worker_main in a spawned process on one trial log: (process, the job's pipe, its cancel event)."""
     from app.identification.executors import worker_main
-    p = tmp_path / "bad.csv"
-    p.write_bytes(csv)
-    spec = {"id": "j-0000000000ff", "method": method, "options": options, "trials": [("t1", str(p), "bad.csv")],
+    spec = {"id": jid, "method": method, "options": options, "trials": [("t1", str(log), log.name)],
             "held_out": [], "models_dir": str(tmp_path / "models"), "function": "ident:identify",
             "base_model_path": None}
     ctx = mp.get_context("spawn")
@@ -224,6 +223,19 @@ def _run_worker(tmp_path: Path, csv: bytes, method: str, options: dict, timeout:
     proc = ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()), daemon=True)
     proc.start()
     writer.close()
+    return proc, reader, cancel
+
+
+def _stop_worker(proc, cancel) -> None:
+    cancel.set()
+    proc.terminate()
+    proc.join(5)
+
+
+def _run_worker(tmp_path: Path, csv: bytes, method: str, options: dict, timeout: float = 120.0) -> tuple:
+    p = tmp_path / "bad.csv"
+    p.write_bytes(csv)
+    proc, reader, cancel = _start_worker(tmp_path, p, method, options)
     t_end = time.monotonic() + timeout
     try:
         while time.monotonic() < t_end:
@@ -233,9 +245,7 @@ def _run_worker(tmp_path: Path, csv: bytes, method: str, options: dict, timeout:
                     return kind, payload
         raise AssertionError(f"the worker gave no result in {timeout} s")
     finally:
-        cancel.set()
-        proc.terminate()
-        proc.join(5)
+        _stop_worker(proc, cancel)
 
 
 def _edit_rows(path: Path, column: str, value) -> bytes:
@@ -279,17 +289,8 @@ def test_the_identification_worker_runs_at_idle_priority(tmp_path):
     """A job's worker takes the CPU only when nothing else wants it (SCHED_IDLE) and at niceness
     10: with 100 sessions on a 2-core machine a niceness of 10 alone doubled their
     command-to-state p99 (docs/benchmarks.md, service-load-exercises)."""
-    from app.identification.executors import worker_main
-    p = zigzag_log(tmp_path / "zz.csv")
-    spec = {"id": "j-0000000000fe", "method": "ekf", "options": {**FAST, "passes": 3}, "trials": [("t1", str(p), "zz.csv")],
-            "held_out": [], "models_dir": str(tmp_path / "models"), "function": "ident:identify",
-            "base_model_path": None}
-    ctx = mp.get_context("spawn")
-    reader, writer = ctx.Pipe(duplex=False)
-    cancel = ctx.Event()
-    proc = ctx.Process(target=worker_main, args=(spec, writer, cancel, os.getpid()), daemon=True)
-    proc.start()
-    writer.close()
+    proc, reader, cancel = _start_worker(tmp_path, zigzag_log(tmp_path / "zz.csv"), "ekf",
+                                         {**FAST, "passes": 3}, jid="j-0000000000fe")
     try:
         assert reader.poll(120.0), "no message from the worker"
         jid, kind, payload = reader.recv()
@@ -297,6 +298,4 @@ def test_the_identification_worker_runs_at_idle_priority(tmp_path):
         assert os.sched_getscheduler(proc.pid) == os.SCHED_IDLE
         assert os.getpriority(os.PRIO_PROCESS, proc.pid) >= 10
     finally:
-        cancel.set()
-        proc.terminate()
-        proc.join(5)
+        _stop_worker(proc, cancel)
