@@ -33,6 +33,7 @@ from .identification.trials import TrialStore
 from .identification.models_store import ModelStore
 from .identification.jobs import JobManager
 from .training.streaming import StateHub
+from .training.session_service import end_session
 
 log = logging.getLogger("acv")
 
@@ -98,31 +99,6 @@ def restore_sessions(store: Store, manager: SessionManager, recordings: Recordin
         except (SessionError, ValueError, TypeError) as e:
             log.warning("session %s not restored: %s", rec["id"], e)
     return n
-
-
-ENDED_KEEP = 200          # records (and tracks) of sessions ended for want of clients that are kept
-
-
-def end_session(app, session_id: str, detail: str) -> dict | None:
-    """End a session: it leaves the physics and the store, its watchers are told, its recording is
-    closed (it stays in the store); a record of it stays in ``app.state.ended`` (its own control
-    token still reads its track.csv), the oldest of them going beyond ENDED_KEEP."""
-    st = app.state
-    s = st.sessions.remove(session_id)
-    if s is None:
-        return None
-    st.store.delete_session(session_id)
-    st.hub.end(session_id, detail)
-    st.recordings.end(session_id, detail)
-    rec = {"id": s.id, "name": s.name, "model_id": s.model_id, "created_at": s.created_at,
-           "x_m": s.x0_m, "y_m": s.y0_m, "initial": {"speed_kn": s.speed_kn, "heading_deg": s.heading_deg},
-           "ended_at": time.time(), "reason": detail, "t_s": round(s.t, 6),
-           "track_path": f"/api/sessions/{s.id}/track.csv", "control_token": s.control_token}
-    st.ended[s.id] = rec
-    while len(st.ended) > ENDED_KEEP:
-        old = next(iter(st.ended))
-        st.ended.pop(old)
-    return rec
 
 
 async def end_idle_sessions(app, period_s: float | None = None) -> None:

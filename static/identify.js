@@ -205,7 +205,6 @@
   async function fly(id) {
     try {
       const s = await ACV.api("/api/sessions", { method: "POST", token, body: { model_id: id, name: "model " + id.slice(0, 8) } });
-      localStorage.setItem("acv-control-" + s.id, s.control_token);
       const url = `/trainee?session=${encodeURIComponent(s.id)}&control=${encodeURIComponent(s.control_token)}`;
       log(`session ${s.id} flies model ${id}: ${url}`);
       window.open(url, "_blank");

@@ -23,7 +23,7 @@
   const HUMP_KN = 16.5, HUMP_BAND = [14.2, 19.2];   // Fr 0.56 on the 23.5 m cushion (docs/model.md); Fr 0.48-0.65
   const SESSION_KEY = "acv-trainee-session";       // {id, control} of the last session of this browser
   let sessionId = P.get("session"), control = P.get("control");
-  let ws = null, retry = 0, ended = false, seq = 0, last = null, viewMode = "3d", viserPort = null;
+  let ws = null, retry = 0, renewals = 0, endedDetail = null, renewedNote = null, ended = false, seq = 0, last = null, viewMode = "3d", viserPort = null;
   const cmd = { rudder_deg: 0, pitch_port: 1, pitch_stbd: 1, bow_thruster: 0 };
   let haveCmd = false, lastPred = null;
 
@@ -38,31 +38,38 @@
     s.className = "status " + (ok === true ? "ok" : ok === false ? "bad" : "");
   }
 
-  // -- the session: the one of the URL, else the one this browser had, else a new one ----------
+  // -- the session: the one of the URL, else the one this tab had, else a new one ------------
+  // Control tokens are kept per tab (sessionStorage), never site-wide (localStorage): a page of
+  // this origin in another tab, or a script that got into one, cannot read them. A reload, or the
+  // printed link opened again in the same tab, finds the session; another tab makes its own.
+  const store = window.sessionStorage;
+  for (const k of Object.keys(localStorage)) {      // what older versions kept site-wide
+    if (k === SESSION_KEY || k.startsWith("acv-control-")) localStorage.removeItem(k);
+  }
+  let fromStore = false;                             // the session came from this tab's storage
   function remember() {
-    localStorage.setItem("acv-control-" + sessionId, control);
-    localStorage.setItem(SESSION_KEY, JSON.stringify({ id: sessionId, control }));
+    store.setItem(SESSION_KEY, JSON.stringify({ id: sessionId, control }));
     const q = new URLSearchParams(location.search);
     q.set("session", sessionId);
+    q.delete("control");                             // the token stays out of the address bar and history
     history.replaceState(null, "", location.pathname + "?" + q.toString());
   }
   function forget() {
     if (!sessionId) return;
-    localStorage.removeItem("acv-control-" + sessionId);
     try {
-      const s = JSON.parse(localStorage.getItem(SESSION_KEY) || "null");
-      if (s && s.id === sessionId) localStorage.removeItem(SESSION_KEY);
-    } catch (e) { localStorage.removeItem(SESSION_KEY); }
+      const s = JSON.parse(store.getItem(SESSION_KEY) || "null");
+      if (s && s.id === sessionId) store.removeItem(SESSION_KEY);
+    } catch (e) { store.removeItem(SESSION_KEY); }
   }
   async function ensureSession(fresh = false) {
     if (fresh) { forget(); sessionId = null; control = null; }
-    if (!sessionId && !fresh) {
+    fromStore = false;
+    if (!fresh && !control) {
       try {
-        const s = JSON.parse(localStorage.getItem(SESSION_KEY) || "null");
-        if (s && s.id && s.control) { sessionId = s.id; control = s.control; }
+        const s = JSON.parse(store.getItem(SESSION_KEY) || "null");
+        if (s && s.id && s.control && (!sessionId || s.id === sessionId)) { sessionId = s.id; control = s.control; fromStore = true; }
       } catch (e) { /* ignore a bad entry */ }
     }
-    if (sessionId && !control) control = localStorage.getItem("acv-control-" + sessionId);
     if (sessionId && control) { remember(); return; }
     if (!token) throw new Error("open the trainee link the server printed (it carries ?token=...)");
     const name = P.get("name") || localStorage.getItem("acv-name") || undefined;
@@ -460,21 +467,28 @@
       if (m.type === "notice" && (m.kind === "reset" || m.kind === "reposition")) haveCmd = false;  // take the command from the state again
       if (m.type === "state") showState(m);
       else if (m.type === "predictor") { lastPred = m; if (chart) chart.predictor(m); }
-      else if (m.type === "hello") { retry = 0; haveCmd = false; setStatus(m.role === "control" ? "connected" : "watching", true); $("craft").textContent = m.name; message(""); }
+      else if (m.type === "hello") { retry = 0; renewals = 0; haveCmd = false; setStatus(m.role === "control" ? "connected" : "watching", true); $("craft").textContent = m.name; message(renewedNote || ""); renewedNote = null; }
       else if (m.type === "error") message(m.detail);
-      else if (m.type === "ended") { ended = true; message("Session ended: " + m.detail); }
+      else if (m.type === "ended") { ended = true; endedDetail = m.detail; message("Session ended: " + m.detail); }
     };
     ws.onclose = async (ev) => {
       setStatus("disconnected", false);
-      if (ev.code === 4404 && token && !ended) {     // gone (ended for want of clients, or unknown): a new one
-        try { await ensureSession(true); message("the previous session had ended: this is a new one"); start(); }
-        catch (e) { message(e.message); }
+      // The session is gone: deleted by the instructor (ended, then 4410), ended for want of
+      // clients (4404), or the control token this tab kept is no longer known (4401). A page
+      // opened with the trainee token makes a new session at once (issue 30); at most 3 times in
+      // a row without a hello, so that a server that refuses every session cannot loop it.
+      const gone = ended || ev.code === 4404 || ev.code === 4410 || (ev.code === 4401 && fromStore);
+      if (gone && token && renewals < 3) {
+        renewals++;
+        const why = ended ? endedDetail || "the session ended" : ev.reason || "the session ended";
+        try { await ensureSession(true); renewedNote = `${why}: this is a new session`; start(); }
+        catch (e) { setStatus("error", false); message(e.message); }
         return;
       }
-      if (ended || ev.code === 4404 || ev.code === 4410 || ev.code === 4401) {
-        message(ev.code === 4401 ? "not allowed: " + ev.reason : (ended ? "Session ended" : ev.reason || "session ended") +
+      if (gone || ev.code === 4401) {
+        message(ev.code === 4401 && !gone ? "not allowed: " + ev.reason : (ended ? "Session ended" : ev.reason || "session ended") +
           (token ? " — reload the page for a new session" : ""));
-        if (ev.code !== 4401) forget();
+        if (gone) forget();
         return;
       }
       retry = Math.min(retry + 1, 6);

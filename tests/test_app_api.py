@@ -144,7 +144,11 @@ def test_session_track_is_a_trial_log(srv):
                     headers=srv.headers("instructor"), timeout=60)
     assert up.status_code == 201, up.text
     assert httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers("instructor")).status_code == 204
-    assert httpx.get(url, headers=srv.headers()).status_code == 404
+    # a deleted session is ended as an idle one is: gone from the list, its track kept for the debrief
+    assert httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).status_code == 404
+    assert httpx.get(url, params={"control": s["control_token"]}).status_code == 200
+    ended = httpx.get(srv.url("/api/sessions/ended"), headers=srv.headers()).json()
+    assert any(e["id"] == s["id"] and "deleted" in e["reason"] for e in ended), ended
 
 
 def test_rest_auth_matrix(srv):

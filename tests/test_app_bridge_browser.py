@@ -174,6 +174,49 @@ def test_reloading_and_the_printed_link_keep_the_session(browser, srv):
     page.close()
 
 
+def test_a_deleted_session_is_replaced_at_once_20_times(browser, srv):
+    """Issue 30: the instructor deletes the trainee's session; the open page (the trainee token in
+    its link) is connected to a new session within 5 s, 20 times out of 20; and a page opened from
+    the printed link right after a deletion (before the old page has learnt of it) does the same.
+    The recovery times are printed (from the DELETE's answer to "connected" on the new session)."""
+    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Phoenix")
+    times = []
+    for i in range(20):
+        sid = page.evaluate("window.ACVTrainee.session()")
+        httpx.delete(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).raise_for_status()
+        t0 = time.monotonic()
+        try:
+            page.wait_for_function(
+                f"window.ACVTrainee.session() !== {sid!r} && document.getElementById('status').textContent === 'connected'",
+                timeout=5000)
+        except Exception:
+            raise AssertionError(f"deletion {i + 1}: not connected to a new session within 5 s; the page shows "
+                                 f"status {page.locator('#status').inner_text()!r}, message "
+                                 f"{page.locator('#msg').inner_text()!r}, session "
+                                 f"{page.evaluate('window.ACVTrainee.session()')!r} (deleted {sid!r})") from None
+        times.append(time.monotonic() - t0)
+    print(f"recovery after deletion, 20 times: median {sorted(times)[10]:.2f} s, max {max(times):.2f} s")
+    # the printed link opened right after a deletion, in the same tab (its storage still names the
+    # deleted session until the old page has heard of the deletion)
+    for i in range(5):
+        sid = page.evaluate("window.ACVTrainee.session()")
+        httpx.delete(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).raise_for_status()
+        t0 = time.monotonic()
+        page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Again"))
+        try:
+            page.wait_for_function(
+                f"window.ACVTrainee && window.ACVTrainee.session() && window.ACVTrainee.session() !== {sid!r} "
+                f"&& document.getElementById('status').textContent === 'connected'", timeout=5000)
+        except Exception:
+            raise AssertionError(f"reopened link {i + 1}: not connected to a new session within 5 s; status "
+                                 f"{page.locator('#status').inner_text()!r}, message {page.locator('#msg').inner_text()!r}"
+                                 f", session {page.evaluate('window.ACVTrainee && window.ACVTrainee.session()')!r}") from None
+        times.append(time.monotonic() - t0)
+    assert max(times) < 5.0, times
+    assert not errors, errors
+    page.close()
+
+
 def test_the_predictor_bends_to_starboard_on_the_page(browser, srv):
     page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Pred")
     page.fill("#in-rudder", "15")

@@ -25,6 +25,7 @@ from ..core.auth import Role, optional_role, require_any, require_instructor
 from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 from .exercises.service import notify
 from .protocol import state_dict
+from .session_service import end_session
 from .sessions import Session
 
 router = APIRouter(prefix="/api", tags=["sessions"])
@@ -222,8 +223,8 @@ def list_sessions(request: Request, response: Response, role: Role = Depends(req
 @router.get("/sessions/ended", responses={200: {"headers": PAGE_HEADERS}})
 def list_ended_sessions(request: Request, response: Response, role: Role = Depends(require_any),
                         p: Page = Depends(page)) -> list[dict]:
-    """Sessions ended for want of clients (setting session_idle_s), oldest first: their tracks
-    stay readable at track_path for the debrief."""
+    """Sessions ended for want of clients (setting session_idle_s) or deleted by the instructor,
+    oldest first: their tracks stay readable at track_path for the debrief."""
     ended = list(getattr(request.app.state, "ended", {}).values())
     return [ended_out(r, role) for r in paged_list(ended, p, request, response)]
 
@@ -296,12 +297,10 @@ def put_view(view_id: str, body: ViewFollow, request: Request) -> dict:
 
 @router.delete("/sessions/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_session(session_id: str, request: Request, role: Role = Depends(require_instructor)) -> Response:
-    s = request.app.state.sessions.remove(session_id)
-    if s is None:
+    # ended as an idle session is: its page, reconnecting with its control token, learns that it
+    # has ended (4404) and makes a new one at once (issue 30)
+    if end_session(request.app, session_id, "the session was deleted by the instructor") is None:
         raise HTTPException(404, f"no session with id {session_id!r}")
-    request.app.state.store.delete_session(session_id)
-    request.app.state.recordings.end(session_id, "the session was deleted by the instructor")
-    request.app.state.hub.end(session_id, "the session was deleted by the instructor")
     return Response(status_code=204)
 
 
