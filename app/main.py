@@ -22,6 +22,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from .core.auth import load_or_create_tokens
+from .core.csp import ContentSecurityPolicy
 from .core.openapi import allowed_methods, install_openapi
 from .training.physics_process import RemoteSessions
 from .training.recordings import Recordings
@@ -219,6 +220,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          description="Real-time ACV training simulator: sessions, wind scenarios, live 3D "
                                      "view. Bearer tokens: trainee or instructor.")
     app.state.settings = settings
+    app.add_middleware(ContentSecurityPolicy)      # every HTML answer (app/core/csp.py)
     install_error_handlers(app)
     include_routers(app)
     install_openapi(app)

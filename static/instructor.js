@@ -7,6 +7,7 @@
   const $ = (id) => document.getElementById(id);
   let selected = null;
   let role = null;          // "instructor" | "trainee" | null (no valid token)
+  for (const id of ["to-identify", "to-recordings"]) $(id).search = location.search;   // the same token
 
   function log(text) {
     const l = $("log");

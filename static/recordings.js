@@ -5,6 +5,8 @@
 // URL: /recordings?token=<role token>[&replay=id1,id2].  Positions x north, y east [m].
 "use strict";
 (() => {
+  // a colour swatch (its colour set through the CSSOM: the pages' policy allows no style attribute)
+  function swatch(colour) { const e = ACV.el("span", { class: "swatch" }); e.style.background = colour; return e; }
   const token = ACV.params.get("token");
   const $ = (id) => document.getElementById(id);
   const call = (path, opts = {}) => ACV.api(path, { ...opts, token });
@@ -75,7 +77,7 @@
     const ul = $("actions");
     ul.replaceChildren();
     for (const r of R.runs) for (const e of r.ev) if (e.kind !== "command") {
-      ul.append(ACV.el("li", {}, ACV.el("span", { class: "swatch", style: `background:${r.colour}` }), ` ${r.rec.name}, `
+      ul.append(ACV.el("li", {}, swatch(r.colour), ` ${r.rec.name}, `
         + `${(e.t_s - r.t0).toFixed(1)} s: ${e.kind} ${JSON.stringify(e.data)}`));
     }
     const u = new URL(location.href);
@@ -106,7 +108,7 @@
         (tr.t[i] - r.t0).toFixed(1), (Math.hypot(tr.u[i], tr.v[i]) / KN).toFixed(1),
         (((tr.psi[i] * DEG) % 360 + 360) % 360).toFixed(0), (Math.atan2(tr.v[i], tr.u[i]) * DEG).toFixed(1),
         (tr.rudder[i] * DEG).toFixed(1), (50 * (tr.pitch_p[i] + tr.pitch_s[i])).toFixed(0)];
-      tb.append(ACV.el("tr", {}, ACV.el("td", {}, ACV.el("span", { class: "swatch", style: `background:${r.colour}` })),
+      tb.append(ACV.el("tr", {}, ACV.el("td", {}, swatch(r.colour)),
         ACV.el("td", {}, r.rec.name), ...cells.map((c) => ACV.el("td", { class: "num" }, c))));
     }
     draw();

@@ -44,16 +44,50 @@ def publish_screenshot(shot: Path, name: str) -> None:
         shutil.copy(shot, dest / name)
 
 
-def wait_for(pred, timeout=30.0, step=0.2):
-    """Poll ``pred()`` until it is truthy (returned) or ``timeout`` s pass (AssertionError)."""
+def wait_for(pred, timeout=30.0, step=0.2, what="the condition", seen=None):
+    """Poll ``pred()`` until it is truthy (returned) or ``timeout`` s pass: then an AssertionError
+    that says what was awaited and what was seen last (``seen()``, else pred's last value)."""
     import time
     t_end = time.monotonic() + timeout
+    v = None
     while time.monotonic() < t_end:
         v = pred()
         if v:
             return v
         time.sleep(step)
-    raise AssertionError("condition not met in time")
+    last = seen() if seen is not None else v
+    raise AssertionError(f"{what} not met within {timeout:g} s; last seen: {last!r}")
+
+
+PAGE_STATE = """(() => { const t = (id) => { const e = document.getElementById(id); return e ? e.textContent.trim().slice(0, 200) : null; };
+  return { url: location.pathname + location.search.replace(/(token|control)=[^&]*/g, '$1=***'),
+           status: t('status'), message: t('msg'), banner: t('banner-text') }; })()"""
+
+
+def wait_js(page, expr: str, timeout: float = 30.0, what: str | None = None, step: float = 0.05):
+    """Wait until the JavaScript expression ``expr`` is truthy in ``page`` (a page or a frame) and
+    return its value; else an AssertionError naming ``what`` (default: the expression) and what
+    the page showed (its status, message and banner).  It polls with ``evaluate`` (the DevTools
+    protocol), not ``wait_for_function``, whose string predicates the pages' Content-Security-
+    Policy refuses to evaluate (no 'unsafe-eval': app/core/csp.py)."""
+    import time
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            v = page.evaluate(f"() => {{ try {{ return ({expr}); }} catch (e) {{ return null; }} }}")
+        except Exception as e:         # a navigation in progress: try again
+            v = None
+            if "Execution context was destroyed" not in str(e) and "navigat" not in str(e):
+                raise
+        if v:
+            return v
+        if time.monotonic() >= t_end:
+            try:
+                shown = page.evaluate(PAGE_STATE)
+            except Exception as e:
+                shown = f"(could not read the page: {e})"
+            raise AssertionError(f"{what or expr} not met within {timeout:g} s; the page shows {shown}")
+        time.sleep(step)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, wait_for
+from conftest import CHROMIUM, wait_for, wait_js
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -39,8 +39,8 @@ def open_trainee(browser, srv, query, viewport=(1280, 720), init_script=None):
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url(f"/trainee?{query}"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
-    page.wait_for_function("window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
+    wait_js(page, "window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30)
     return page, errors
 
 
@@ -64,7 +64,7 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     # (the page sets it in the key's handler; 15 s: with two browsers rendering in software on a
     # loaded 2-core machine the handler itself once ran more than 5 s late)
     wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "5", timeout=15)
-    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=15000)
+    wait_js(page, "window.ACVTrainee.last().rudder_cmd_deg === 5", timeout=15)
     # the gauges are drawn from each state as it arrives: read in one go (one JS task), the
     # rudder needle, the commanded marker and the compass card agree with the latest state frame
     for _ in range(5):
@@ -89,18 +89,18 @@ def test_conning_display_follows_a_command_and_the_helm(browser, srv):
     assert 5 + 10 * held - 4 <= c <= 5 + 10 * held + 1, (c, held)
     time.sleep(0.5)
     assert page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"] == c          # stopped where released
-    page.wait_for_function(f"Math.abs(window.ACVTrainee.last().rudder_cmd_deg - {c}) < 0.11", timeout=15000)
+    wait_js(page, f"Math.abs(window.ACVTrainee.last().rudder_cmd_deg - {c}) < 0.11", timeout=15)
     # set directly: the number input, and a click on the indicator
     page.fill("#in-rudder", "-12")
     page.press("#in-rudder", "Enter")
-    page.wait_for_function("window.ACVTrainee.last().rudder_cmd_deg === -12", timeout=15000)
+    wait_js(page, "window.ACVTrainee.last().rudder_cmd_deg === -12", timeout=15)
     box = page.locator("#g-rudder").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.95)   # the bottom: midships
-    page.wait_for_function("Math.abs(window.ACVTrainee.last().rudder_cmd_deg) <= 2", timeout=15000)
+    wait_js(page, "Math.abs(window.ACVTrainee.last().rudder_cmd_deg) <= 2", timeout=15)
     # pitch in % ahead / astern
     page.fill("#in-pitch", "-40")
     page.press("#in-pitch", "Enter")
-    page.wait_for_function("Math.abs(window.ACVTrainee.last().pitch_port_cmd + 0.4) < 1e-6", timeout=15000)
+    wait_js(page, "Math.abs(window.ACVTrainee.last().pitch_port_cmd + 0.4) < 1e-6", timeout=15)
     wait_for(lambda: "astern" in page.locator("#h-pitch").inner_text(), timeout=10)
     assert not errors, errors
     page.close()
@@ -115,12 +115,12 @@ def test_keys_steer_after_a_click_in_the_3d_view(browser, srv, isolate="1"):
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.6)     # into the 3D view
     # the page takes the keyboard back from the viewer at once (a task after the window's blur;
     # a key pressed before that, on a loaded machine, still goes to the viewer)
-    page.wait_for_function("document.activeElement !== document.getElementById('view')", timeout=15000)
+    wait_js(page, "document.activeElement !== document.getElementById('view')", timeout=15)
     r0 = page.evaluate("window.ACVTrainee.cmd()")["rudder_deg"]
     page.keyboard.press("ArrowRight")
     # (a generous timeout: on this loaded 2-core machine the viewer's software rendering in the
     # page's process can delay the page by seconds; the latency is measured elsewhere)
-    page.wait_for_function(f"window.ACVTrainee.last().rudder_cmd_deg === {r0 + 5}", timeout=20000)
+    wait_js(page, f"window.ACVTrainee.last().rudder_cmd_deg === {r0 + 5}", timeout=20)
     assert page.evaluate("document.activeElement.id") == "conning"
     assert not errors, errors
     page.close()
@@ -157,10 +157,10 @@ def test_reloading_and_the_printed_link_keep_the_session(browser, srv):
     page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Keep")
     sid = sid_of(page)
     page.reload()
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     assert sid_of(page) == sid
     page.goto(srv.url(f"/trainee?token={srv.trainee_token}"))           # the printed link again
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     assert sid_of(page) == sid and page.locator("#craft").inner_text() == "Keep"
     # the instructor sees a trainee on it
     rec = httpx.get(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).json()
@@ -168,7 +168,7 @@ def test_reloading_and_the_printed_link_keep_the_session(browser, srv):
     # when the session is gone, the page makes a new one
     httpx.delete(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).raise_for_status()
     page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Again"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     assert sid_of(page) != sid
     assert not errors, errors
     page.close()
@@ -186,9 +186,7 @@ def test_a_deleted_session_is_replaced_at_once_20_times(browser, srv):
         httpx.delete(srv.url(f"/api/sessions/{sid}"), headers=srv.headers()).raise_for_status()
         t0 = time.monotonic()
         try:
-            page.wait_for_function(
-                f"window.ACVTrainee.session() !== {sid!r} && document.getElementById('status').textContent === 'connected'",
-                timeout=5000)
+            wait_js(page, f"window.ACVTrainee.session() !== {sid!r} && document.getElementById('status').textContent === 'connected'", timeout=5)
         except Exception:
             raise AssertionError(f"deletion {i + 1}: not connected to a new session within 5 s; the page shows "
                                  f"status {page.locator('#status').inner_text()!r}, message "
@@ -204,9 +202,8 @@ def test_a_deleted_session_is_replaced_at_once_20_times(browser, srv):
         t0 = time.monotonic()
         page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Again"))
         try:
-            page.wait_for_function(
-                f"window.ACVTrainee && window.ACVTrainee.session() && window.ACVTrainee.session() !== {sid!r} "
-                f"&& document.getElementById('status').textContent === 'connected'", timeout=5000)
+            wait_js(page, f"window.ACVTrainee && window.ACVTrainee.session() && window.ACVTrainee.session() !== {sid!r} "
+                f"&& document.getElementById('status').textContent === 'connected'", timeout=5)
         except Exception:
             raise AssertionError(f"reopened link {i + 1}: not connected to a new session within 5 s; status "
                                  f"{page.locator('#status').inner_text()!r}, message {page.locator('#msg').inner_text()!r}"
@@ -217,13 +214,99 @@ def test_a_deleted_session_is_replaced_at_once_20_times(browser, srv):
     page.close()
 
 
+CSP_HOOK = """(() => { window.__csp = []; document.addEventListener('securitypolicyviolation',
+  (e) => window.__csp.push(e.violatedDirective + ' ' + e.blockedURI)); })();"""
+
+
+def test_the_viewer_never_connects_to_a_server_the_link_names(browser, srv):
+    """Issue 22.1: /viewer?websocket=ws://127.0.0.1:<a port of the test's own>/ makes no
+    connection to that port (the route refuses it: 400); and inside the real viewer, a WebSocket
+    to that port is blocked by the viewer's Content-Security-Policy."""
+    import socket
+    lst = socket.socket()
+    lst.bind(("127.0.0.1", 0))
+    lst.listen(8)
+    lst.settimeout(0.5)
+    port = lst.getsockname()[1]
+    page = browser.new_page()
+    page.add_init_script(CSP_HOOK)
+    r = page.goto(srv.url(f"/viewer?websocket=ws://127.0.0.1:{port}/"))
+    assert r.status == 400 and f"must be this service's own 3D view" in page.content()
+    # the real viewer (own viser port): its scripts may not open a socket to the test's port
+    page.goto(srv.url(f"/viewer?websocket=ws://127.0.0.1:{srv.viser_port}/"))
+    wait_for(lambda: page.locator("canvas").count() > 0, timeout=60, what="the viewer's canvas")
+    page.evaluate(f"try {{ window.__ws = new WebSocket('ws://127.0.0.1:{port}/'); }} catch (e) {{ window.__wsErr = String(e); }}")
+    wait_for(lambda: page.evaluate("window.__csp.some((v) => v.startsWith('connect-src'))"), timeout=10,
+             what="a connect-src violation", seen=lambda: page.evaluate("window.__csp"))
+    try:
+        conn, _ = lst.accept()
+        conn.close()
+        raise AssertionError(f"the viewer connected to port {port}")
+    except socket.timeout:
+        pass
+    finally:
+        lst.close()
+    page.close()
+
+
+PAGES = ["/trainee", "/instructor", "/identify", "/recordings", "/static/index.html", "/docs"]
+
+
+def test_every_page_sends_a_content_security_policy_and_runs_under_it(browser, srv):
+    """Issue 22.1: every page answers with a Content-Security-Policy (no inline script, connections
+    only to this server); and the pages, the 3D view included, run under it without a violation."""
+    for path in PAGES + [f"/viewer?websocket=ws://127.0.0.1:{srv.viser_port}/"]:
+        r = httpx.get(srv.url(path))
+        csp = r.headers.get("content-security-policy", "")
+        assert r.status_code == 200 and "script-src" in csp and "connect-src" in csp, (path, r.status_code, csp)
+        if not path.startswith("/viewer"):
+            assert "'unsafe-inline'" not in csp.split("script-src")[1].split(";")[0], (path, csp)
+    page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Policy", init_script=CSP_HOOK)
+    wait_for(lambda: page.frame_locator("#view").locator("canvas").count() > 0, timeout=60, what="the 3D view's canvas")
+    frame = next(f for f in page.frames if "/viewer?" in f.url)
+    frame.evaluate(CSP_HOOK.replace("window.__csp = [];", "window.__csp = window.__csp || [];"))
+    time.sleep(1.0)                                          # a second of the running view
+    assert page.evaluate("window.__csp") == [] and frame.evaluate("window.__csp") == [], \
+        (page.evaluate("window.__csp"), frame.evaluate("window.__csp"))
+    for path in ["/instructor", "/identify", "/recordings"]:
+        page.goto(srv.url(f"{path}?token={srv.instructor_token}"))
+        page.wait_for_load_state("load")
+        time.sleep(1.5)                                      # an observation window: its first polls
+        assert page.evaluate("window.__csp") == [], (path, page.evaluate("window.__csp"))
+    assert not errors, errors
+    page.close()
+
+
+def test_a_control_token_is_not_readable_by_another_sessions_page(browser, srv):
+    """Issue 22.1: control tokens are kept per tab (sessionStorage), not site-wide: a page of
+    another session in another tab of the same browser finds no trace of it; a reload of its own
+    tab still finds the session."""
+    ctx = browser.new_context()
+    a, b = ctx.new_page(), ctx.new_page()
+    for page, name in ((a, "TabA"), (b, "TabB")):
+        page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name={name}"))
+        wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
+    sa, sb = (p.evaluate("window.ACVTrainee.session()") for p in (a, b))
+    assert sa != sb
+    rec = httpx.get(srv.url(f"/api/sessions/{sa}"), headers=srv.headers()).json()
+    token_a = rec["control_token"]
+    dump = b.evaluate("JSON.stringify([Object.entries(localStorage), Object.entries(sessionStorage)])")
+    assert token_a not in dump and sa not in dump, dump
+    assert token_a not in a.evaluate("JSON.stringify(Object.entries(localStorage))")
+    assert "control=" not in a.url                                  # nor in the address bar
+    a.reload()
+    wait_js(a, "document.getElementById('status').textContent === 'connected'", timeout=30)
+    assert a.evaluate("window.ACVTrainee.session()") == sa
+    ctx.close()
+
+
 def test_the_predictor_bends_to_starboard_on_the_page(browser, srv):
     page, errors = open_trainee(browser, srv, f"token={srv.trainee_token}&name=Pred")
     page.fill("#in-rudder", "15")
     page.press("#in-rudder", "Enter")
-    page.wait_for_function("window.ACVTrainee.last().r_degps > 0.5", timeout=60000)
+    wait_js(page, "window.ACVTrainee.last().r_degps > 0.5", timeout=60)
     t = last(page)["t_s"]
-    page.wait_for_function(f"window.ACVTrainee.predictor() && window.ACVTrainee.predictor().t_s > {t}", timeout=10000)
+    wait_js(page, f"window.ACVTrainee.predictor() && window.ACVTrainee.predictor().t_s > {t}", timeout=10)
     p = page.evaluate("window.ACVTrainee.predictor()")
     import numpy as np
     pts = np.array(p["points"])

@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, wait_for
+from conftest import CHROMIUM, wait_for, wait_js
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -50,7 +50,7 @@ def test_trainee_page_keys_turn_the_craft(browser, srv, artifacts_dir):
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Trainee%201"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     wait_for(lambda: page.locator("#h-heading").inner_text() not in ("–", ""))
     sid = re.search(r"session=([0-9a-f]+)", page.url).group(1)
     h0 = heading(page)
@@ -89,7 +89,7 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     wait_for(lambda: "Charlie" in page.locator("#sessions").inner_text())
     page.get_by_role("button", name="2 m/s from 90°").click()
     wait_for(lambda: all(s["wind"]["speed_mps"] == 2.0 and s["wind"]["from_deg"] == 90.0
@@ -121,7 +121,7 @@ def test_trainee_gamepad_steers(browser, srv):
     page = browser.new_page()
     page.add_init_script(FAKE_GAMEPAD)               # the Gamepad API, as a connected pad reports it
     page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Pad"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() not in ("–", ""))
     page.evaluate("window.__axes = [0.5, 0, 0, -0.6]")      # stick right, right stick up
     wait_for(lambda: page.locator("#h-rudder-cmd").inner_text() == "15")
@@ -135,7 +135,7 @@ def test_trainee_gamepad_steers(browser, srv):
 def test_instructor_creates_and_deletes_a_session(browser, srv):
     page = browser.new_page(viewport={"width": 1400, "height": 800})
     page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     page.fill("#n-name", "Delta")
     page.fill("#n-heading", "90")
     page.click("#create")
@@ -155,11 +155,11 @@ def test_instructor_creates_and_deletes_a_session(browser, srv):
     s = httpx.post(srv.url("/api/sessions"), json={"name": "Echo"}, headers=srv.headers()).json()
     page = browser.new_page()
     page.goto(srv.url(f"/trainee?session={s['id']}&control={s['control_token']}"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=30000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=30)
     assert page.locator("#craft").inner_text() == "Echo"
     # the helm takes keys once the first state has set the controls (on a loaded machine that
     # can come well after "connected")
-    page.wait_for_function("window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30000)
+    wait_js(page, "window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30)
     page.keyboard.press("d")
     wait_for(lambda: httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).json()
              ["state"]["rudder_cmd_deg"] == 5.0)

@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, publish_screenshot
+from conftest import CHROMIUM, publish_screenshot, wait_js
 from servers import running_server
 from sim.modelfile import default_model
 from sim.cli import main as acv_sim
@@ -53,8 +53,8 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     page.set_input_files("#files", [str(logs[0]), str(logs[1]), str(tmp_path / "bad.csv")])
     page.evaluate(DROP_JS, [logs[2].name, logs[2].read_text()])          # drag and drop
     rows = page.locator("#trials tr")
-    page.wait_for_function("document.querySelectorAll('#trials td.ok, #trials td.warn').length === 3", timeout=30000)
-    page.wait_for_function("document.querySelectorAll('#trials td.bad').length === 1", timeout=30000)
+    wait_js(page, "document.querySelectorAll('#trials td.ok, #trials td.warn').length === 3", timeout=30)
+    wait_js(page, "document.querySelectorAll('#trials td.bad').length === 1", timeout=30)
     refused = page.locator("#trials td.bad").inner_text()
     assert f"line {bad_line}" in refused and "v_mps" in refused, refused
     assert rows.count() == 4
@@ -73,13 +73,13 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     page.select_option("#noise", "estimate")
     page.select_option("#outliers", "keep")
     page.click("#start")
-    page.wait_for_function("document.getElementById('pct').textContent.startsWith('running')", timeout=60000)
-    page.wait_for_function("document.getElementById('pct').textContent === 'done 100 %'", timeout=240000)
+    wait_js(page, "document.getElementById('pct').textContent.startsWith('running')", timeout=60)
+    wait_js(page, "document.getElementById('pct').textContent === 'done 100 %'", timeout=240)
     page.wait_for_selector("#result:not([hidden])")
     jobs = httpx.get(srv.url("/api/identifications"), headers=srv.headers()).json()
     sent = max(jobs, key=lambda j: j["created_at"])["options"] if jobs else None
     assert sent and sent.get("outliers") == "keep" and sent.get("noise") == "estimate" and "calibrate" not in sent, sent
-    page.wait_for_function("document.querySelectorAll('#coef tbody tr').length > 0", timeout=30000)
+    wait_js(page, "document.querySelectorAll('#coef tbody tr').length > 0", timeout=30)
     coef = page.locator("#coef tbody tr")
     n_coef = coef.count()
     names = list(default_model().coefficients)
@@ -100,9 +100,8 @@ def test_identification_page_runs_a_job_and_shows_the_table(browser, srv, tmp_pa
     identified = page.locator("#coef tbody tr.identified").count()
     counts = page.locator("#counts").inner_text()
     assert f"{identified} identified" in counts, counts
-    page.wait_for_function("[...document.querySelectorAll('#figures img')].length > 0 && "
-                           "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)",
-                           timeout=30000)
+    wait_js(page, "[...document.querySelectorAll('#figures img')].length > 0 && "
+                           "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)", timeout=30)
     assert page.locator("#bar").evaluate("b => b.value") == 1
     assert page.locator("#figures img").count() == 1                    # the held-out trial only
     assert "1 held-out" in page.locator("#validation-title").inner_text()

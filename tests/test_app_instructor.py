@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, wait_for as conftest_wait_for
+from conftest import CHROMIUM, wait_for as conftest_wait_for, wait_js
 from servers import running_server
 
 browser_only = pytest.mark.skipif(not Path(CHROMIUM).exists(),
@@ -116,7 +116,7 @@ def test_instructor_page_errors_show_at_the_top(browser, srv):
     httpx.post(srv.url("/api/sessions"), json={"name": "Target"}, headers=srv.headers()).raise_for_status()
     page = browser.new_page(viewport={"width": 1400, "height": 500})
     page.goto(srv.url(f"/instructor?token={srv.instructor_token}"))
-    page.wait_for_function("document.getElementById('status').textContent === 'connected'", timeout=15000)
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", timeout=15)
     page.fill("#n-speed", "99")                               # over the 60 kn limit: 422
     page.click("#create")
     banner = page.locator("#banner")

@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, wait_for
+from conftest import CHROMIUM, wait_for, wait_js
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -66,7 +66,7 @@ def test_trainee_page_fits_800x600_and_a_phone(browser, srv):
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Small"))
-    page.wait_for_function("window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30000)
+    wait_js(page, "window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30)
     for w, h in SIZES:
         page.set_viewport_size({"width": w, "height": h})
         page.click("#v-3d")

@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, publish_screenshot, wait_for
+from conftest import CHROMIUM, publish_screenshot, wait_for, wait_js
 from servers import running_server
 from test_app_api import until, ws_connect
 
@@ -52,7 +52,7 @@ def test_replay_overlays_plays_and_seeks(browser, two_runs, tmp_path):
     for rid in ids:
         page.locator(f"#recs tr[data-id='{rid}'] input[type=checkbox]").check()
     page.click("#replay-btn")
-    page.wait_for_function("window.replay.runs.length === 2 && window.replay.tMax > 4")
+    wait_js(page, "window.replay.runs.length === 2 && window.replay.tMax > 4")
     # both tracks are drawn: at the end, the colours of the two runs are on the plan
     page.evaluate("window.replay.seek(window.replay.tMax)")
     seen = page.evaluate("""() => { const c = document.getElementById('plan'), g = c.getContext('2d');

@@ -15,6 +15,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse
 
 from ..core.auth import Role, require_any, require_reader
+from ..core.csp import DOCUMENT_POLICY
 from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 
 router = APIRouter(prefix="/api", tags=["models"])
@@ -56,7 +57,8 @@ async def get_model_report(model_id: str, request: Request,
     if format == "md":
         return PlainTextResponse(rep["markdown"], media_type="text/markdown; charset=utf-8")
     if format == "html":
-        return HTMLResponse(f"<!doctype html><meta charset=utf-8><title>Report {model_id}</title>{rep['html']}")
+        return HTMLResponse(f"<!doctype html><meta charset=utf-8><title>Report {model_id}</title>{rep['html']}",
+                            headers={"Content-Security-Policy": DOCUMENT_POLICY})   # no script (app/core/csp.py)
     return rep
 
 

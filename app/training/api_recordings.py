@@ -19,6 +19,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from sim.triallog import trial_log_to_csv
 
 from ..core.auth import Role, require_any, require_instructor, require_reader
+from ..core.csp import DOCUMENT_POLICY
 from ..core.paging import PAGE_HEADERS, Page, page, set_headers
 from .recorder import COLUMNS
 
@@ -133,6 +134,7 @@ async def get_recording_debrief(recording_id: str, request: Request, role: Role 
     n_cmd = await asyncio.to_thread(rec.command_count, recording_id)
     text = await asyncio.to_thread(debrief_html, r, a, events, _exercise_definition(request, r["exercise"]), n_cmd)
     headers = {"Content-Disposition": f'attachment; filename="debrief-{recording_id}.html"'} if download else {}
+    headers["Content-Security-Policy"] = DOCUMENT_POLICY      # no script in a debrief (app/core/csp.py)
     return Response(text, media_type="text/html; charset=utf-8", headers=headers)
 
 
