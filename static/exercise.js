@@ -144,7 +144,7 @@ const ACVExercise = (() => {
   }
 
   // -- the instructor page -------------------------------------------------------------------
-  const I = { token: ACV.params.get("token"), rows: new Map(), scores: new Map(), list: [], tick: 0 };
+  const I = { token: ACV.params.get("token"), rows: new Map(), scores: new Map(), list: [], tick: 0, role: null };
   const call = (path, opts = {}) => ACV.api(path, { ...opts, token: I.token });
 
   function instructorPanel() {
@@ -171,14 +171,23 @@ const ACVExercise = (() => {
     document.getElementById("ex-pick").addEventListener("change", showPickBriefing);
     document.getElementById("ex-repos-cancel").addEventListener("click", () => { document.getElementById("ex-repos").hidden = true; });
     document.getElementById("ex-repos-go").addEventListener("click", reposition);
+    // pause, reset and reposition need the instructor token (or the session's own control token,
+    // which this page has not): with any other token they are not shown (issue 22.8)
+    call("/api/whoami").then((w) => { I.role = w.role; showActions(); }).catch(() => { I.role = null; showActions(); });
     loadExercises();
     refreshInstructor();
     setInterval(refreshInstructor, 500);
   }
+  function showActions() {
+    for (const r of I.rows.values()) r.actions.hidden = I.role !== "instructor";
+  }
 
+  // Errors go where the user looks: the page's banner at the top (instructor.html), else the panel.
   function say(text, bad) {
+    const banner = document.getElementById("banner"), bt = document.getElementById("banner-text");
+    if (bad && banner && bt) { bt.textContent = text; banner.hidden = false; }
     const m = document.getElementById("ex-msg");
-    m.textContent = text; m.className = "ex-msg" + (bad ? " bad" : "");
+    m.textContent = bad && banner ? "" : text; m.className = "ex-msg" + (bad ? " bad" : "");
   }
 
   async function loadExercises() {
@@ -239,9 +248,11 @@ const ACVExercise = (() => {
     pause.addEventListener("click", () => act(s.id, pause.dataset.action));
     reset.addEventListener("click", () => act(s.id, "reset"));
     repos.addEventListener("click", () => { const cur = I.list_sessions.find((x) => x.id === s.id); if (cur) openReposition(cur); });
+    const actions = el("td", { class: "ex-actions" }, pause, " ", reset, " ", repos);
+    actions.hidden = I.role !== "instructor";
     const tr = el("tr", { "data-id": s.id }, el("td", { title: s.id }, s.name), el("td", {}, s.exercise || "–"),
-      cells.t, cells.rudder, cells.pitch, cells.bow, cells.score, el("td", { class: "ex-actions" }, pause, " ", reset, " ", repos));
-    return { tr, cells, pause, name: s.name };
+      cells.t, cells.rudder, cells.pitch, cells.bow, cells.score, actions);
+    return { tr, cells, pause, actions, name: s.name };
   }
 
   async function refreshInstructor() {

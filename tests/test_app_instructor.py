@@ -15,7 +15,8 @@ from servers import running_server
 
 browser_only = pytest.mark.skipif(not Path(CHROMIUM).exists(),
                                   reason=f"{CHROMIUM} is missing (apt-get install chromium)")
-INSTRUCTOR_ONLY = ("fieldset.presets", "#wind-custom", "#sessions button.danger")
+INSTRUCTOR_ONLY = ("fieldset.presets", "#wind-custom", "#sessions button.danger",
+                   "#ex-sessions .ex-actions button")       # pause, reset, reposition (issue 22.8)
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +95,7 @@ def test_instructor_page_with_the_trainee_token_says_so(browser, srv):
     assert "trainee token" in notice.inner_text() and "instructor token" in notice.inner_text()
     assert page.locator("#status").inner_text() != "connected"
     page.locator("#sessions tr", has_text="Watched").wait_for(timeout=10000)   # a trainee may read the list
+    page.locator("#ex-sessions tr", has_text="Watched").wait_for(timeout=10000)
     for sel in INSTRUCTOR_ONLY:                               # but not change the wind or delete
         loc = page.locator(sel)
         assert sel.startswith("#sessions") or loc.count() > 0, sel      # there, and hidden
@@ -125,6 +127,13 @@ def test_instructor_page_errors_show_at_the_top(browser, srv):
     box = banner.bounding_box()                               # where the user looks: in view, at the top
     assert box is not None and 0 <= box["y"] < 120, box
     assert not page.locator("#role-notice").is_visible()
+    # the exercise panel's errors go to the banner too (issue 22.8): a reposition at 999 kn
+    page.click("#banner-close")
+    page.locator("#ex-sessions tr", has_text="Target").locator("button[data-action=reposition]").click()
+    page.fill("#ex-rs", "999")
+    page.click("#ex-repos-go")
+    banner.wait_for(state="visible", timeout=10000)
+    assert "422" in banner.inner_text() and "speed_kn" in banner.inner_text(), banner.inner_text()
     for sel in (*INSTRUCTOR_ONLY, "#new-session"):           # the instructor sees every control
         assert page.locator(sel).first.is_visible(), sel
     page.close()
