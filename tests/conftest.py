@@ -14,6 +14,20 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 
 
+def pytest_collection_modifyitems(items):
+    """Marks from what a test uses: ``browser`` for a test with the Chromium fixture, ``server``
+    for one in a module that starts real servers (servers.py, the Dask cluster) or subprocesses
+    of the service; scripts/flake-check selects them."""
+    for item in items:
+        names = getattr(item, "fixturenames", ())
+        mod = getattr(item, "module", None)
+        if "browser" in names:
+            item.add_marker(pytest.mark.browser)
+        uses = {n for n in dir(mod)} if mod is not None else set()
+        if uses & {"running_server", "start_server", "dask_cluster", "DaskCluster"} or "srv" in names:
+            item.add_marker(pytest.mark.server)
+
+
 @pytest.fixture(scope="session")
 def artifacts_dir() -> Path:
     """Where tests save screenshots and other artifacts (git-ignored)."""
