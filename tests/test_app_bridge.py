@@ -17,6 +17,7 @@ from app.training.sessions import SessionManager
 from sim.units import DEG, KNOT
 from sim.wind import WindScenario
 
+from conftest import wait_for
 from servers import running_server
 
 
@@ -211,7 +212,8 @@ def test_the_predictor_worker_process_gives_the_same_messages_and_starts_again_w
         assert len(w._sent) == 1                              # one model, sent once
         pid = next(iter(w._pool._processes))
         os.kill(pid, signal.SIGKILL)
-        time.sleep(0.5)
+        wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
+                 timeout=20, what=f"the predictor's worker {pid} gone")
         assert w.run(ss, m.actuators) == [] and w.restarts == 1    # this run is lost, said in the log
         again = dict(w.run(ss, m.actuators))                       # a new worker, the model sent again
         assert json.loads(again[ss[0].id]) == here[ss[0].id]

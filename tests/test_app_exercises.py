@@ -278,8 +278,16 @@ def test_pause_resume_reposition_reset(any_srv):
     wait_for(lambda: state(srv, sid)["t_s"] > 1.0, timeout=20)
     r = api(srv, "POST", f"/api/sessions/{sid}/pause")
     assert r.status_code == 200 and r.json()["paused"] is True
-    time.sleep(0.5)                                   # the frames in flight arrive
-    a = state(srv, sid)
+    # the frames in flight arrive: two states half a second apart that agree
+    prev = [state(srv, sid)]
+
+    def settled():
+        time.sleep(0.5)
+        cur = state(srv, sid)
+        same = cur["paused"] and (cur["t_s"], cur["x_m"], cur["y_m"]) == (prev[0]["t_s"], prev[0]["x_m"], prev[0]["y_m"])
+        prev[0] = cur
+        return cur if same else None
+    a = wait_for(settled, timeout=20, step=0, what="the paused craft standing still", seen=lambda: prev[0])
     held = []
     for _ in range(5):                                # 5 s paused: clock and place do not move
         time.sleep(1.0)

@@ -22,6 +22,7 @@ from websockets.http11 import Response
 from websockets.sync.client import connect
 from websockets.uri import parse_uri
 
+from conftest import wait_for
 from servers import running_server, start_server
 
 
@@ -296,9 +297,17 @@ def test_connections_per_client_address_and_per_session_are_bounded(srv):
     for ws in on_b:
         ws.close()
     on_a.pop().close()
-    time.sleep(0.5)
-    again = connect(url(a), open_timeout=10)        # the freed place is taken again
-    assert json.loads(again.recv(timeout=10))["type"] == "hello"
+
+    def take_the_freed_place():                     # once the server has seen the close
+        ws = connect(url(a), open_timeout=10)
+        try:
+            if json.loads(ws.recv(timeout=10))["type"] == "hello":
+                return ws
+        except ConnectionClosed:
+            pass
+        ws.close()
+        return None
+    again = wait_for(take_the_freed_place, timeout=20, what="a connection in the freed place getting its hello")
     for ws in (*on_a, again):
         ws.close()
     for s in (a, b, c):
@@ -367,8 +376,9 @@ def test_tokens_are_redacted_from_the_logs(tmp_path):
                 assert json.loads(ws.recv(timeout=10))["type"] == "hello"
         with connect(srv.ws_url(f"/ws/sessions/{s['id']}") + "?token=bad-token-xyz") as ws:
             closed_code(ws)
-        time.sleep(0.5)
-        log = srv.log()
+        log = wait_for(lambda: (t := srv.log()) and "token=***" in t and "control=***" in t
+                       and "WebSocket /ws/sessions/" in t and t, timeout=20, what="the access log lines",
+                       seen=lambda: srv.log()[-2000:])
     assert "track.csv" in log and "WebSocket /ws/sessions/" in log, log[-2000:]   # the requests were logged
     assert "token=***" in log and "control=***" in log, log[-2000:]
     for secret in (srv.trainee_token, srv.instructor_token, ctl, "bad-token-xyz"):

@@ -8,6 +8,7 @@ import time
 
 import httpx
 
+from conftest import wait_for
 from servers import start_server
 from sim.triallog import read_trial_log
 from test_app_api import create, recv, until, ws_connect
@@ -29,9 +30,9 @@ def test_recording_survives_sigkill_and_session_deletion(tmp_path):
             until(ws, lambda m: m["type"] == "state" and m.get("ack_seq") == 1)
         (r0,) = _recordings(srv, session_id=s["id"])
         assert r0["running"] and r0["exercise"] == "lane"
-        time.sleep(2.5)
-        grown = _recordings(srv, session_id=s["id"])[0]
-        assert grown["rows"] > r0["rows"] and grown["duration_s"] > 1.5     # it grows while it runs
+        grown = wait_for(lambda: (g := _recordings(srv, session_id=s["id"])[0])["rows"] > r0["rows"]
+                         and g["duration_s"] > 1.5 and g, timeout=30, what="the recording growing past 1.5 s",
+                         seen=lambda: _recordings(srv, session_id=s["id"]))      # it grows while it runs
         w0 = time.monotonic()
         t_s = httpx.get(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers()).json()["t_s"]
         srv.kill()                                      # SIGKILL: no shutdown code runs
