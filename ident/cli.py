@@ -5,6 +5,7 @@
               [--free X_Hu,Y_Hv,...]
               [--options options.json] [--no-progress]
     acv-ident validate model.json held_out1.csv ... [--truth truth.json] [--json out.json]
+    acv-ident export-fmu model.json -o craft.fmu [--sources-only]
 
 The model file written by ``fit`` is a sim model file (sim.modelfile): the simulator and the
 service load it.  Exit status: 0 done, 1 bad input or identification error, 130 interrupted.
@@ -201,6 +202,27 @@ def cmd_validate(a) -> int:
     return 0
 
 
+def cmd_export_fmu(a) -> int:
+    from .fmu import CompilerError, FMUExportError, export_fmu
+    try:
+        d = json.loads(Path(a.model).read_text())
+    except json.JSONDecodeError as e:
+        raise ModelFileError(f"{a.model}: not valid JSON ({e})") from e
+    except OSError as e:
+        raise ModelFileError(f"{a.model}: cannot read the model file ({e.strerror or e})") from e
+    try:
+        n = export_fmu(d, a.out, sources_only=a.sources_only)
+    except (FMUExportError, CompilerError) as e:
+        print(f"acv-ident: error: {a.model}: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"acv-ident: error: cannot write {a.out} ({e.strerror or e})", file=sys.stderr)
+        return 1
+    what = "C sources only, no binary" if a.sources_only else "linux64 binary and C sources"
+    print(f"acv-ident: wrote {a.out} ({n} bytes; FMI 2.0 co-simulation, {what})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="acv-ident", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -239,6 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--truth", help="model file of the truth (synthetic trials)")
     v.add_argument("--json", help="write the validation as JSON here instead of printing it")
     v.set_defaults(func=cmd_validate)
+    e = sub.add_parser("export-fmu", help="export an MMG model file as an FMI 2.0 co-simulation FMU (README)")
+    e.add_argument("model", help="model file (sim.modelfile format, an MMG structure)")
+    e.add_argument("-o", "--out", default="craft.fmu", help="the FMU to write (default craft.fmu)")
+    e.add_argument("--sources-only", action="store_true",
+                   help="ship the C sources without the linux64 binary (no C compiler needed)")
+    e.set_defaults(func=cmd_export_fmu)
     return p
 
 

@@ -72,6 +72,10 @@ class Settings(BaseModel):
                                                             "with dask_scheduler: the cluster's worker threads)")
     ident_queue_size: int = Field(8, ge=1, le=1000,
                                   description="identification jobs waiting to run; more get 429")
+    fmu_exports: int = Field(2, ge=1, le=16,
+                             description="FMU exports (GET /api/models/{id}/fmu) built at once, each a C compile of "
+                                         "about a second in a thread off the event loop; more get 429: the "
+                                         "machine has two cores, shared with the real-time loop")
     ident_cancel_grace_s: float = Field(5.0, gt=0.0, le=600.0,
                                         description="a cancelled running job that has not stopped this long "
                                                     "after the cancel is ended: its local worker terminated, "
