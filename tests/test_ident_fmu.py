@@ -121,6 +121,11 @@ def test_fmpy_validates_the_default_models_fmu(default_fmu):
         assert float(v.start) == d["coefficients"][t.name]
         assert (v.unit or "-") == t.unit and t.cite in v.description
     assert by["rudder_deg"].unit == "deg" and by["sog_kn"].unit == "kn" and by["r_degps"].unit == "deg/s"
+    units = {u.name: u.baseUnit for u in md.unitDefinitions}       # SI base units, for the tools' conversions
+    assert (units["N s^2/m^2"].kg, units["N s^2/m^2"].m, units["N s^2/m^2"].s) == (1, -1, 0)
+    assert (units["N m/rad"].kg, units["N m/rad"].m, units["N m/rad"].s, units["N m/rad"].rad) == (1, 2, -2, -1)
+    assert units["deg"].rad == 1 and units["deg"].factor == pytest.approx(math.pi / 180)
+    assert units["kn"].factor == pytest.approx(1852 / 3600) and (units["kn"].m, units["kn"].s) == (1, -1)
     with zipfile.ZipFile(default_fmu) as z:
         ident = md.coSimulation.modelIdentifier
         assert {f"binaries/linux64/{ident}.so", f"sources/{ident}.c", "modelDescription.xml"} <= set(z.namelist())
@@ -173,8 +178,11 @@ def test_communication_steps_longer_than_the_internal_step(default_fmu):
 
 # -- determinism, sources, headers ---------------------------------------------------------------
 @skip_no_cc
-def test_the_same_model_gives_the_same_file_and_another_model_another_guid(default_fmu):
+def test_the_same_model_gives_the_same_file_and_another_model_another_guid(default_fmu, tmp_path):
     assert build_fmu(default_file()) == default_fmu.read_bytes()
+    out = tmp_path / "craft.fmu"
+    assert acv_ident(["export-fmu", str(DEFAULT_MODEL_PATH), "-o", str(out)]) == 0
+    assert out.read_bytes() == default_fmu.read_bytes()
     d = default_file()
     d["coefficients"]["X_Hu"] += 1.0
     guid = lambda data: read_model_description(io.BytesIO(data)).guid  # noqa: E731
