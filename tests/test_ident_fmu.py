@@ -340,4 +340,10 @@ def test_rest_without_a_compiler_is_503(service, monkeypatch):
     c, mid, _ = service
     monkeypatch.setenv("CC", os.path.join("/nonexistent", "cc"))
     r = _get_fmu(c, mid)
-    assert r.status_code == 503 and "no C compiler" in r.json()["detail"]
+    assert r.status_code == 503 and "no C compiler" in r.json()["detail"] and "sources_only" in r.json()["detail"]
+    r = c.get(f"/api/models/{mid}/fmu?sources_only=true", headers={"Authorization": f"Bearer {TOKENS['trainee']}"})
+    assert r.status_code == 200
+    mf = c.get(f"/api/models/{mid}", headers={"Authorization": f"Bearer {TOKENS['trainee']}"}).json()
+    assert r.content == build_fmu(mf, sources_only=True)
+    with zipfile.ZipFile(io.BytesIO(r.content)) as z:
+        assert not [n for n in z.namelist() if n.startswith("binaries/")]

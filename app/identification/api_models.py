@@ -68,7 +68,10 @@ async def get_model_report(model_id: str, request: Request,
                        422: {"description": "the stored model file cannot be made into an FMU (the detail says why)"},
                        429: {"description": "ACV_FMU_EXPORTS exports are being built; retry after Retry-After"},
                        503: {"description": "no C compiler on the server, or it failed"}})
-async def get_model_fmu(model_id: str, request: Request, role: Role = Depends(require_any)):
+async def get_model_fmu(model_id: str, request: Request,
+                        sources_only: bool = Query(False, description="the C sources without the linux64 binary "
+                                                   "(no compile; as acv-ident export-fmu --sources-only)"),
+                        role: Role = Depends(require_any)):
     """The model as an FMI 2.0 co-simulation FMU (README "The model in other simulators")."""
     from ident.fmu import CompilerError, FMUExportError, build_fmu, model_identifier
     models, state = request.app.state.models, request.app.state
@@ -83,7 +86,8 @@ async def get_model_fmu(model_id: str, request: Request, role: Role = Depends(re
 
     def build():
         d = models.model_file(model_id)
-        return None if d is None else (build_fmu(d), d.get("name") if isinstance(d, dict) else None)
+        return None if d is None else (build_fmu(d, sources_only=sources_only),
+                                       d.get("name") if isinstance(d, dict) else None)
 
     try:
         out = await asyncio.to_thread(build)      # file read, code generation and the C compile: off the loop
@@ -92,7 +96,8 @@ async def get_model_fmu(model_id: str, request: Request, role: Role = Depends(re
     except ValueError as e:                    # a stored file that is not JSON
         raise HTTPException(422, f"model {model_id!r}: its model file cannot be read ({e})") from e
     except CompilerError as e:
-        raise HTTPException(503, f"the FMU cannot be built on this server: {e}") from e
+        raise HTTPException(503, f"the FMU cannot be built on this server: {e} (?sources_only=true: the C "
+                                 "sources without the binary)") from e
     finally:
         state.fmu_exports_busy -= 1
     if out is None:
