@@ -310,6 +310,9 @@ def test_an_identified_models_fmu_over_rest_flies_as_sim_does(service, tmp_path)
 
 def test_rest_errors_are_4xx(service):
     c, mid, data_dir = service
+    op = c.get("/openapi.json").json()["paths"]["/api/models/{model_id}/fmu"]["get"]
+    assert {"200", "401", "404", "422", "429", "503"} <= set(op["responses"])       # every answer documented
+    assert "application/octet-stream" in op["responses"]["200"]["content"]
     assert _get_fmu(c, "no-such-model").status_code == 404
     assert c.get(f"/api/models/{mid}/fmu").status_code == 401
     path = data_dir / "models" / mid / "model.json"
