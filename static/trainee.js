@@ -47,6 +47,7 @@
     if (k === SESSION_KEY || k.startsWith("acv-control-")) localStorage.removeItem(k);
   }
   let fromStore = false;                             // the session came from this tab's storage
+  let linkStartsExercise = !!(P.get("exercise") && !P.get("session"));   // once per page load
   function remember() {
     store.setItem(SESSION_KEY, JSON.stringify({ id: sessionId, control }));
     const q = new URLSearchParams(location.search);
@@ -64,6 +65,10 @@
   async function ensureSession(fresh = false) {
     if (fresh) { forget(); sessionId = null; control = null; }
     fromStore = false;
+    // the exercise link (/trainee?token=...&exercise=ID, no session yet) always starts the
+    // exercise, never continues this tab's earlier session (issue 23.4); once started, the
+    // address carries its session, so a reload continues it
+    if (linkStartsExercise) { fresh = true; linkStartsExercise = false; }
     if (!fresh && !control) {
       try {
         const s = JSON.parse(store.getItem(SESSION_KEY) || "null");

@@ -13,7 +13,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from conftest import CHROMIUM, publish_screenshot, wait_for
+from conftest import CHROMIUM, publish_screenshot, wait_for, wait_js
 from servers import running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -137,4 +137,28 @@ def test_instructor_starts_pauses_resets_repositions(browser, srv, artifacts_dir
         api(srv, "GET", f"/api/sessions/{sid}").json()["state"]), timeout=10)
     wait_for(lambda: "reset" in text(page, "#ex-msg"), timeout=5)
     assert not errors, errors
+    page.close()
+
+
+def test_the_exercise_link_always_starts_the_exercise(browser, srv):
+    """Issue 23.4: /trainee?token=...&exercise=quick starts a new session on the exercise, even in a
+    tab that had a free session before (which a plain /trainee?token= link continues); a reload of
+    the exercise's page keeps its session."""
+    page = browser.new_page(viewport={"width": 1280, "height": 760})
+    page.goto(srv.url(f"/trainee?token={srv.trainee_token}&name=Free"))
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", what="the free session")
+    free = page.evaluate("window.ACVTrainee.session()")
+    page.goto(srv.url(f"/trainee?token={srv.trainee_token}"))           # the printed link: continues it
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", what="the free session again")
+    assert page.evaluate("window.ACVTrainee.session()") == free
+    page.goto(srv.url(f"/trainee?token={srv.trainee_token}&exercise=quick"))
+    sid = wait_js(page, f"document.getElementById('status').textContent === 'connected' && "
+                        f"window.ACVTrainee.session() !== {free!r} && window.ACVTrainee.session()",
+                  what="a new session on the exercise")
+    rec = api(srv, "GET", f"/api/sessions/{sid}").json()
+    assert rec["exercise"] == "quick", rec
+    wait_for(lambda: "briefing text" in text(page, "#ex-briefing-text"), timeout=30, what="the exercise's briefing")
+    page.reload()
+    wait_js(page, "document.getElementById('status').textContent === 'connected'", what="the exercise's session after a reload")
+    assert page.evaluate("window.ACVTrainee.session()") == sid
     page.close()
