@@ -11,6 +11,7 @@ as the hub).
 from __future__ import annotations
 
 import asyncio
+import importlib.metadata
 import logging
 import time
 from contextlib import asynccontextmanager
@@ -38,7 +39,7 @@ from .training.session_service import end_session
 
 log = logging.getLogger("acv")
 
-VERSION = "0.1.0"
+VERSION = importlib.metadata.version("acv-trainer")      # pyproject.toml's, as installed
 
 
 def page_links(settings: Settings, tokens, viser_port: int | None, with_tokens: bool = True) -> dict:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.units import KNOT
+
 from .result import _jsonable
 
 Z95 = 1.959963984540054
@@ -178,9 +180,9 @@ def _figures(validation, figures_dir: Path, md_dir: Path) -> list:
         a.legend(fontsize=7); a.grid(alpha=0.3)
         a = ax[1, 0]
         if ref.get("u") is not None:
-            a.plot(t, np.hypot(ref["u"], ref["v"]) / 0.514444, "k-", lw=1.5, label=ref_name)
+            a.plot(t, np.hypot(ref["u"], ref["v"]) / KNOT, "k-", lw=1.5, label=ref_name)
         if idl is not None:
-            a.plot(t, np.hypot(idl["u"], idl["v"]) / 0.514444, "r--", lw=1.2, label="identified (closed loop)")
+            a.plot(t, np.hypot(idl["u"], idl["v"]) / KNOT, "r--", lw=1.2, label="identified (closed loop)")
         a.set_xlabel("t [s]"); a.set_ylabel("speed [kn]"); a.legend(fontsize=7); a.grid(alpha=0.3)
         a = ax[1, 1]
         if ref.get("r") is not None:

@@ -11,6 +11,7 @@ from pathlib import Path
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import FileResponse, RedirectResponse, Response
 
+from ..training import protocol
 from .auth import Role, require_any
 
 STATIC = Path(__file__).resolve().parents[2] / "static"     # static/ beside app/ (source checkout / editable install)
@@ -68,7 +69,7 @@ def config(request: Request) -> dict:
     st = request.app.state
     scene = st.scene
     return {"viser_port": scene.port if scene else None, "physics_hz": st.settings.physics_hz,
-            "stream_hz": st.settings.stream_hz, "protocol": 1}
+            "stream_hz": st.settings.stream_hz, "protocol": protocol.PROTOCOL_VERSION}
 
 
 @router.get("/api/whoami", tags=["health"],

@@ -51,8 +51,8 @@ class Settings(BaseModel):
                                          "with CAP_SYS_NICE. Chromium raises its own GPU process (where "
                                          "software WebGL renders the 3D view) to niceness -8 when it may: "
                                          "a server at 0 then waits behind the renderer on a shared machine. "
-                                         "The processes it starts inherit it (the identification workers "
-                                         "add their +10 to it)")
+                                         "The processes it starts inherit it; the identification workers "
+                                         "run at an absolute niceness of 10 and SCHED_IDLE whatever it is)")
     physics_realtime: bool = Field(True, description="ask for real-time scheduling (SCHED_FIFO, priority 10) "
                                                      "of the physics process; granted only with CAP_SYS_NICE, "
                                                      "else it keeps normal scheduling")

@@ -39,6 +39,8 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 import viser
 
+from sim.units import KNOT
+
 from .craft_mesh import hovercraft_parts
 
 log = logging.getLogger("acv.scene")
@@ -359,7 +361,7 @@ class Scene:
                 c = self.crafts.get(s["id"]) or self._add(s, p)
                 if s["id"] in label_ids:
                     c.label.position = p + LABEL_UP
-                    text = f"{s['name']}  {s['speed'] / 0.514444:.0f} kn"
+                    text = f"{s['name']}  {s['speed'] / KNOT:.0f} kn"
                     if text != c.label_text:
                         c.label.text = text
                         c.label_text = text
