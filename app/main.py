@@ -243,6 +243,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          description="Real-time ACV training simulator: sessions, wind scenarios, live 3D "
                                      "view. Bearer tokens: trainee or instructor.")
     app.state.settings = settings
+    from .core.bodies import BodyGuard
+    app.add_middleware(BodyGuard)       # issue 22: the token before the body; bodies capped and timed
     install_error_handlers(app)
     include_routers(app)
     install_openapi(app)

@@ -68,6 +68,26 @@ class Settings(BaseModel):
     upload_max_s: float = Field(600.0, gt=0.0, le=86400.0,
                                 description="longest an upload's whole body may take to arrive [s]: "
                                             "then 408 and the upload is dropped")
+    max_json_bytes: int = Field(
+        256 * 1024, ge=1024, le=64 * 1024 * 1024,
+        description="largest accepted request body other than a trial upload [bytes]: 413 beyond it, "
+                    "before it is read when its Content-Length says so. 256 KiB: the largest valid "
+                    "exercise definition (every list at its longest, every string at its longest) "
+                    "is 105 KiB pretty-printed with 4 spaces (60 KiB compact), every other body a few KiB")
+    json_body_timeout_s: float = Field(10.0, gt=0.0, le=600.0,
+                                       description="longest a request body other than a trial upload may "
+                                                   "take to arrive [s]: then 408 and the connection is closed "
+                                                   "(256 KiB in 10 s is 26 KB/s)")
+    max_bodies_per_client: int = Field(
+        16, ge=1, le=100000,
+        description="request bodies (JSON and uploads) arriving at once from one client address; more get "
+                    "429 at once. Behind a proxy every client has the proxy's address")
+    max_exercises: int = Field(200, ge=1, le=100000,
+                               description="uploaded exercises kept at once (the shipped ones not counted); "
+                                           "more get 409 until some are deleted")
+    max_trials: int = Field(1000, ge=1, le=1000000,
+                            description="trial logs stored at once; more uploads get 409 until some are deleted "
+                                        "(with max_upload_bytes: a bound of the trials' disk use)")
     ident_workers: int = Field(1, ge=1, le=16, description="identification jobs run at once (local worker processes; "
                                                             "with dask_scheduler: the cluster's worker threads)")
     ident_queue_size: int = Field(8, ge=1, le=1000,

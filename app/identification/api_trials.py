@@ -25,6 +25,7 @@ from starlette.requests import ClientDisconnect
 from sim.triallog import TrialLogError
 
 from ..core.auth import Role, require_any, require_instructor
+from ..core.bodies import own_body_limits
 from ..core.paging import PAGE_HEADERS, Page, page, paged_query
 from .trials import TrialStore, TrialTooLarge, display_name, error_detail
 
@@ -149,11 +150,18 @@ UPLOAD_DOC = {"requestBody": {"required": True, "content": {"multipart/form-data
 @router.post("/trials", status_code=status.HTTP_201_CREATED, openapi_extra=UPLOAD_DOC,
              responses={408: {"description": "the body stopped arriving (ACV_UPLOAD_TIMEOUT_S) or took too "
                                              "long (ACV_UPLOAD_MAX_S); nothing is kept"},
+                        409: {"description": "the store holds max_trials trials (ACV_MAX_TRIALS)"},
                         413: {"description": "over the upload size cap"},
                         422: {"description": "the file is not a valid trial log: detail, row, column"}})
+@own_body_limits
 async def upload_trial(request: Request, role: Role = Depends(require_instructor)):
     """Upload a trial log; 201 with {id, rows, duration_s, channels, warnings, ...}."""
     ts = trial_store(request)
+    most = request.app.state.settings.max_trials
+    if await asyncio.to_thread(ts.count) >= most:
+        return JSONResponse({"detail": f"the store holds {most} trials, the most it keeps (ACV_MAX_TRIALS): "
+                                       "delete some first (DELETE /api/trials/{id})"},
+                            status_code=409, headers={"Connection": "close"})
     try:
         upload, filename = await receive_file(request, ts, request.app.state.settings.max_upload_bytes)
     except _BadUpload as e:
