@@ -493,6 +493,14 @@ def test_good_names_pass(tmp_path):
         assert check_name(ok) == ok
 
 
+def test_the_refused_ranges_are_those_of_the_unicode_database():
+    from app.core import names
+    import unicodedata
+    if unicodedata.unidata_version != "14.0.0":
+        pytest.skip(f"the ranges are written for Unicode 14.0, this Python has {unicodedata.unidata_version}")
+    assert names.refused_ranges() == names.REFUSED
+
+
 def test_every_name_field_uses_the_one_validator(tmp_path):
     """Every ``name`` and ``label`` property of every request body in the OpenAPI document carries the
     one pattern (app/core/names.py), which the one validator checks."""
@@ -519,9 +527,8 @@ def test_every_name_field_uses_the_one_validator(tmp_path):
         if name.endswith("Out") or name in ("ErrorResponse", "HTTPValidationError", "ValidationError"):
             continue
         walk(sch, name)
-    for expected in ("SessionCreate.name", "Exercise-Input.name", "Marker.name", "Ship.name", "SessionStream.name"):
-        assert any(s == expected or s.startswith(expected.split(".")[0]) and s.endswith(".name") for s in seen), \
-            (expected, seen)
+    for expected in ("SessionCreate.name", "Exercise.name", "Marker.name", "Ship.name", "SessionStream.name"):
+        assert expected in seen, (expected, seen)
     assert any(s.endswith(".label") for s in seen), seen
 
 

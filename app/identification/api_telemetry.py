@@ -25,6 +25,7 @@ from ident.online import SampleError, check_columns, parse_sample
 from ident.options import StreamOptions, options_error_text
 
 from ..core.auth import Role, require_any, require_instructor
+from ..core.names import Name
 from ..training.protocol import CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_UNAUTHORIZED
 from .telemetry import TelemetryHub
 
@@ -69,7 +70,7 @@ class SessionStream(BaseModel):
     """A training session streamed into an identification (its recording's rows at 10 Hz)."""
     model_config = ConfigDict(extra="forbid", strict=True)
     session_id: str = Field(min_length=1, max_length=64, description="a running session (GET /api/sessions)")
-    name: str | None = Field(None, max_length=100, description="the stream's (and trial's) name")
+    name: Name(100, min_length=0) | None = Field(None, description="the stream's (and trial's) name")
     base_model_id: str | None = Field(None, max_length=100, description="the model the filter starts from "
                                                                      "(default 'default')")
     options: StreamOptions = Field(default_factory=StreamOptions,

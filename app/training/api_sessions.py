@@ -22,6 +22,7 @@ from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
 
 from ..core.auth import Role, optional_role, require_any, require_instructor
+from ..core.names import Name
 from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 from .exercises.service import notify
 from .protocol import state_dict
@@ -46,7 +47,8 @@ MAX_START_M = 100_000.0     # a start position at most 100 km from the origin
 
 class SessionCreate(_Body):
     model_id: str | None = Field(None, min_length=1, max_length=64, description="stored model id (default model if omitted)")
-    name: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[^\x00-\x1f<>]+$")
+    name: Name(40) | None = Field(None, description="shown on the pages (app/core/names.py: no control, bidi "
+                                                    "or zero-width characters, no < or >)")
     speed_kn: float = Field(30.0, ge=0.0, le=60.0, allow_inf_nan=False, description="initial speed [kn]")
     heading_deg: float = Field(0.0, ge=0.0, le=360.0, allow_inf_nan=False, description="initial heading [deg from north]")
     x_m: float = Field(0.0, ge=-MAX_START_M, le=MAX_START_M, allow_inf_nan=False,

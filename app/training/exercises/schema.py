@@ -13,6 +13,8 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
+from ...core.names import Name
+
 MAX_M = 100_000.0           # every position at most 100 km from the origin (as a session's start)
 
 Coord = Annotated[float, Field(ge=-MAX_M, le=MAX_M, allow_inf_nan=False)]
@@ -20,10 +22,17 @@ Point = Annotated[list[Coord], Field(min_length=2, max_length=2,
                                      description="[x_m, y_m]: metres north and east of the origin")]
 Deg360 = Annotated[float, Field(ge=0.0, le=360.0, allow_inf_nan=False)]
 Knots = Annotated[float, Field(ge=0.0, le=60.0, allow_inf_nan=False)]
-Seconds = Annotated[float, Field(gt=0.0, le=86400.0, allow_inf_nan=False)]
+# Lower bounds (issue 22): a heading held within 1e-12 deg for 1e-12 s "passed" at once.  The
+# evaluator samples every 0.1 s, the pages show a heading to 1 deg and a speed to 0.1 kn.
+MIN_S = 1.0                 # any time of an exercise: at least 1 s (10 of the evaluator's samples)
+MIN_TOL_DEG = 1.0           # a heading tolerance: at least 1 deg (the heading's display resolution)
+MIN_STOP_KN = 0.5           # "stopped": under at least 0.5 kn (a craft on its cushion never holds 0)
+MIN_CLOSING_KN = 0.5        # a well deck's closing-speed limit: at least 0.5 kn
+Seconds = Annotated[float, Field(ge=MIN_S, le=86400.0, allow_inf_nan=False)]
+TolDeg = Annotated[float, Field(ge=MIN_TOL_DEG, le=90.0, allow_inf_nan=False)]
 Weight = Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)]
 IdStr = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z0-9][a-z0-9_-]*$")]
-Text = Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[^\x00-\x1f<>]+$")]
+Text = Name(80)             # a name or label: app/core/names.py (no control, bidi or zero-width characters)
 
 
 def _integral(v):
@@ -142,7 +151,7 @@ class SpeedObjective(_Objective):
 class HeadingHoldObjective(_Objective):
     type: Literal["heading_hold"]
     heading_deg: Deg360
-    tol_deg: float = Field(gt=0.0, le=90.0, allow_inf_nan=False)
+    tol_deg: TolDeg
     hold_s: Seconds
     min_kn: Knots | None = Field(None, description="the hold counts only at this speed or more")
 
@@ -153,7 +162,7 @@ class StopObjective(_Objective):
     heading_deg: Deg360 = Field(description="the box's long axis, the direction of approach")
     length_m: float = Field(gt=0.0, le=10000.0, allow_inf_nan=False, description="along the axis")
     width_m: float = Field(gt=0.0, le=10000.0, allow_inf_nan=False, description="across the axis")
-    stop_kn: float = Field(2.0, gt=0.0, le=10.0, allow_inf_nan=False, description="stopped: under this speed")
+    stop_kn: float = Field(2.0, ge=MIN_STOP_KN, le=10.0, allow_inf_nan=False, description="stopped: under this speed")
 
 
 class BeachObjective(_Objective):
@@ -161,7 +170,7 @@ class BeachObjective(_Objective):
     a: Point = Field(description="one end of the landing zone on the water's edge")
     b: Point = Field(description="the other end")
     heading_deg: Deg360 = Field(description="the heading to land on")
-    tol_deg: float = Field(gt=0.0, le=90.0, allow_inf_nan=False)
+    tol_deg: TolDeg
     max_kn: Knots = Field(description="land slower than this")
 
     @model_validator(mode="after")
@@ -173,7 +182,7 @@ class BeachObjective(_Objective):
 
 class WellDeckObjective(_Objective):
     type: Literal["well_deck"]
-    max_closing_kn: float = Field(gt=0.0, le=30.0, allow_inf_nan=False,
+    max_closing_kn: float = Field(ge=MIN_CLOSING_KN, le=30.0, allow_inf_nan=False,
                                   description="speed relative to the ship when crossing the stern gate")
 
 
