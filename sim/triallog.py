@@ -242,6 +242,12 @@ def _meta_text(v) -> str:
 def trial_log_to_csv(log: TrialLog) -> str:
     """The log as CSV text: metadata lines, header, rows (degrees at the edge; heading and
     wind direction wrapped to [0, 360); time with 10 significant digits, the rest 7)."""
+    return "".join(iter_trial_log_csv(log))
+
+
+def iter_trial_log_csv(log: TrialLog, rows_per_piece: int = 5000):
+    """``trial_log_to_csv``'s text in pieces: the metadata lines and the header, then the rows,
+    ``rows_per_piece`` at a time (to stream a long log without holding all of its text)."""
     cols: list[tuple[str, np.ndarray, str]] = [("time_s", log.t, "%.10g")]
     if log.x is not None:
         cols += [("x_m", log.x, "%.7g"), ("y_m", log.y, "%.7g")]
@@ -256,16 +262,19 @@ def trial_log_to_csv(log: TrialLog) -> str:
         cols += [("wind_speed_mps", log.wind_speed, "%.7g"),
                  ("wind_from_deg", np.mod(log.wind_from / DEG, 360.0), "%.9g")]
     meta = {"format": FORMAT_NAME, **{k: v for k, v in log.meta.items() if k != "format"}}
-    out = [f"# {_meta_text(k).replace(':', '_')}: {_meta_text(v)}" for k, v in meta.items()]
-    out.append(",".join(c[0] for c in cols))
+    head = [f"# {_meta_text(k).replace(':', '_')}: {_meta_text(v)}" for k, v in meta.items()]
+    head.append(",".join(c[0] for c in cols))
+    yield "\n".join(head) + "\n"
     fmt = ",".join(c[2] for c in cols)
     data = np.column_stack([c[1] for c in cols])
     data = np.where(data == 0.0, 0.0, data)            # no "-0" in the file
-    rows = [fmt % tuple(row) for row in data.tolist()]
-    if not np.all(np.isfinite(data)):                  # a gap in a measured channel: empty cell
-        rows = [_NAN_CELL.sub("", ln) for ln in rows]
-    out += rows
-    return "\n".join(out) + "\n"
+    gaps = not np.all(np.isfinite(data))                # a gap in a measured channel: empty cell
+    step = max(1, int(rows_per_piece))
+    for lo in range(0, len(data), step):
+        rows = [fmt % tuple(row) for row in data[lo:lo + step].tolist()]
+        if gaps:
+            rows = [_NAN_CELL.sub("", ln) for ln in rows]
+        yield "\n".join(rows) + "\n"
 
 
 _NAN_CELL = re.compile(r"(?:(?<=,)|^)nan(?=,|$)")

@@ -374,6 +374,7 @@ def test_track_json_is_built_off_the_event_loop(tmp_path):
     r = run(scenario())
     assert r.status == 200 and json.loads(r.body)["rows"] == n
     turns = ticks[0] - mark["ticks_at_rows"]
+    print(f"loop turns while track.json was made: {turns}")
     assert turns >= 20, f"the loop turned {turns} times while track.json of {n} rows was made"
 
 

@@ -6,17 +6,21 @@ GET /api/recordings/{id}; GET /api/recordings/{id}/events (commands, instructor 
 events; paged, ``?kind=``); GET /api/recordings/{id}/track.csv (a trial log that acv-ident reads);
 GET /api/recordings/{id}/debrief.html (one self-contained file; ``?download=true`` as an attachment);
 track.csv and debrief.html take the token as ``?token=`` too (links);
-GET /api/recordings/{id}/track.json (columns for replay, SI units, ``?step=`` keeps every n-th row);
+GET /api/recordings/{id}/track.json (columns for replay, SI units, at most ``?max_rows=`` rows (20,000 by
+default: a longer track is decimated), ``?step=`` keeps every n-th row, ``?from_s=``/``?to_s=`` a window);
 DELETE /api/recordings/{id} (instructor; 409 while its session runs: end the session first).
 """
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 
+import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi.responses import StreamingResponse
 
-from sim.triallog import trial_log_to_csv
+from sim.triallog import iter_trial_log_csv
 
 from ..core.auth import Role, require_any, require_instructor, require_reader
 from ..core.paging import PAGE_HEADERS, Page, page, set_headers
@@ -71,6 +75,16 @@ def _meta(r: dict) -> dict:
             **({"initial_speed_kn": ini["speed_kn"], "initial_heading_deg": ini["heading_deg"]} if ini else {})}
 
 
+def csv_response(log, filename: str) -> StreamingResponse:
+    """A trial log as a streamed CSV answer: its text made a piece at a time in the threadpool
+    (StreamingResponse runs a plain iterator there), never all at once nor on the event loop."""
+    return StreamingResponse(iter_trial_log_csv(log, CSV_ROWS_PER_PIECE), media_type="text/csv; charset=utf-8",
+                             headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+CSV_ROWS_PER_PIECE = 5000       # rows of CSV text made and sent at a time (about 450 KB)
+
+
 @router.get("/recordings/{recording_id}/track.csv", response_class=Response,
             responses={200: {"content": {"text/csv": {}}, "description": "a trial log (docs/trial-log-format.md)"},
                        409: {"description": "fewer than 2 samples recorded"}})
@@ -78,27 +92,76 @@ async def get_recording_track(recording_id: str, request: Request, role: Role = 
                               last_s: float | None = Query(None, gt=0.0, le=7 * 86400.0, allow_inf_nan=False,
                                                            description="only the last seconds of the track")) -> Response:
     """The recorded track at 10 Hz in the trial-log format: state, actual controls and true wind;
-    it can be uploaded as a trial (POST /api/trials) and identified from."""
+    it can be uploaded as a trial (POST /api/trials) and identified from.  Streamed."""
     r = _recording(request, recording_id)
     log = await asyncio.to_thread(request.app.state.recordings.to_trial_log, recording_id, _meta(r), last_s)
     if log is None:
         raise HTTPException(409, f"recording {recording_id!r} has fewer than 2 samples so far")
-    text = await asyncio.to_thread(trial_log_to_csv, log)
-    return Response(text, media_type="text/csv; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="recording-{recording_id}.csv"'})
+    return csv_response(log, f"recording-{recording_id}.csv")
 
 
-@router.get("/recordings/{recording_id}/track.json")
-async def get_recording_track_json(recording_id: str, request: Request, role: Role = Depends(require_any),
-                                   step: int = Query(1, ge=1, le=1000, description="keep every step-th row")) -> dict:
+TRACK_JSON_ROWS = 20_000        # track.json's rows by default: a 4 h recording (144,000 rows) decimated to 1 in 8
+TRACK_JSON_MAX_ROWS = 200_000   # the most it gives (?max_rows=)
+
+TRACK_JSON_SCHEMA = {"type": "object", "required": ["columns", "rows", "rows_total", "step", *COLUMNS],
+                     "properties": {"columns": {"type": "array", "items": {"type": "string"}},
+                                    "rows": {"type": "integer"}, "rows_total": {"type": "integer"},
+                                    "step": {"type": "integer"},
+                                    **{c: {"type": "array", "items": {"type": ["number", "null"]}} for c in COLUMNS}}}
+
+
+def track_json(rec, recording_id: str, step: int, max_rows: int, from_s: float | None,
+               to_s: float | None) -> bytes:
+    """The track.json answer, encoded (in a worker thread: numpy and json, not the event loop)."""
+    a = rec.array(recording_id)
+    if len(a) and (from_s is not None or to_s is not None):
+        t = a[:, 0]
+        keep = np.ones(len(a), dtype=bool)
+        if from_s is not None:
+            keep &= t >= from_s - 1e-9
+        if to_s is not None:
+            keep &= t <= to_s + 1e-9
+        a = a[keep]
+    n = len(a)
+    if n > max_rows:                         # decimated: every step-th row and the last one
+        step = max(step, math.ceil((n - 1) / (max_rows - 1)))
+    idx = np.arange(0, n, step)
+    if n and idx[-1] != n - 1:
+        idx = np.append(idx, n - 1) if len(idx) < max_rows else np.append(idx[:-1], n - 1)
+    b = np.round(a[idx], 4)
+    out = {"columns": list(COLUMNS), "rows": int(len(idx)), "rows_total": int(n), "step": int(step)}
+    for k, c in enumerate(COLUMNS):
+        col = b[:, k]
+        vals = col.tolist()
+        if not np.all(np.isfinite(col)):
+            vals = [v if math.isfinite(v) else None for v in vals]
+        out[c] = vals
+    return json.dumps(out, separators=(",", ":")).encode()
+
+
+@router.get("/recordings/{recording_id}/track.json", response_class=Response,
+            responses={200: {"content": {"application/json": {"schema": TRACK_JSON_SCHEMA}},
+                             "description": "the columns of the track (decimated to max_rows rows)"}})
+async def get_recording_track_json(
+        recording_id: str, request: Request, role: Role = Depends(require_any),
+        step: int = Query(1, ge=1, le=1000, description="keep every step-th row (at least; more when the "
+                                                       "track has more than max_rows rows)"),
+        max_rows: int = Query(TRACK_JSON_ROWS, ge=2, le=TRACK_JSON_MAX_ROWS,
+                              description="at most this many rows: a longer track is decimated (every "
+                                          "step-th row, the last one kept)"),
+        from_s: float | None = Query(None, ge=0.0, le=1e9, allow_inf_nan=False,
+                                     description="only the rows from this session time on [s]"),
+        to_s: float | None = Query(None, ge=0.0, le=1e9, allow_inf_nan=False,
+                                   description="only the rows up to this session time [s]")) -> Response:
     """The recorded track as columns, for replay: ``t`` [s], ``x``, ``y`` [m north, east], ``psi``
     [rad, continuous], ``u``, ``v`` [m/s], ``r`` [rad/s], ``rudder`` [rad], ``pitch_p``,
-    ``pitch_s`` [-1..1], ``bow`` [-1..1], ``wind_speed`` [m/s], ``wind_from`` [rad]."""
+    ``pitch_s`` [-1..1], ``bow`` [-1..1], ``wind_speed`` [m/s], ``wind_from`` [rad]; ``rows`` in the
+    answer, ``rows_total`` in the window asked for, ``step`` the decimation used.  Made and encoded
+    off the event loop."""
     _recording(request, recording_id)
-    a = await asyncio.to_thread(request.app.state.recordings.array, recording_id)
-    a = a[::step]
-    return {"columns": list(COLUMNS), "rows": len(a),
-            **{c: [round(float(v), 4) if math.isfinite(v) else None for v in a[:, k]] for k, c in enumerate(COLUMNS)}}
+    body = await asyncio.to_thread(track_json, request.app.state.recordings, recording_id, step, max_rows,
+                                   from_s, to_s)
+    return Response(body, media_type="application/json")
 
 
 MAX_DEBRIEF_EVENTS = 5000

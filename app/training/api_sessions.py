@@ -18,7 +18,6 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from sim.triallog import trial_log_to_csv
 from sim.wind import WindEvent, WindScenario
 
 from ..core.auth import Role, optional_role, require_any, require_instructor
@@ -274,9 +273,8 @@ async def get_session_track(session_id: str, request: Request,
     log = None if rid is None else await asyncio.to_thread(rec.to_trial_log, rid, {**meta, "recording_id": rid}, last_s)
     if log is None:
         raise HTTPException(409, f"session {session_id!r} has fewer than 2 recorded samples so far; try again in a moment")
-    text = await asyncio.to_thread(trial_log_to_csv, log)
-    return Response(text, media_type="text/csv; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="track-{session_id}.csv"'})
+    from .api_recordings import csv_response
+    return csv_response(log, f"track-{session_id}.csv")
 
 
 class ViewFollow(_Body):
