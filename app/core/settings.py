@@ -82,9 +82,11 @@ class Settings(BaseModel):
         16, ge=1, le=100000,
         description="request bodies (JSON and uploads) arriving at once from one client address; more get "
                     "429 at once. Behind a proxy every client has the proxy's address")
-    max_exercises: int = Field(200, ge=1, le=100000,
+    max_exercises: int = Field(100, ge=1, le=100000,
                                description="uploaded exercises kept at once (the shipped ones not counted); "
-                                           "more get 409 until some are deleted")
+                                           "more get 409 until some are deleted. 100: with the shipped ones "
+                                           "they fit in one page of GET /api/exercises (200), which the "
+                                           "instructor page reads")
     max_trials: int = Field(1000, ge=1, le=1000000,
                             description="trial logs stored at once; more uploads get 409 until some are deleted "
                                         "(with max_upload_bytes: a bound of the trials' disk use)")

@@ -1,6 +1,6 @@
 """REST for exercises and the instructor's control of a running session (docs/protocol.md).
 
-GET /api/exercises (any role) -> [{id, name, briefing, source}]; GET /api/exercises/{id} (any role)
+GET /api/exercises (any role; paged) -> [{id, name, briefing, source}]; GET /api/exercises/{id} (any role)
 -> the definition (docs/exercises.md); POST /api/exercises (instructor) uploads one (strict schema:
 a 422 names the field); DELETE /api/exercises/{id} (instructor, uploads only).
 GET /api/sessions/{id}/score (any role, or the session's ?control=) -> {total, finished, objectives}.
@@ -20,6 +20,7 @@ from pydantic import Field, model_validator
 from sim.wind import WindScenario
 
 from ..core.auth import Role, optional_role, require_any, require_instructor
+from ..core.paging import PAGE_HEADERS, Page, page, paged_list
 from .api_sessions import MAX_START_M, _Body, _session
 from .exercises.schema import Exercise
 from .exercises.service import ExerciseExists, notify, recording_event
@@ -32,10 +33,12 @@ def _service(request: Request):
     return request.app.state.exercises
 
 
-@router.get("/exercises")
-def list_exercises(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    """Every exercise, shipped ones first: ``{id, name, briefing, source}`` (source "shipped" or "uploaded")."""
-    return _service(request).list()
+@router.get("/exercises", responses={200: {"headers": PAGE_HEADERS}})
+def list_exercises(request: Request, response: Response, role: Role = Depends(require_any),
+                   p: Page = Depends(page)) -> list[dict]:
+    """Every exercise, shipped ones first: ``{id, name, briefing, source}`` (source "shipped" or
+    "uploaded"), a page at a time (``?limit=``, ``?offset=``)."""
+    return paged_list(_service(request).list(), p, request, response)
 
 
 @router.get("/exercises/{exercise_id}")
@@ -50,7 +53,8 @@ def get_exercise(exercise_id: str, request: Request, role: Role = Depends(requir
 
 
 @router.post("/exercises", status_code=status.HTTP_201_CREATED,
-             responses={409: {"description": "an exercise with that id exists (shipped or uploaded)"}})
+             responses={409: {"description": "an exercise with that id exists (shipped or uploaded), or "
+                                             "max_exercises are stored (ACV_MAX_EXERCISES)"}})
 async def post_exercise(body: Exercise, request: Request, role: Role = Depends(require_instructor)) -> dict:
     """Upload an exercise definition (docs/exercises.md).  Its ``model_id``, when given, must be a
     stored model (422 otherwise)."""
@@ -60,7 +64,7 @@ async def post_exercise(body: Exercise, request: Request, role: Role = Depends(r
         except UnknownModel as e:
             raise HTTPException(422, f"invalid request: body.model_id: {e}") from None
     try:
-        _service(request).add(body)
+        _service(request).add(body, request.app.state.settings.max_exercises)
     except ExerciseExists as e:
         raise HTTPException(409, str(e)) from None
     return {**body.model_dump(mode="json"), "source": "uploaded"}

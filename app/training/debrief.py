@@ -6,6 +6,11 @@ gates and lines when it has any), speed over ground, heading and course over gro
 rudder, propeller pitch and bow thruster against time, the instructor's actions and the score
 events on a list, and the objectives with their score.  ``track`` is the recording's array in
 ``app.training.recorder.COLUMNS`` order (SI); the page shows knots and degrees, and says so.
+
+Bounded (issue 22: a 4 h debrief was a 15.2 MiB file): each time plot is decimated to its
+resolution (``PLOT_BUCKETS`` columns, each keeping its smallest and largest value, so that a spike
+stays), the plan to ``PLAN_POINTS`` points, the event marks to one per pixel column; the summary
+figures are of every row.  The events table is bounded by the caller (MAX_DEBRIEF_EVENTS).
 """
 from __future__ import annotations
 
@@ -41,8 +46,45 @@ def _path(xs, ys, fx, fy) -> str:
     return pts
 
 
+PLOT_BUCKETS = 600          # a plot's columns (about its width in pixels): each keeps its min and max
+PLAN_POINTS = 4000          # the most points of the track on the plan
+
+
+def envelope(t: np.ndarray, s: np.ndarray, buckets: int = PLOT_BUCKETS) -> tuple[np.ndarray, np.ndarray]:
+    """A series decimated for a plot ``buckets`` columns wide: the smallest and the largest value of
+    each column, at the column's middle time (so a spike stays in the plot); a short series as it is."""
+    n = len(t)
+    if n <= 2 * buckets:
+        return t, s
+    edges = np.linspace(0, n, buckets + 1).astype(int)[:-1]
+    with np.errstate(all="ignore"):
+        lo, hi = np.fmin.reduceat(s, edges), np.fmax.reduceat(s, edges)
+    ends = np.append(edges[1:], n) - 1
+    mid = 0.5 * (t[edges] + t[ends])
+    return np.repeat(mid, 2), np.column_stack([lo, hi]).ravel()
+
+
+def _event_marks(events: list[dict], t0: float, t1: float, fx) -> list[str]:
+    """One mark per pixel column that has instructor actions or score events (their kinds and
+    times in its title), so that thousands of events do not make thousands of lines."""
+    cols: dict[int, list[dict]] = {}
+    for ev in events:
+        if ev["kind"] != "command" and t0 <= ev["t_s"] <= t1:
+            cols.setdefault(int(round(fx(ev["t_s"]))), []).append(ev)
+    out = []
+    for x, evs in cols.items():
+        what = ", ".join(f"{e['kind']} at {e['t_s']:.1f} s" for e in evs[:3]) + (f" and {len(evs) - 3} more"
+                                                                              if len(evs) > 3 else "")
+        out.append(f'<line x1="{x}" x2="{x}" y1="16" y2="{H - 22}" class="ev"><title>{_e(what)}</title></line>')
+    return out
+
+
 def _series_svg(title: str, unit: str, t: np.ndarray, series: list[tuple[str, np.ndarray]],
                 events: list[dict]) -> str:
+    if len(t) > 2 * PLOT_BUCKETS:            # decimated to the plot's resolution (the extremes kept)
+        dec = [envelope(t, s) for _, s in series]
+        t = dec[0][0]
+        series = [(name, d[1]) for (name, _), d in zip(series, dec)]
     vals = np.concatenate([s for _, s in series]) if series else np.zeros(1)
     vals = vals[np.isfinite(vals)]
     lo, hi = (float(vals.min()), float(vals.max())) if len(vals) else (0.0, 1.0)
@@ -59,10 +101,7 @@ def _series_svg(title: str, unit: str, t: np.ndarray, series: list[tuple[str, np
                    f'<text x="{PAD - 4}" y="{fy(v) + 4:.1f}" class="l" text-anchor="end">{v:g}</text>')
     for v in _ticks(t0, t1, 6):
         out.append(f'<text x="{fx(v):.1f}" y="{H - 6}" class="l" text-anchor="middle">{v:g}</text>')
-    for ev in events:
-        if ev["kind"] != "command" and t0 <= ev["t_s"] <= t1:
-            out.append(f'<line x1="{fx(ev["t_s"]):.1f}" x2="{fx(ev["t_s"]):.1f}" y1="16" y2="{H - 22}" class="ev">'
-                       f'<title>{_e(ev["kind"])} at {ev["t_s"]:.1f} s</title></line>')
+    out += _event_marks(events, t0, t1, fx)
     for k, (name, s) in enumerate(series):
         out.append(f'<polyline class="s" stroke="{COLOURS[k % len(COLOURS)]}" points="{_path(t, s, fx, fy)}">'
                    f'<title>{_e(name)}</title></polyline>')
@@ -117,7 +156,8 @@ def _plan_svg(a: np.ndarray, exercise: dict | None) -> str:
     for name, p, q in lines:
         out.append(f'<line x1="{fx(p[1]):.1f}" y1="{fy(p[0]):.1f}" x2="{fx(q[1]):.1f}" y2="{fy(q[0]):.1f}" '
                    f'class="scenery"><title>{_e(name)}</title></line>')
-    pts = " ".join(f"{fx(e):.1f},{fy(n):.1f}" for n, e in zip(x, y))
+    keep = np.unique(np.append(np.linspace(0, len(x) - 1, min(len(x), PLAN_POINTS)).astype(int), len(x) - 1))
+    pts = " ".join(f"{fx(e):.1f},{fy(n):.1f}" for n, e in zip(x[keep], y[keep]))
     out.append(f'<polyline class="s track" stroke="#c2185b" points="{pts}"/>')
     out.append(f'<circle cx="{fx(y[0]):.1f}" cy="{fy(x[0]):.1f}" r="4" class="start"><title>start</title></circle>'
                f'<circle cx="{fx(y[-1]):.1f}" cy="{fy(x[-1]):.1f}" r="4" class="end"><title>end</title></circle></svg>')

@@ -133,12 +133,17 @@ class ExerciseService:
             return None
         return Exercise.model_validate(json.loads(r["definition_json"])), "uploaded"
 
-    def add(self, ex: Exercise) -> None:
+    def add(self, ex: Exercise, most: int | None = None) -> None:
+        """Store an uploaded exercise; ExerciseExists for a taken id or when ``most`` uploaded
+        exercises are stored already (setting max_exercises)."""
         if ex.id in self.library:
             raise ExerciseExists(f"exercise id {ex.id!r} is a shipped exercise: choose another id")
         with self.store.transaction() as db:
             if db.execute("SELECT 1 FROM exercises WHERE id = ?", (ex.id,)).fetchone():
                 raise ExerciseExists(f"an uploaded exercise {ex.id!r} exists: delete it first or choose another id")
+            if most is not None and db.execute("SELECT COUNT(*) FROM exercises").fetchone()[0] >= most:
+                raise ExerciseExists(f"{most} uploaded exercises are stored, the most kept (ACV_MAX_EXERCISES): "
+                                     "delete one first (DELETE /api/exercises/{id})")
             db.execute("INSERT INTO exercises (id, definition_json, created_at) VALUES (?, ?, ?)",
                        (ex.id, ex.model_dump_json(), time.time()))
 
