@@ -391,6 +391,53 @@ def test_track_csv_is_streamed(tmp_path):
     assert r.body.decode() == whole                       # the same bytes as before
 
 
+def test_a_real_server_answers_while_tracks_are_fetched(tmp_path):
+    """Two clients loop on a 4 h recording's whole track.json while a trainee steers: the commands
+    are acknowledged and /api/health answers (the figures: python bench/bench_track_loop.py)."""
+    import threading
+    from websockets.sync.client import connect
+    from bench.bench_track_loop import write_recording
+    data = tmp_path / "data"
+    data.mkdir()
+    rid = write_recording(data)
+    with running_server(data, viser=False) as srv:
+        s = httpx.post(srv.url("/api/sessions"), json={"name": "steer"}, headers=srv.headers("trainee"),
+                       timeout=30).json()
+        stop, fetched, errors = threading.Event(), [0], []
+
+        def fetch():
+            try:
+                with httpx.Client(timeout=120, headers=srv.headers("trainee")) as c:
+                    while not stop.is_set():
+                        r = c.get(srv.url(f"/api/recordings/{rid}/track.json?max_rows=200000"))
+                        assert r.status_code == 200 and r.json()["rows"] == 144000
+                        fetched[0] += 1
+            except Exception as e:      # noqa: BLE001 -- reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=fetch) for _ in range(2)]
+        for th in threads:
+            th.start()
+        acked = 0
+        try:
+            with connect(srv.ws_url(f"/ws/sessions/{s['id']}?token={s['control_token']}"), open_timeout=10) as ws:
+                for seq in range(1, 11):
+                    ws.send(json.dumps({"type": "command", "seq": seq, "rudder_deg": seq % 3}))
+                    while True:
+                        m = json.loads(ws.recv(timeout=60))
+                        if m.get("type") == "state" and m.get("ack_seq", -1) >= seq:
+                            acked += 1
+                            break
+                    assert httpx.get(srv.url("/api/health"), timeout=60).status_code == 200
+                    time.sleep(0.3)
+        finally:
+            stop.set()
+            for th in threads:
+                th.join()
+    assert not errors, errors
+    assert acked == 10 and fetched[0] >= 2, (acked, fetched[0])
+
+
 def test_iter_trial_log_csv_gives_the_same_text():
     from sim.triallog import TrialLog, iter_trial_log_csv, trial_log_to_csv
     t = 0.1 * np.arange(12345)

@@ -53,7 +53,7 @@ DESCRIPTIONS = {
     413: "the body is larger than the limit",
     415: "the body is not of a type this route reads",
     422: "the request is well-formed but invalid: 'detail' says what and where",
-    429: "a limit was reached (queue, sessions, rate): try again later",
+    429: "a limit was reached (queue, sessions, rate, request bodies arriving at once): try again later",
     503: "the service is not ready for this yet",
 }
 
@@ -108,7 +108,7 @@ def error_codes(route: APIRoute, method: str, path: str | None = None) -> set[in
     if has_params:
         codes.add(422)
     if route.body_field is not None or method in ("POST", "PUT", "PATCH"):
-        codes |= {400, 422}
+        codes |= {400, 422, 408, 413, 429}     # 408/413/429: the body guard (app/core/bodies.py)
     codes |= set(EXTRA_CODES.get(f"{method} {path or route.path_format}", ()))
     return codes
 
