@@ -96,7 +96,7 @@ def phase(srv, sid: str, token: str, path: str | None, seconds: float) -> dict:
             ws.send(json.dumps({"type": "command", "seq": seq, "rudder_deg": 5.0 * (seq % 3)}))
             while True:
                 m = json.loads(ws.recv(timeout=30))
-                if m.get("type") == "state" and m.get("ack_seq", -1) >= seq:
+                if m.get("type") == "state" and (m.get("ack_seq") or -1) >= seq:
                     acks.append(time.perf_counter() - t0)
                     break
             time.sleep(0.2)

@@ -425,7 +425,7 @@ def test_a_real_server_answers_while_tracks_are_fetched(tmp_path):
                     ws.send(json.dumps({"type": "command", "seq": seq, "rudder_deg": seq % 3}))
                     while True:
                         m = json.loads(ws.recv(timeout=60))
-                        if m.get("type") == "state" and m.get("ack_seq", -1) >= seq:
+                        if m.get("type") == "state" and (m.get("ack_seq") or -1) >= seq:
                             acked += 1
                             break
                     assert httpx.get(srv.url("/api/health"), timeout=60).status_code == 200
