@@ -47,7 +47,8 @@ def auth(role: str | None) -> list[tuple[bytes, bytes]]:
 
 
 async def call(app, method: str, path: str, headers=(), chunks=(), content_length: int | None = None,
-               hang: bool = False, client=CLIENT_A, query: str = "", disconnect: asyncio.Event | None = None):
+               hang: bool = False, client=CLIENT_A, query: str = "", disconnect: asyncio.Event | None = None,
+               pause: bool = True):
     """One request through the ASGI app.  ``chunks``: the body's pieces (an iterable, read lazily);
     ``hang``: after them the body never ends (a slow client).  Returns status, headers, body, the
     number of body messages of the answer and how many body bytes the app took from the client."""
@@ -67,7 +68,8 @@ async def call(app, method: str, path: str, headers=(), chunks=(), content_lengt
                 out.bytes_read += len(cur)
                 more = nxt is not None or hang
                 done_body = not more
-                await asyncio.sleep(0)
+                if pause:                 # the piece comes later (else: it was there already, as
+                    await asyncio.sleep(0)    # a small body is when the request starts)
                 return {"type": "http.request", "body": cur, "more_body": more}
             if not hang:
                 done_body = True
@@ -233,6 +235,20 @@ def test_slow_bodies_at_once_from_one_client_are_capped(tmp_path):
     assert third.bytes_read == 0 and third.headers.get("connection") == "close"
     assert other.status == 201, other.body               # another client is not held up
     assert again.status == 201, again.body               # the slots are given back
+
+
+def test_a_burst_of_quick_bodies_from_one_client_is_not_refused(tmp_path):
+    """The cap is of bodies still arriving: 40 small requests at once, each body there when its
+    request starts (as uvicorn has it), are all taken with a cap of 2."""
+    app = with_exercises(make_app(tmp_path, max_bodies_per_client=2), tmp_path)
+    h = auth("instructor") + [(b"content-type", b"application/json")]
+
+    async def burst():
+        return await asyncio.gather(*[call(app, "POST", "/api/exercises", h, json_body(exercise(f"b{k}")),
+                                           pause=False) for k in range(40)])
+
+    got = run(burst())
+    assert [r.status for r in got] == [201] * 40, [r.status for r in got]
 
 
 def test_a_small_body_with_the_token_still_works(tmp_path):

@@ -213,7 +213,7 @@ class BodyGuard:
         parts, total = [], 0
         while True:
             try:
-                msg = await asyncio.wait_for(receive(), timeout=max(0.0, deadline - loop.time()))
+                msg = await _within(receive(), deadline - loop.time())
             except asyncio.TimeoutError:
                 return await _answer(send, 408, f"the request body did not arrive within {limit_s:g} s "
                                                 f"(ACV_JSON_BODY_TIMEOUT_S); nothing was done")
@@ -238,6 +238,17 @@ class BodyGuard:
             return await receive()
 
         await self.app(scope, replay, send)
+
+
+async def _within(awaitable, seconds: float):
+    """``await awaitable`` within ``seconds`` (asyncio.TimeoutError after).  asyncio.timeout (3.11)
+    does not suspend when the awaitable is ready, as a body already received is: a quick body then
+    holds its per-client slot without the event loop turning, so bursts of quick requests are never
+    counted as bodies arriving at once."""
+    if hasattr(asyncio, "timeout"):
+        async with asyncio.timeout(max(0.0, seconds)):
+            return await awaitable
+    return await asyncio.wait_for(awaitable, timeout=max(0.0, seconds))
 
 
 def _closing(send, body_done):
