@@ -111,6 +111,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--phase-s", type=float, default=15.0)
     p.add_argument("--no-record", action="store_true")
+    p.add_argument("--record-name", default="track-loop", help="section of docs/benchmarks.md")
     a = p.parse_args(argv)
     load0 = os.getloadavg()
     rows = []
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
     print(body)
     if not a.no_record:
         from bench._record import record
-        record("track-loop", body, "python bench/bench_track_loop.py " + " ".join(argv or sys.argv[1:]))
+        record(a.record_name, body, "python bench/bench_track_loop.py " + " ".join(argv or sys.argv[1:]))
     return 0
 
 

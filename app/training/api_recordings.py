@@ -129,14 +129,24 @@ def track_json(rec, recording_id: str, step: int, max_rows: int, from_s: float |
     if n and idx[-1] != n - 1:
         idx = np.append(idx, n - 1) if len(idx) < max_rows else np.append(idx[:-1], n - 1)
     b = np.round(a[idx], 4)
-    out = {"columns": list(COLUMNS), "rows": int(len(idx)), "rows_total": int(n), "step": int(step)}
+    head = {"columns": list(COLUMNS), "rows": int(len(idx)), "rows_total": int(n), "step": int(step)}
+    parts = [json.dumps(head, separators=(",", ":"))[:-1]]
     for k, c in enumerate(COLUMNS):
         col = b[:, k]
-        vals = col.tolist()
-        if not np.all(np.isfinite(col)):
-            vals = [v if math.isfinite(v) else None for v in vals]
-        out[c] = vals
-    return json.dumps(out, separators=(",", ":")).encode()
+        finite = bool(np.all(np.isfinite(col)))
+        pieces = []
+        # json.dumps is one C call that keeps the GIL: a column of 144,000 numbers at once held the
+        # event loop for hundreds of ms; JSON_PIECE numbers at a time let it in between
+        for lo in range(0, len(col), JSON_PIECE):
+            vals = col[lo:lo + JSON_PIECE].tolist()
+            if not finite:
+                vals = [v if math.isfinite(v) else None for v in vals]
+            pieces.append(json.dumps(vals, separators=(",", ":"))[1:-1])
+        parts.append(f',"{c}":[' + ",".join(p for p in pieces if p) + "]")
+    return ("".join(parts) + "}").encode()
+
+
+JSON_PIECE = 2000               # numbers encoded at a time by track_json (about 1 ms of the GIL each)
 
 
 @router.get("/recordings/{recording_id}/track.json", response_class=Response,
