@@ -222,6 +222,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                      "view. Bearer tokens: trainee or instructor.")
     app.state.settings = settings
     app.add_middleware(ContentSecurityPolicy)      # every HTML answer (app/core/csp.py)
+    from .core.bodies import BodyGuard
+    app.add_middleware(BodyGuard)       # issue 22: the token before the body; bodies capped and timed
     install_error_handlers(app)
     include_routers(app)
     install_openapi(app)
