@@ -58,3 +58,25 @@ def test_a_free_session_without_score_and_an_empty_track():
     rec = {**REC, "exercise": None, "score": None, "end_reason": None}
     h = debrief_html(rec, np.empty((0, len(COLUMNS))), [])
     assert "No exercise score" in h and "Fewer than 2 samples" in h and "still running" in h
+
+
+def _plot(h, name_start):
+    m = re.search(r'<svg class="plot" data-name="' + re.escape(name_start) + r'.*?</svg>', h)
+    assert m, f"no plot {name_start!r}"
+    return m.group(0)
+
+
+def test_drift_has_the_sign_of_docs_model_md():
+    """docs/model.md: drift = atan2(-v, u) = heading - course over ground (issue 23.5).  The track
+    slides to port (v = -1 m/s at u = 15 m/s): drift +3.8 deg, the course 3.8 deg left of the
+    heading (10 deg): 6.2 deg."""
+    h = debrief_html(REC, track(), [], EXERCISE)
+    want = math.degrees(math.atan2(1.0, 15.0))
+    svg = _plot(h, "drift angle")
+    assert "heading minus course" in svg
+    ticks = [float(v) for v in re.findall(r'class="l" text-anchor="end">(-?[0-9.e+-]+)</text>', svg)]
+    assert ticks and min(ticks) > 0 and min(ticks) <= want <= max(ticks), (ticks, want)
+    # the course over ground is heading - drift: its plot's ticks reach down to 6.2, not up to 13.8
+    cog = _plot(h, "heading and course")
+    ticks = [float(v) for v in re.findall(r'class="l" text-anchor="end">(-?[0-9.e+-]+)</text>', cog)]
+    assert min(ticks) < 10.0 - want + 1.0 and max(ticks) < 10.0 + 1.0, ticks

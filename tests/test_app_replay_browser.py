@@ -78,6 +78,12 @@ def test_replay_overlays_plays_and_seeks(browser, two_runs, tmp_path):
     assert all(abs(t - 4.0) <= 0.15 for t in t_cells), t_cells
     rudders = sorted(float(rows.nth(k).locator("td").nth(6).inner_text()) for k in range(2))
     assert abs(rudders[0]) < 0.5 and rudders[1] > 10.0, rudders
+    # drift with the sign of docs/model.md (heading - course, atan2(-v, u)): + in the starboard
+    # turn, as the conning display and the state message give it (issue 23.5)
+    drifts = {float(rows.nth(k).locator("td").nth(6).inner_text()): float(rows.nth(k).locator("td").nth(5).inner_text())
+              for k in range(2)}
+    assert drifts[max(drifts)] > 0.5 and abs(drifts[min(drifts)]) < 0.5, drifts
+    assert "-0.0" not in page.locator("#readout").inner_text()
     # the instructor's wind change is on the list and the timeline
     assert "wind" in page.locator("#actions").inner_text()
     shot = tmp_path / "replay.png"

@@ -172,15 +172,15 @@ def debrief_html(rec: dict, track: np.ndarray, events: list[dict], exercise: dic
         sog = np.hypot(u, v) / KN
         hdg = np.degrees(psi)                      # continuous across north (the recording's psi)
         hdg -= 360.0 * math.floor(float(np.nanmin(hdg)) / 360.0)     # the lowest in [0, 360)
-        drift = np.degrees(np.arctan2(v, u))
-        cog = hdg + drift
+        drift = np.degrees(np.arctan2(-v, u))      # docs/model.md: heading - course over ground
+        cog = hdg - drift
         parts.append("<h2>Track and time histories</h2><div class='grid'>")
         parts.append(_plan_svg(a, exercise))
         parts.append("<div>")
         parts.append(_series_svg("speed over ground", "kn", t, [("speed", sog)], events))
         parts.append(_series_svg("heading and course over ground", "deg, continuous across north", t,
                                  [("heading", hdg), ("course over ground", cog)], events))
-        parts.append(_series_svg("drift angle (course minus heading)", "deg", t, [("drift", drift)], events))
+        parts.append(_series_svg("drift angle (heading minus course, + in a starboard turn)", "deg", t, [("drift", drift)], events))
         parts.append(_series_svg("rudder", "deg, + turns to starboard", t,
                                  [("rudder", np.degrees(a[:, _C["rudder"]]))], events))
         parts.append(_series_svg("propeller pitch and bow thruster", "%, + ahead / + starboard", t,
