@@ -309,3 +309,24 @@ def test_stop_in_the_box_passes_and_overrun_fails():
     late = simulate(ex, stop_helm(marker + 150)).score()
     assert late["objectives"][1]["status"] == "failed" and "past the box" in late["objectives"][1]["detail"], late
     assert ok["total"] > late["total"]
+
+
+def test_messages_say_what_happened():
+    """Issue 23.10: a miss under 0.5 m is not "missed by 0 m"; a gate failed for its speed does
+    not say "passed"; a speed just under the limit is not rounded up to it."""
+    ex = Exercise.model_validate(minimal(objectives=[
+        {"id": "g1", "type": "gate", "a": [100, -10], "b": [100, 10]},
+        {"id": "g2", "type": "gate", "a": [200, -10], "b": [200, 10], "min_kn": 20},
+        {"id": "g3", "type": "gate", "a": [300, -10], "b": [300, 10], "max_kn": 20},
+        {"id": "fast", "type": "speed", "min_kn": 25, "within_s": 5}]))
+    ev = Evaluator(ex)
+    d = feed_line(ev, (0, -10.4), (150, -10.4))
+    assert d[0]["detail"] == "gate 1 missed by 0.4 m to port", d[0]["detail"]
+    d = feed_line(ev, (150, 0), (250, 0), kn=19.96)
+    assert d[0]["status"] == "failed" and "passed" not in d[0]["detail"], d[0]["detail"]
+    assert d[0]["detail"] == "gate 2 failed: crossed at 19.9 kn, under the 20 kn asked for", d[0]["detail"]
+    d = feed_line(ev, (250, 0), (350, 0), kn=20.02)
+    assert d[0]["detail"] == "gate 3 failed: crossed at 20.1 kn, over the 20 kn limit", d[0]["detail"]
+    d = feed_line(ev, (350, 0), (450, 0), kn=24.97)
+    assert d and d[0]["id"] == "fast" and d[0]["status"] == "failed", d
+    assert "at most 24.9 kn" in d[0]["detail"], d[0]["detail"]

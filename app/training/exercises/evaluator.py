@@ -33,6 +33,25 @@ MISS_RANGE_M = 1000.0          # a gate's line crossed within this of its centre
 MOVING_KN = 5.0                # stop_in_box: the craft must have gone faster than stop_kn + this first
 
 
+def _metres(m: float) -> str:
+    """A distance for a message: whole metres from 10 m, tenths under (a miss of 0.4 m is not
+    "0 m"), "under 0.1" below that."""
+    m = abs(m)
+    if m >= 9.5:
+        return f"{m:.0f}"
+    return f"{m:.1f}" if m >= 0.05 else "under 0.1"
+
+
+def _kn_under(kn: float) -> str:
+    """A speed found under a limit, rounded down to 0.1 kn: never shown equal to (or over) it."""
+    return f"{math.floor(kn * 10 + 1e-9) / 10:.1f}"
+
+
+def _kn_over(kn: float) -> str:
+    """A speed found over a limit, rounded up to 0.1 kn: never shown equal to (or under) it."""
+    return f"{math.ceil(kn * 10 - 1e-9) / 10:.1f}"
+
+
 def _wrap180(d: float) -> float:
     return (d + 180.0) % 360.0 - 180.0
 
@@ -275,20 +294,20 @@ class Evaluator:
         kn = smp.speed / KNOT
         if 0.0 <= s <= 1.0:
             if g.min_kn is not None and kn < g.min_kn:
-                return FAILED, 0.0, f"{o.label} passed at {kn:.1f} kn, under the {g.min_kn:g} kn asked for"
+                return FAILED, 0.0, f"{o.label} failed: crossed at {_kn_under(kn)} kn, under the {g.min_kn:g} kn asked for"
             if g.max_kn is not None and kn > g.max_kn:
-                return FAILED, 0.0, f"{o.label} passed at {kn:.1f} kn, over the {g.max_kn:g} kn limit"
+                return FAILED, 0.0, f"{o.label} failed: crossed at {_kn_over(kn)} kn, over the {g.max_kn:g} kn limit"
             off = (s - 0.5) * width
             score = 100.0 - 50.0 * abs(off) / (width / 2)
             side = _side(smp.x - prev.x, smp.y - prev.y, *_centre(g), px, py)
-            where = "in the middle" if abs(off) < 0.5 else f"{abs(off):.0f} m {side} of its centre"
+            where = "in the middle" if abs(off) < 0.5 else f"{_metres(off)} m {side} of its centre"
             return PASSED, score, f"{o.label} passed {where} at {kn:.1f} kn"
         cx, cy = _centre(g)
         if math.hypot(px - cx, py - cy) > max(MISS_RANGE_M, 5 * width):
             return None                                     # far along its line: not an attempt
         miss = (-s if s < 0 else s - 1.0) * width
         side = _side(smp.x - prev.x, smp.y - prev.y, cx, cy, px, py)
-        return FAILED, 0.0, f"{o.label} missed by {miss:.0f} m to {side}"
+        return FAILED, 0.0, f"{o.label} missed by {_metres(miss)} m to {side}"
 
     def _judge_speed(self, o, sp, prev, smp):
         kn = smp.speed / KNOT
@@ -338,11 +357,11 @@ class Evaluator:
                                    f"its centre and {abs(ac):.0f} m to {'starboard' if ac > 0 else 'port'}")
         parts = []
         if al < -hl:
-            parts.append(f"{-hl - al:.0f} m short of the box")
+            parts.append(f"{_metres(-hl - al)} m short of the box")
         elif al > hl:
-            parts.append(f"{al - hl:.0f} m past the box")
+            parts.append(f"{_metres(al - hl)} m past the box")
         if abs(ac) > hw:
-            parts.append(f"{abs(ac) - hw:.0f} m to {'starboard' if ac > 0 else 'port'} of it")
+            parts.append(f"{_metres(abs(ac) - hw)} m to {'starboard' if ac > 0 else 'port'} of it")
         return FAILED, 0.0, "stopped " + ", ".join(parts)
 
     def _judge_beach_landing(self, o, bl, prev, smp):
@@ -361,9 +380,9 @@ class Evaluator:
             if math.hypot(px - cx, py - cy) > max(MISS_RANGE_M, 5 * width):
                 return None
             miss = (-s if s < 0 else s - 1.0) * width
-            return FAILED, 0.0, f"landed {miss:.0f} m outside the landing zone"
+            return FAILED, 0.0, f"landed {_metres(miss)} m outside the landing zone"
         if kn > bl.max_kn:
-            return FAILED, 0.0, f"landed at {kn:.1f} kn, over the {bl.max_kn:g} kn limit"
+            return FAILED, 0.0, f"landed at {_kn_over(kn)} kn, over the {bl.max_kn:g} kn limit"
         if abs(herr) > bl.tol_deg:
             return FAILED, 0.0, (f"landed on {smp.heading_deg:03.0f}°, {abs(herr):.0f}° off "
                                  f"{bl.heading_deg:03.0f}° ±{bl.tol_deg:g}°")
@@ -385,7 +404,7 @@ class Evaluator:
                 cross_ac = pac + f * (ac - pac)
                 if abs(cross_ac) <= sp.well_deck.width_m / 2:
                     if closing_kn > wdo.max_closing_kn:
-                        return FAILED, 0.0, (f"entered the well deck at {closing_kn:.1f} kn closing speed, "
+                        return FAILED, 0.0, (f"entered the well deck at {_kn_over(closing_kn)} kn closing speed, "
                                              f"over the {wdo.max_closing_kn:g} kn limit")
                     w["entered_kn"], w["entered_off"] = closing_kn, cross_ac
         if "entered_kn" in w and al >= -L2 + self.craft_length / 2 + 2.0:
@@ -400,13 +419,15 @@ class Evaluator:
             cx, cy = _centre(sp)
             return f"{o.label} not reached ({why}): {math.hypot(cx - smp.x, cy - smp.y):.0f} m from it"
         if sp.type == "speed":
-            return f"{sp.min_kn:g} kn not reached ({why}): at most {o.work.get('best_kn', 0.0):.1f} kn"
+            return f"{sp.min_kn:g} kn not reached ({why}): at most {_kn_under(o.work.get('best_kn', 0.0))} kn"
         if sp.type == "heading_hold":
             return (f"{sp.heading_deg:03.0f}° ±{sp.tol_deg:g}° held for at most {o.work.get('best', 0.0):.0f} s "
                     f"of {sp.hold_s:g} s ({why})")
         if sp.type == "stop_in_box":
             al, _ = self._box(sp, smp)
-            return f"not stopped ({why}): {smp.speed / KNOT:.1f} kn, {al:+.0f} m from the box's centre along it"
+            where = ("at the box's centre" if abs(al) < 0.05 else
+                     f"{_metres(al)} m {'past' if al > 0 else 'short of'} the box's centre")
+            return f"not stopped ({why}): {smp.speed / KNOT:.1f} kn, {where}"
         if sp.type == "well_deck":
             return f"not in the well deck ({why})"
         return why
