@@ -53,8 +53,21 @@ const ACV = (() => {
     return `${proto}://${location.host}${path}`;
   }
 
+  // A number to `digits` decimals; "–" when there is none; never "-0" (a value that rounds to 0).
   function fmt(v, digits = 1) {
-    return (typeof v === "number" && isFinite(v)) ? v.toFixed(digits) : "–";
+    if (!(typeof v === "number" && isFinite(v))) return "–";
+    const s = v.toFixed(digits);
+    return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s;
+  }
+  // An angle as a direction, 000-359 (rounded to the degree; 359.6 reads 000).
+  function deg360(v) {
+    if (!(typeof v === "number" && isFinite(v))) return "–";
+    return String(((Math.round(v) % 360) + 360) % 360).padStart(3, "0");
+  }
+  // A signed number: "+3.0", "-3.0", and "0.0" for what rounds to 0.
+  function signed(v, digits = 1) {
+    const s = fmt(v, digits);
+    return (typeof v === "number" && isFinite(v) && Number(s) > 0 ? "+" : "") + s;
   }
 
   function el(tag, attrs = {}, ...children) {
@@ -68,5 +81,5 @@ const ACV = (() => {
     return e;
   }
 
-  return { params, api, viewerUrl, wsUrl, fmt, el };
+  return { params, api, viewerUrl, wsUrl, fmt, deg360, signed, el };
 })();

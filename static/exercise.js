@@ -10,7 +10,7 @@
 const ACVExercise = (() => {
   const el = (...a) => ACV.el(...a);
   const fmt = (v, n = 0) => ACV.fmt(v, n);
-  const deg3 = (v) => (typeof v === "number" ? String(Math.round(((v % 360) + 360) % 360) % 360).padStart(3, "0") : "–");
+  const deg3 = ACV.deg360;
   const side = (v, pos = "stbd", neg = "port") => (v >= 0 ? `${fmt(Math.abs(v))} m ${pos}` : `${fmt(Math.abs(v))} m ${neg}`);
   const ICON = { pending: "○", passed: "✔", failed: "✘" };
 
@@ -135,7 +135,12 @@ const ACVExercise = (() => {
 
   function onMessage(m, ctx) {
     if (!ctx || !ctx.sessionId) return;
-    if (m.type === "hello" && T.sid !== ctx.sessionId) { T.sid = ctx.sessionId; T.ctx = ctx; loadExercise(ctx); }
+    // the hello names the session's exercise (null: a free session, which has no score to ask for)
+    if (m.type === "hello" && T.sid !== ctx.sessionId) {
+      T.sid = ctx.sessionId; T.ctx = ctx;
+      if (m.exercise) loadExercise(ctx);
+      else if (T.panel) { T.panel.remove(); T.panel = null; T.def = null; }
+    }
     else if (m.type === "state") showPaused(!!m.paused);
     else if (m.type === "objective") {
       if (!T.panel && !T.loading) { T.sid = ctx.sessionId; loadExercise(ctx); }

@@ -23,12 +23,12 @@
   const call = (path, opts = {}) => ACV.api(path, { ...opts, token });
 
   function windText(w) {
-    let t = w.speed_mps > 0 ? `${ACV.fmt(w.speed_mps)} m/s from ${ACV.fmt(w.from_deg, 0)}°` : "calm";
+    let t = w.speed_mps > 0 ? `${ACV.fmt(w.speed_mps)} m/s from ${ACV.deg360(w.from_deg)}°` : "calm";
     if (w.gust_speed_mps || w.gust_dir_deg) t += ` ±${ACV.fmt(w.gust_speed_mps)} m/s ±${ACV.fmt(w.gust_dir_deg, 0)}°`;
     return t;
   }
   function eventText(e) {
-    const to = e.speed_mps > 0 ? `${ACV.fmt(e.speed_mps)} m/s from ${ACV.fmt(e.from_deg, 0)}°` : "calm";
+    const to = e.speed_mps > 0 ? `${ACV.fmt(e.speed_mps)} m/s from ${ACV.deg360(e.from_deg)}°` : "calm";
     if (e.starts_in_s > 0) {
       const how = e.kind === "ramp" ? `ramp over ${ACV.fmt(e.ramp_s, 0)} s to` : "step to";
       return `then ${how} ${to} in ${ACV.fmt(e.starts_in_s, 0)} s`;
@@ -41,7 +41,7 @@
   function windCell(s) {
     const st = s.state;
     const title = `blowing at the last step (gusts included): ${ACV.fmt(st.wind_speed_mps)} m/s from ` +
-      `${ACV.fmt(st.wind_from_deg, 0)}°\nscenario applied ${ACV.fmt(s.wind_now.t_s, 0)} s ago: ` +
+      `${ACV.deg360(st.wind_from_deg)}°\nscenario applied ${ACV.fmt(s.wind_now.t_s, 0)} s ago: ` +
       `${windText(s.wind)}, ${s.wind.events.length} event(s)`;
     const now = windText(s.wind_now), next = s.wind_to_come.map(eventText);
     return { title, key: [now, ...next].join("|"),
@@ -122,7 +122,7 @@
       prev = r.tr;
       const st = s.state, c = r.cells;
       c.t.textContent = ACV.fmt(st.t_s, 0); c.speed.textContent = ACV.fmt(st.speed_kn);
-      c.heading.textContent = ACV.fmt(st.heading_deg); c.drift.textContent = ACV.fmt(st.drift_deg);
+      c.heading.textContent = ACV.fmt(st.heading_deg); c.drift.textContent = ACV.signed(st.drift_deg);
       c.watchers.textContent = String(s.watchers);
       r.del.hidden = role !== "instructor";
       const w = windCell(s);

@@ -358,7 +358,7 @@
     svg(s, "text", { x: 62, y: 44, "text-anchor": "end", "font-size": 9, fill: "#3ddc84" }, "stbd ▶");
   }
   const pct = (v) => `${Math.round(Math.abs(v) * 100)} % ${v > 0.005 ? "ahead" : v < -0.005 ? "astern" : ""}`.trim();
-  const signed = (v, d) => (v > 0 ? "+" : "") + ACV.fmt(v, d);
+  const signed = ACV.signed;
   function drawCommand() {
     G.rudCmd.setAttribute("transform", `rotate(${-cmd.rudder_deg * RK} 0 -4)`);
     G.pitch[0].mk.setAttribute("transform", `translate(${G.pitch[0].x},${py(cmd.pitch_port)})`);
@@ -376,22 +376,26 @@
     $("h-rudder-cmd").textContent = f(s.rudder_cmd_deg, 0);
     $("h-pitch").textContent = `${pct(s.pitch_port)} / ${pct(s.pitch_stbd)}`;
     $("h-bow").textContent = `${Math.round(Math.abs(s.bow_thruster) * 100)} % ${s.bow_thruster > 0.005 ? "stbd" : s.bow_thruster < -0.005 ? "port" : ""}`;
-    $("h-drift").textContent = f(s.drift_deg, 1);
+    $("h-drift").textContent = signed(s.drift_deg, 1);      // heading - course (docs/model.md)
     $("h-r").textContent = signed(s.r_degps, 2);
     $("h-rot-min").textContent = `(${signed(s.r_degps * 60, 0)}°/min)`;
-    $("h-wind").textContent = s.wind_speed_mps > 0.05 ? f(s.wind_speed_mps, 1) : "calm, 0";
-    $("h-wind-from").textContent = f(s.wind_from_deg, 0);
-    $("h-wind-rel").textContent = signed(s.wind_rel_deg, 0);
-    $("h-app").textContent = f(s.apparent_wind_mps, 1);
-    $("h-app-rel").textContent = signed(s.apparent_wind_rel_deg, 0);
+    // directions 000-359 (relative ones clockwise from the bow); calm air has none: "calm"
+    const calm = !(s.wind_speed_mps > 0.05), still = !(s.apparent_wind_mps > 0.05);
+    $("h-wind").textContent = calm ? "calm" : f(s.wind_speed_mps, 1);
+    $("h-wind-dir").hidden = calm;
+    $("h-wind-from").textContent = ACV.deg360(s.wind_from_deg);
+    $("h-wind-rel").textContent = ACV.deg360(s.wind_rel_deg);
+    $("h-app").textContent = still ? "calm" : f(s.apparent_wind_mps, 1);
+    $("h-app-dir").hidden = still;
+    $("h-app-rel").textContent = ACV.deg360(s.apparent_wind_rel_deg);
     $("h-t").textContent = f(s.t_s, 1);
     // gauges
     G.card.setAttribute("transform", `rotate(${-s.heading_deg})`);
     G.cog.setAttribute("transform", `rotate(${s.cog_deg})`);
     G.windT.setAttribute("transform", `rotate(${s.wind_from_deg})`);
     G.windT.style.display = s.wind_speed_mps > 0.05 ? "" : "none";
-    G.hdg.textContent = f(s.heading_deg, 0).padStart(3, "0") + "°";
-    G.cogTxt.textContent = `COG ${f(s.cog_deg, 0).padStart(3, "0")}°`;
+    G.hdg.textContent = ACV.deg360(s.heading_deg) + "°";
+    G.cogTxt.textContent = `COG ${ACV.deg360(s.cog_deg)}°`;
     G.relT.setAttribute("transform", `rotate(${s.wind_rel_deg})`);
     G.relT.style.display = s.wind_speed_mps > 0.05 ? "" : "none";
     G.relA.setAttribute("transform", `rotate(${s.apparent_wind_rel_deg}) scale(0.8)`);

@@ -94,7 +94,7 @@ def test_instructor_page_lists_sessions_and_applies_wind(browser, srv, artifacts
     page.get_by_role("button", name="2 m/s from 90°").click()
     wait_for(lambda: all(s["wind"]["speed_mps"] == 2.0 and s["wind"]["from_deg"] == 90.0
                          for s in httpx.get(srv.url("/api/sessions"), headers=srv.headers()).json()))
-    wait_for(lambda: "2.0 m/s from 90°" in page.locator("#sessions").inner_text())
+    wait_for(lambda: "2.0 m/s from 090°" in page.locator("#sessions").inner_text())
     track = page.locator("#sessions tr", has_text="Charlie").locator("a.track")      # the debrief download
     assert "/track.csv?token=" in track.get_attribute("href")
     with page.expect_download() as dl:
@@ -170,3 +170,53 @@ def test_instructor_creates_and_deletes_a_session(browser, srv):
                         "return r.status + ' ' + r.headers.get('content-type') + '\\n' + await r.text(); }", href)
     assert csv.startswith("200 text/csv") and "# manoeuvre: training session Echo" in csv, csv[:200]
     page.close()
+
+
+def test_wind_angles_read_0_to_360_and_calm_says_calm(browser, srv, artifacts_dir):
+    """Issue 23.10: in calm air the conning display showed "calm, 0 m/s from -12°"; directions
+    read 000-359 and never "-0"."""
+    s = httpx.post(srv.url("/api/sessions"), json={"name": "Calm", "heading_deg": 12.0},
+                   headers=srv.headers()).json()
+    page = browser.new_page()
+    page.goto(srv.url(f"/trainee?session={s['id']}&control={s['control_token']}"))
+    wait_js(page, "window.ACVTrainee && window.ACVTrainee.last() !== null", timeout=30)
+    fig = page.locator("#h-wind").locator("xpath=ancestor::figcaption")
+    wait_for(lambda: "calm" in fig.inner_text(), what="calm on the wind gauge", seen=fig.inner_text)
+    text = fig.inner_text()
+    assert "-" not in text and "−" not in text and "from" not in text.split("apparent")[0], text
+    page.screenshot(path=str(artifacts_dir / "trainee-calm.png"))
+    httpx.put(srv.url(f"/api/sessions/{s['id']}/wind"), json={"speed_mps": 8.0, "from_deg": 350.0},
+              headers=srv.headers()).raise_for_status()
+    wait_for(lambda: page.locator("#h-wind-from").inner_text() == "350", what="the wind from 350° T",
+             seen=fig.inner_text)
+    # relative to the bow: from 338° (350 - 12), not -22°
+    wait_for(lambda: page.locator("#h-wind-rel").inner_text() == "338", what="the wind 338° relative",
+             seen=fig.inner_text)
+    text = fig.inner_text()
+    assert "-" not in text and "−" not in text and "calm" not in text, text
+    page.screenshot(path=str(artifacts_dir / "trainee-wind.png"))
+    page.close()
+
+
+def test_no_page_logs_an_error_or_a_failed_request(browser, srv):
+    """Issue 23.11: every page in normal use, without a console error, a failed request or an
+    answer of 400 or more (the free trainee page asked for /score?definition=true: 404)."""
+    T, I = srv.trainee_token, srv.instructor_token
+    pages = [(f"/trainee?token={T}&name=Free", "window.ACVTrainee && window.ACVTrainee.last() !== null"),
+             (f"/trainee?token={T}&exercise=lane", "document.getElementById('exercise') !== null"),
+             (f"/instructor?token={I}", "document.getElementById('status').textContent === 'connected'"),
+             (f"/identify?token={I}", "document.readyState === 'complete'"),
+             (f"/recordings?token={I}", "document.querySelector('#recs tr[data-id]') !== null"),
+             ("/", "document.readyState === 'complete'")]
+    for path, ready in pages:
+        page = browser.new_page(viewport={"width": 1280, "height": 760})
+        bad = []
+        page.on("console", lambda m: bad.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+        page.on("pageerror", lambda e: bad.append(f"page error: {e}"))
+        page.on("requestfailed", lambda r: bad.append(f"failed: {r.url} {r.failure}"))
+        page.on("response", lambda r: bad.append(f"{r.status}: {r.url}") if r.status >= 400 else None)
+        page.goto(srv.url(path))
+        wait_js(page, ready, timeout=30, what=f"{path.split('?')[0]} ready")
+        time.sleep(2.5)                    # the pages' polls and the WebSocket's first messages
+        page.close()                       # (closing ends the WebSocket: not a failed request)
+        assert not bad, (path.split("?")[0], bad)

@@ -77,6 +77,8 @@ class ServerHello(_Msg):
     session_id: str
     name: str
     role: Literal["control", "watch"]
+    exercise: str | None = Field(None, description="the id of the exercise the session runs (GET /api/exercises), "
+                                                   "null for a free session: the page asks for a score only then")
     physics_hz: float
     stream_hz: float
 

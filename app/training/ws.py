@@ -204,7 +204,10 @@ class Connection:
         """Hello, the current state, then the session's states out and commands in until either
         side ends (raises _Close / WebSocketDisconnect as receive_text does)."""
         st = self.st
+        svc = getattr(st, "exercises", None)
+        ex = svc.exercise_of(session.id) if svc is not None else None
         await self.send(ServerHello(session_id=session.id, name=session.name, role=self.role,
+                                    exercise=ex.id if ex is not None else None,
                                     physics_hz=st.settings.physics_hz,
                                     stream_hz=st.settings.stream_hz).model_dump_json())
         await self.send(encode_state(session.snapshot()))
