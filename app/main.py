@@ -48,6 +48,7 @@ def page_links(settings: Settings, tokens, viser_port: int | None, with_tokens: 
     links = {"trainee": f"{base}/trainee{q(tokens.trainee)}",
              "instructor": f"{base}/instructor{q(tokens.instructor)}",
              "identify": f"{base}/identify{q(tokens.instructor)}",
+             "recordings": f"{base}/recordings{q(tokens.instructor)}",
              "api_docs": f"{base}/docs"}
     if viser_port:
         links["viewer"] = f"http://{_display_host(settings.viser_bind)}:{viser_port}/"
@@ -67,7 +68,7 @@ def print_banner(settings: Settings, tokens, viser_port: int | None, restored: i
     links = page_links(settings, tokens, viser_port, with_tokens)
     print("ACV trainer is running" + (f" ({restored} sessions restored)" if restored else ""), flush=True)
     for k, label in (("trainee", "Trainee page   "), ("instructor", "Instructor page"),
-                     ("identify", "Identification "),
+                     ("identify", "Identification "), ("recordings", "Recordings     "),
                      ("viewer", "3D view        "), ("api_docs", "API docs       ")):
         if k in links:
             print(f"  {label} {links[k]}", flush=True)
@@ -223,6 +224,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(ContentSecurityPolicy)      # every HTML answer (app/core/csp.py)
     install_error_handlers(app)
     include_routers(app)
+
+    @app.get("/redoc", include_in_schema=False)
+    def no_redoc() -> None:
+        """No ReDoc (above): a 404 that says where the API docs are, for whoever types the
+        address FastAPI usually serves them at (issue 23.13)."""
+        raise StarletteHTTPException(404, "no ReDoc here (its bundle loads its logo from its vendor's host, "
+                                          "and this service works offline): the API docs are at /docs, "
+                                          "the schema at /openapi.json")
+
     install_openapi(app)
     return app
 

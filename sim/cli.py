@@ -146,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("ident-input", parents=[common], help="identification input",
                    description="Random multi-step rudder with pitch and bow-thruster changes "
                                "(sim.manoeuvres.identification_input), default 300 s.")
+    # listed for --help only: main() hands "acv-sim stream ..." to stream_main before parsing
+    sub.add_parser("stream", add_help=False, help="a simulated sea trial sent to a telemetry endpoint "
+                                                  "(acv-sim stream --help)")
     p.subcommand_parsers = {"zigzag": z, "turn": t, "run": r, "ident-input": i}
     return p
 

@@ -44,7 +44,8 @@ def test_docs_reference_only_this_server(srv):
     for u in refs:                                   # every file the page loads is served here
         a = httpx.get(urljoin(srv.url(page), u))
         assert a.status_code == 200 and a.content, f"{page}: {u} -> {a.status_code}"
-    assert httpx.get(srv.url("/redoc")).status_code == 404     # not half offline: off
+    r = httpx.get(srv.url("/redoc"))                # not half offline: off, and the answer says where the docs are
+    assert r.status_code == 404 and "/docs" in r.json()["detail"], r.text     # (issue 23.13)
 
 
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -72,3 +73,20 @@ def test_docs_render_without_internet(browser, srv):
     assert not blocked, f"{page} tried to reach other hosts: {blocked}"
     assert not errors, errors
     ctx.close()
+
+
+def test_start_up_links_name_every_page_and_the_readme_quotes_them(tmp_path, capsys):
+    """Issue 23.13: the start-up lines left out /recordings; README.md quotes them."""
+    from types import SimpleNamespace
+
+    from app.core.settings import Settings
+    from app.main import print_banner
+    tokens = SimpleNamespace(trainee="<trainee token>", instructor="<instructor token>", source="generated")
+    print_banner(Settings(data_dir=tmp_path / "data", port=8000), tokens, 8081)
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "http://" in ln]
+    pages = {urlparse(re.search(r"https?://[^\s?]+", ln).group(0)).path for ln in lines}
+    assert {"/trainee", "/instructor", "/identify", "/recordings", "/docs"} <= pages, lines
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    for ln in lines:
+        if ":8000/" in ln:
+            assert ln.rstrip() in readme, f"README.md does not quote the start-up line {ln!r}"

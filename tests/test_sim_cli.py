@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -166,3 +167,13 @@ def test_bad_arguments_exit_2_with_a_message(argv, words, tmp_path, capsys):
     assert ei.value.code == 2
     assert "Traceback" not in err and "usage: acv-sim" in err
     assert words in err, err
+
+
+def test_help_lists_every_command(capsys):
+    """Issue 23.13: acv-sim --help did not list stream."""
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for cmd in ("zigzag", "turn", "run", "ident-input", "stream"):
+        assert re.search(rf"^\s+{cmd}\b", out, re.M), f"{cmd} is not in acv-sim --help:\n{out}"
