@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -330,3 +331,43 @@ def test_messages_say_what_happened():
     d = feed_line(ev, (350, 0), (450, 0), kn=24.97)
     assert d and d[0]["id"] == "fast" and d[0]["status"] == "failed", d
     assert "at most 24.9 kn" in d[0]["detail"], d[0]["detail"]
+
+
+def hump_run(tmp_path, idle_s: float):
+    """The hump through the ExerciseService (as a session runs it): idle for idle_s, then full
+    ahead; the evaluator fed at 10 Hz until its first objective (35 kn) is decided."""
+    from types import SimpleNamespace
+
+    from app.core.store import Store
+    from app.training.exercises.service import ExerciseService
+    from conftest import wait_for
+    ex = lib("hump")
+    m = SessionManager(dt=0.1)
+    s = m.create("t", ex.model_id, ex.start.speed_kn, ex.start.heading_deg,
+                 WindScenario.from_dict(ex.wind.model_dump()), x_m=ex.start.x_m, y_m=ex.start.y_m)
+    svc = ExerciseService(SimpleNamespace(store=Store(tmp_path / "acv.sqlite"), sessions=m))
+    svc.attach(s, ex, persist=False)
+    ev = svc.runs[s.id].ev
+    wait_for(lambda: getattr(ev, "reference", None) is not None, timeout=120,
+             what="the hump's full-power reference run")
+    while ev.score()["objectives"][0]["status"] == "pending":
+        ev.update(s.t, *s.x[:5])
+        p = 1.0 if s.t >= idle_s else 0.0
+        s.submit({"pitch_port": p, "pitch_stbd": p})
+        m.step_all()
+    svc.stop() if hasattr(svc, "stop") else None
+    return ev.score()["objectives"][0]
+
+
+def test_the_hump_scores_against_what_the_craft_can_do(tmp_path):
+    """Issue 23.14: with 100 - 50 t/T a full-power run from the start scored 77 (the physics needs
+    about 80 s to 35 kn of the 180 s allowed).  Scored against the time a full-power run takes on
+    the session's model and wind: full power at once scores 100, 20 s of idling first costs
+    50 * 20 / (180 - the full-power time)."""
+    best = hump_run(tmp_path, 0.0)
+    assert best["status"] == "passed" and best["score"] >= 99.0, best
+    late = hump_run(tmp_path, 20.0)
+    took = float(re.search(r"reached (\d+) s", late["detail"]).group(1))
+    perfect = float(re.search(r"full power takes (\d+) s", late["detail"]).group(1))
+    assert 40 < perfect < 120 and took == pytest.approx(perfect + 20, abs=2.5), late
+    assert late["score"] == pytest.approx(100 - 50 * 20 / (180 - perfect), abs=1.5), late

@@ -219,6 +219,9 @@ class Evaluator:
         self.finished = False
         self.collision: str | None = None
         self.start = (exercise.start.x_m, exercise.start.y_m)
+        # what the craft can do (reference.py): the full-power run speed objectives are scored
+        # against; None until the ExerciseService has it (then 100 - 50 t/T, as before)
+        self.reference = None
 
     # -- feeding ------------------------------------------------------------------------------
     def update(self, t: float, x: float, y: float, psi: float, u: float, v: float,
@@ -271,8 +274,13 @@ class Evaluator:
             self.finished = True
         return [o.out() for o in decided]
 
+    def set_reference(self, reference) -> None:
+        """The full-power run (reference.Reference) of this exercise on the session's model."""
+        self.reference = reference
+
     def _activate(self, o: ObjState, smp: Sample) -> None:
         o.active_since = smp.t
+        o.work["from_kn"] = smp.speed / KNOT
         o.detail = "current"
         if o.spec.type == "gate":
             before = self.objs[self.cur - 1].spec if self.cur > 0 else None
@@ -316,8 +324,15 @@ class Evaluator:
             return None
         took = smp.t - o.active_since
         allowed = sp.within_s or max(1.0, self.ex.time_limit_s - o.active_since)
-        score = 100.0 - 50.0 * min(1.0, took / allowed)
-        return PASSED, score, f"{sp.min_kn:g} kn reached {took:.0f} s after it was asked for (t = {smp.t:.0f} s)"
+        # against what the craft can do: the time full power takes from the speed it had when
+        # the objective became current (docs/exercises.md); 100 at that time, 50 at the limit
+        ref = self.reference
+        perfect = min(ref.perfect_s(o.work.get("from_kn", 0.0), sp.min_kn), allowed) if ref is not None else 0.0
+        slack = allowed - perfect
+        score = 100.0 - 50.0 * min(1.0, max(0.0, took - perfect) / slack) if slack > 1e-9 else 100.0
+        how = f"; full power takes {perfect:.0f} s" if ref is not None else ""
+        return PASSED, score, (f"{sp.min_kn:g} kn reached {took:.0f} s after it was asked for "
+                               f"(t = {smp.t:.0f} s{how})")
 
     def _judge_heading_hold(self, o, h, prev, smp):
         w = o.work

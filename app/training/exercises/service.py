@@ -30,6 +30,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from .evaluator import Evaluator
+from .reference import ReferenceCache, full_power
 from .schema import Exercise
 
 log = logging.getLogger("acv.exercises")
@@ -104,6 +105,7 @@ class ExerciseService:
         self._thread: threading.Thread | None = None
         self.rounds = 0
         self.round_s: list[float] = []          # duration of the last rounds (health, benchmarks)
+        self.references = ReferenceCache()      # full-power runs for the speed objectives (reference.py)
 
     def info(self) -> dict:
         """For /api/health: sessions scored, scoring rounds, the last 100 rounds' duration."""
@@ -152,7 +154,28 @@ class ExerciseService:
             self.store.execute("INSERT OR REPLACE INTO session_exercises (session_id, exercise_id, definition_json) "
                                "VALUES (?, ?, ?)", (session.id, exercise.id, exercise.model_dump_json()))
         with self._lock:
-            self.runs[session.id] = _Run(exercise, getattr(session, "epoch", 0), _phase(session.id))
+            run = self.runs[session.id] = _Run(exercise, getattr(session, "epoch", 0), _phase(session.id))
+        self._reference(session, run)
+
+    def _reference(self, session, run: _Run) -> None:
+        """Hand ``run``'s evaluator the full-power run of its exercise on ``session``'s model and
+        wind scenario (reference.py), made in the cache's worker thread: never on the event loop,
+        which calls attach (a kept run is handed over at once)."""
+        ex = run.exercise
+        if not any(o.type == "speed" for o in ex.objectives) or getattr(session, "model", None) is None:
+            return
+        model, wind, dt = session.model, session.wind, float(getattr(session, "dt", 0.02))
+        actuators = getattr(self.st.sessions, "actuators", None)
+        key = (getattr(session, "model_id", None), id(model), ex.model_dump_json(),
+               json.dumps(wind.to_dict(), sort_keys=True), dt)
+
+        def make():
+            return full_power(model, ex, wind, dt, *([actuators] if actuators is not None else []))
+
+        def done(ref):
+            with run.lock:
+                run.ev.set_reference(ref)
+        self.references.request(key, make, done)
 
     def restore(self) -> int:
         """Re-attach the exercises of the sessions the store restored (each starts again)."""
@@ -179,7 +202,9 @@ class ExerciseService:
         with self._lock:
             run = self.runs.get(session.id)
             if run is not None:
-                self.runs[session.id] = _Run(run.exercise, getattr(session, "epoch", 0), run.phase)
+                new = self.runs[session.id] = _Run(run.exercise, getattr(session, "epoch", 0), run.phase)
+        if run is not None:
+            self._reference(session, new)
 
     def score(self, session_id: str) -> dict | None:
         run = self.runs.get(session_id)
@@ -206,6 +231,7 @@ class ExerciseService:
 
     def stop(self) -> None:
         self._stop.set()
+        self.references.stop()
         if self._thread is not None:
             self._thread.join(5)
             self._thread = None
