@@ -106,8 +106,8 @@
       const i = sampleAt(r, R.t), tr = r.tr;
       const cells = i < 0 ? ["–", "–", "–", "–", "–", "–"] : [
         (tr.t[i] - r.t0).toFixed(1), (Math.hypot(tr.u[i], tr.v[i]) / KN).toFixed(1),
-        (((tr.psi[i] * DEG) % 360 + 360) % 360).toFixed(0), ACV.fmt(Math.atan2(-tr.v[i], tr.u[i]) * DEG, 1),
-        (tr.rudder[i] * DEG).toFixed(1), (50 * (tr.pitch_p[i] + tr.pitch_s[i])).toFixed(0)];
+        ACV.deg360(tr.psi[i] * DEG), ACV.signed(Math.atan2(-tr.v[i], tr.u[i]) * DEG, 1),   // drift: heading - course
+        ACV.fmt(tr.rudder[i] * DEG, 1), ACV.fmt(50 * (tr.pitch_p[i] + tr.pitch_s[i]), 0)];
       tb.append(ACV.el("tr", {}, ACV.el("td", {}, swatch(r.colour)),
         ACV.el("td", {}, r.rec.name), ...cells.map((c) => ACV.el("td", { class: "num" }, c))));
     }
