@@ -330,7 +330,9 @@ class Evaluator:
         perfect = min(ref.perfect_s(o.work.get("from_kn", 0.0), sp.min_kn), allowed) if ref is not None else 0.0
         slack = allowed - perfect
         score = 100.0 - 50.0 * min(1.0, max(0.0, took - perfect) / slack) if slack > 1e-9 else 100.0
-        how = f"; full power takes {perfect:.0f} s" if ref is not None else ""
+        if took < 0.5:
+            return PASSED, score, f"{sp.min_kn:g} kn reached at once (t = {smp.t:.0f} s)"
+        how = f"; full power takes {perfect:.0f} s" if perfect >= 0.5 else ""
         return PASSED, score, (f"{sp.min_kn:g} kn reached {took:.0f} s after it was asked for "
                                f"(t = {smp.t:.0f} s{how})")
 
