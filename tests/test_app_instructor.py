@@ -79,7 +79,7 @@ def test_instructor_page_shows_the_wind_that_blows(browser, srv):
     cell = row.locator("td").nth(6)                           # the wind column
     wait_for(lambda: "16.0 m/s from 135°" in cell.inner_text())
     text = cell.inner_text()
-    assert "8.0 m/s from 60°" not in text, text              # not the scenario's base
+    assert "8.0 m/s from 060°" not in text, text              # not the scenario's base
     assert "4.0 m/s from 200°" in text and re.search(r"in 59\d s", text), text   # still to come
     page.close()
     httpx.delete(srv.url(f"/api/sessions/{s['id']}"), headers=srv.headers())
