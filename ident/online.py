@@ -51,6 +51,8 @@ class SampleError(ValueError):
 def check_columns(columns) -> tuple:
     """The stream's columns (trial-log names) in the format's order; SampleError for an unknown
     or missing one."""
+    if not isinstance(columns, (list, tuple)) or not all(isinstance(c, str) for c in columns):
+        raise SampleError("columns must be a list of trial-log column names (strings)", "columns")
     cols = list(columns)
     unknown = [c for c in cols if c not in COLUMNS]
     if unknown:
@@ -89,7 +91,10 @@ def parse_sample(d: dict, columns: tuple, last_t: float | None) -> dict:
             continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise SampleError(f"{c} must be a number, got {type(v).__name__}", c)
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:                   # an integer beyond a float's range (10**400)
+            raise SampleError(f"{c} is not a finite number (too large)", c) from None
         if not math.isfinite(v):
             raise SampleError(f"{c} is not a finite number", c)
         lo, hi = (MEASURED.get(c) or INPUTS.get(c) or WIND.get(c) or (None, None, -1e12, 1e12))[2:]

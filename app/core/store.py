@@ -137,10 +137,22 @@ MIGRATIONS: list[tuple[str, str]] = [
     ("jobs executor", """
         ALTER TABLE jobs ADD COLUMN executor TEXT;
     """),
+    # the telemetry streams (app/identification/telemetry.py): an ended stream leaves the server's
+    # memory and is answered from here (its last estimate, a thinned history and track)
+    ("telemetry streams", """
+        CREATE TABLE telemetry_streams (
+            id           TEXT PRIMARY KEY,
+            trial_id     TEXT NOT NULL,
+            created_at   REAL NOT NULL,
+            state        TEXT NOT NULL,          -- running | ended | broken
+            record_json  TEXT NOT NULL
+        );
+        CREATE INDEX telemetry_streams_created ON telemetry_streams (created_at);
+    """),
 ]
 """(name, SQL) pairs; C2 appended trials, jobs, models; then the jobs' held-out trials, then the
 trials' per-channel sample counts, then the sessions' creator, then the recordings, then the
-sessions' start positions and exercises, then the jobs' executor."""
+sessions' start positions and exercises, then the jobs' executor, then the telemetry streams."""
 
 
 class StoreError(RuntimeError):

@@ -17,7 +17,9 @@ import asyncio
 import json
 import time
 
-from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect, status
+import math
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -25,6 +27,7 @@ from ident.online import SampleError, check_columns, parse_sample
 from ident.options import StreamOptions, options_error_text
 
 from ..core.auth import Role, require_any, require_instructor
+from ..core.paging import PAGE_HEADERS, Page, page, set_headers
 from ..training.protocol import CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_UNAUTHORIZED
 from .telemetry import TelemetryHub
 
@@ -38,17 +41,26 @@ def hub_of(app) -> TelemetryHub:
     return st.telemetry
 
 
-@router.get("/api/telemetry")
-def list_streams(request: Request, role: Role = Depends(require_any)) -> list[dict]:
-    """Every stream since the service started, newest first, with its state and latest estimate."""
+@router.get("/api/telemetry", responses={200: {"headers": PAGE_HEADERS}})
+def list_streams(request: Request, response: Response, p: Page = Depends(page),
+                 role: Role = Depends(require_any)) -> list[dict]:
+    """The streams (running ones live, ended ones from the store), newest first, with their
+    state and latest estimate; paged (``limit``, ``offset``; X-Total-Count, Link)."""
     hub = hub_of(request.app)
-    return [s.public() for s in sorted(hub.streams.values(), key=lambda s: -s.created_at)]
+    total = hub.count()
+    set_headers(response, request, p, total)
+    return hub.page(p.limit, p.offset) if p.offset < total else []
 
 
 @router.get("/api/telemetry/{stream_id}", responses={404: {"description": "no such stream"}})
-def get_stream(stream_id: str, request: Request, role: Role = Depends(require_any)) -> dict:
-    """One stream with its estimate history, track and advice (the live view polls it)."""
-    return _stream(request, stream_id).public(full=True)
+def get_stream(stream_id: str, request: Request, role: Role = Depends(require_any),
+               since: float | None = Query(None, description="stream time [s]: only the history and track "
+                                                             "after it (what a poller has not had yet)")) -> dict:
+    """One stream with its estimate history, track and advice (the live view polls it with
+    ``since``, the stream time of the last estimate it has)."""
+    if since is not None and not math.isfinite(since):
+        raise HTTPException(422, "since: must be a finite stream time in seconds")
+    return _stream(request, stream_id).public(full=True, since=since)
 
 
 @router.post("/api/telemetry/{stream_id}/freeze", responses={404: {"description": "no such stream"},
@@ -77,7 +89,7 @@ class SessionStream(BaseModel):
 
 
 def _stream(request: Request, stream_id: str):
-    st = hub_of(request.app).streams.get(stream_id)
+    st = hub_of(request.app).get(stream_id)
     if st is None:
         raise HTTPException(404, f"no telemetry stream {stream_id[:40]!r}")
     return st
@@ -159,17 +171,55 @@ def identify_stream(stream_id: str, request: Request, role: Role = Depends(requi
 
 
 class _Bucket:
+    """A token bucket: ``rate`` a second, at most ``burst`` at once; ``take(t)`` charges one
+    message that arrived at monotonic time ``t``; ``hold(s)``: ``s`` seconds in which the server,
+    not the client, kept messages waiting (their credit is not capped by ``burst``)."""
+
     def __init__(self, rate: float, burst: float):
         self.rate, self.burst, self.level, self.t = rate, burst, burst, time.monotonic()
+        self.held = 0.0                  # credit of the time the server kept messages waiting
 
-    def take(self) -> bool:
-        now = time.monotonic()
-        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
-        self.t = now
-        if self.level < 1.0:
-            return False
-        self.level -= 1.0
+    def take(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        self.level = min(self.burst, self.level + max(0.0, now - self.t) * self.rate)
+        self.t = max(self.t, now)
+        if self.level >= 1.0:
+            self.level -= 1.0
+            return True
+        if self.held >= 1.0:
+            self.held -= 1.0
+            return True
+        return False
+
+    def hold(self, seconds: float) -> None:
+        self.held = min(self.held + max(0.0, seconds) * self.rate, 60.0 * self.rate)
+
+
+MAX_JSON_DEPTH = 20          # nesting of a message (a sample is 3 deep): deeper is refused, not parsed
+
+
+def _depth_ok(text: str, limit: int = MAX_JSON_DEPTH) -> bool:
+    """Whether the JSON text nests at most ``limit`` deep (brackets outside strings)."""
+    if text.count("[") + text.count("{") <= limit:
         return True
+    depth, in_str, esc = 0, False, False
+    for ch in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == "\\":
+                esc = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            if depth > limit:
+                return False
+        elif ch in "]}":
+            depth -= 1
+    return True
 
 
 @router.websocket("/ws/telemetry")
@@ -182,86 +232,98 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
         await websocket.close(CLOSE_UNAUTHORIZED, "the instructor token is needed (?token=)")
         return
     out: asyncio.Queue = asyncio.Queue(maxsize=1000)
+    inbox: asyncio.Queue = asyncio.Queue(maxsize=max(4, int(2 * lim.max_messages_per_s)))
     st = None
     bucket = _Bucket(lim.max_messages_per_s, 2 * lim.max_messages_per_s)
 
     async def pump():
         while True:
             msg = await out.get()
-            await websocket.send_text(json.dumps(msg))
+            await websocket.send_text(msg if isinstance(msg, str) else json.dumps(msg))
+
+    async def receive():
+        """Every message as it reaches the socket, its rate measured then (not when the handler
+        below gets to it: the filter starting, or the server busy, must not count against the
+        client); the handler's backlog is bounded (inbox), and the time the receiver waits on it
+        is the server's, not the client's."""
+        try:
+            while True:
+                text = await websocket.receive_text()
+                if len(text) > lim.max_message_bytes:
+                    await inbox.put(("close", CLOSE_TOO_BIG, f"message over {lim.max_message_bytes} bytes"))
+                    return
+                if not bucket.take():
+                    await inbox.put(("close", CLOSE_POLICY, f"more than {lim.max_messages_per_s:g} messages a second"))
+                    return
+                if inbox.full():
+                    t_wait = time.monotonic()
+                    await inbox.put(("text", text))
+                    bucket.hold(time.monotonic() - t_wait)
+                else:
+                    inbox.put_nowait(("text", text))
+        except WebSocketDisconnect:
+            await inbox.put(("gone",))
+        except Exception:  # noqa: BLE001 - a transport error: the connection is gone
+            await inbox.put(("gone",))
 
     pump_task = asyncio.create_task(pump())
+    recv_task = asyncio.create_task(receive())
 
     async def error(detail: str, **kw):
         await out.put({"type": "error", "detail": detail, **kw})
 
     try:
         while True:
-            text = await websocket.receive_text()
-            if len(text) > lim.max_message_bytes:
-                await websocket.close(CLOSE_TOO_BIG, f"message over {lim.max_message_bytes} bytes")
+            item = await inbox.get()
+            if item[0] == "gone":
                 break
-            if not bucket.take():
-                await websocket.close(CLOSE_POLICY, f"more than {lim.max_messages_per_s:g} messages a second")
+            if item[0] == "close":
+                await websocket.close(item[1], item[2])
                 break
+            text = item[1]
+            if not _depth_ok(text):
+                await error(f"not JSON this server takes: nested more than {MAX_JSON_DEPTH} deep")
+                continue
             try:
                 m = json.loads(text)
-            except ValueError:
+            except (ValueError, RecursionError):
                 await error("not JSON")
                 continue
             kind = m.get("type") if isinstance(m, dict) else None
-            if st is None:
-                if kind != "start":
-                    await error("the first message must be {\"type\": \"start\", \"name\", \"options\"}")
-                    continue
-                st = await _start(app, hub, m, error)
-                if st is not None:
-                    t_ready = time.monotonic()      # "started" once the filter process is up (bounded wait)
-                    while st.estimate is None and st.filter_error is None and time.monotonic() - t_ready < 60.0:
-                        await asyncio.sleep(0.05)
-                    st.listeners.append(out)
-                    await out.put({"type": "started", "stream_id": st.id, "trial_id": st.trial_id,
-                                   "columns": list(st.columns)})
-                continue
-            if st.state != "running":
-                await error("the stream has ended")
-                continue
-            if kind in ("sample", "samples"):
-                rows_in = [m] if kind == "sample" else m.get("rows")
-                if not isinstance(rows_in, list):
-                    await error("samples: 'rows' must be a list")
-                    continue
-                if len(rows_in) > lim.max_rows_per_message:
-                    await error(f"samples: at most {lim.max_rows_per_message} rows a message, got {len(rows_in)}")
-                    continue
-                good, last = [], st.last_t
-                for i, r in enumerate(rows_in):
-                    if st.samples + len(good) >= lim.max_samples:
-                        await error(f"the stream has its {lim.max_samples} samples (the limit); end it and "
-                                    "start another")
-                        break
-                    try:
-                        row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
-                                           st.columns, last)
-                    except SampleError as e:
-                        t = r.get("time_s") if isinstance(r, dict) else None
-                        await error(f"sample refused: {e}", index=i, time_s=t if isinstance(t, (int, float)) else None,
-                                    field=e.field)
+            try:
+                if st is None:
+                    if kind != "start":
+                        await error("the first message must be {\"type\": \"start\", \"name\", \"options\"}")
                         continue
-                    good.append(row)
-                    last = row["time_s"]
-                if good:
-                    hub.add(st, good)
-            elif kind == "end":
-                hub.end(st, "ended")
-                await out.put({"type": "ended", "stream_id": st.id, "trial_id": st.trial_id, "samples": st.samples})
-                await _drain(st, out, timeout=30.0)
-                break
-            else:
-                await error(f"unknown message type {str(kind)[:40]!r}; expected sample, samples or end")
+                    st = await _start(app, hub, m, error)
+                    if st is not None:
+                        t_ready = time.monotonic()      # "started" once the filter process is up (bounded wait)
+                        while st.estimate is None and st.filter_error is None and time.monotonic() - t_ready < 60.0:
+                            await asyncio.sleep(0.05)
+                        st.listeners.append(out)
+                        await out.put({"type": "started", "stream_id": st.id, "trial_id": st.trial_id,
+                                       "columns": list(st.columns)})
+                    continue
+                if st.state != "running":
+                    await error("the stream has ended")
+                    continue
+                if kind in ("sample", "samples"):
+                    await _samples(hub, st, m, kind, error)
+                elif kind == "end":
+                    hub.end(st, "ended")
+                    await out.put({"type": "ended", "stream_id": st.id, "trial_id": st.trial_id,
+                                   "samples": st.samples})
+                    await _drain(st, out, timeout=30.0)
+                    break
+                else:
+                    await error(f"unknown message type {str(kind)[:40]!r}; expected sample, samples or end")
+            except (TypeError, ValueError, OverflowError, RecursionError, AttributeError, KeyError) as e:
+                # a message of a shape the checks above did not foresee: said, and the stream goes on
+                await error(f"message refused: {type(e).__name__}: {str(e)[:200]}")
     except WebSocketDisconnect:
         pass
     finally:
+        recv_task.cancel()
         if st is not None:
             if st.state == "running":
                 hub.end(st, "broken")
@@ -278,6 +340,40 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
             pass
 
 
+async def _samples(hub, st, m, kind, error) -> None:
+    """A ``sample`` or ``samples`` message: each row checked (refused ones said, by index), the
+    good ones to the trial file and the filter."""
+    lim = hub.limits
+    rows_in = [m] if kind == "sample" else m.get("rows")
+    if not isinstance(rows_in, list):
+        await error("samples: 'rows' must be a list", field="rows")
+        return
+    if len(rows_in) > lim.max_rows_per_message:
+        await error(f"samples: at most {lim.max_rows_per_message} rows a message, got {len(rows_in)}", field="rows")
+        return
+    good, last = [], st.last_t
+    for i, r in enumerate(rows_in):
+        if st.samples + len(good) >= lim.max_samples:
+            await error(f"the stream has its {lim.max_samples} samples (the limit); end it and start another")
+            break
+        try:
+            row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
+                               st.columns, last)
+        except SampleError as e:
+            t = r.get("time_s") if isinstance(r, dict) else None
+            try:
+                t = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
+            except OverflowError:
+                t = None
+            t = t if t is not None and math.isfinite(t) else None
+            await error(f"sample refused: {e}", index=i, time_s=t, field=e.field)
+            continue
+        good.append(row)
+        last = row["time_s"]
+    if good:
+        hub.add(st, good)
+
+
 async def _flush(out: asyncio.Queue):
     while not out.empty():
         await asyncio.sleep(0.02)
@@ -286,9 +382,8 @@ async def _flush(out: asyncio.Queue):
 async def _drain(st, out, timeout: float):
     """After ``end``: wait (bounded) for the filter's last estimate to reach the client."""
     t0 = time.monotonic()
-    n = len(st.history)
     while time.monotonic() - t0 < timeout:
-        if st.history and st.history[-1].get("samples") == st.samples and len(st.history) >= n:
+        if st.estimate and st.estimate.get("samples") == st.samples:
             break
         if st.filter_error:
             break

@@ -50,11 +50,15 @@ from pathlib import Path
 
 log = logging.getLogger("acv.telemetry")
 
-ESTIMATE_EVERY_S = 1.0           # stream time between estimates
+ESTIMATE_EVERY_S = 1.0           # stream time between estimates (at most; see estimate_interval_s)
 ADVICE_EVERY_S = 5.0             # wall time between two advices of one stream
 ADVICE_MIN_SAMPLES = 50          # no advice on fewer samples
-HISTORY = 900                    # estimates kept per stream for the live view (15 min at 1 a second)
-TRACK = 3000                     # track points kept per stream (decimated)
+ADVICE_WINDOW_S = 1800.0         # the advisor reads the last 30 min of stream time of a trial ...
+ADVICE_MAX_ROWS = 18_000         # ... and at most this many rows of it (30 min at 10 Hz): its memory bound
+HISTORY = 900                    # estimates kept per stream for the live view (the latest; compact)
+TRACK = 3000                     # track points kept per stream (decimated to one a second)
+STORED_HISTORY = 300             # estimates kept in an ended stream's stored record (evenly thinned)
+STORED_TRACK = 1000              # track points kept in it (evenly thinned)
 
 
 @dataclass
@@ -65,10 +69,15 @@ class TelemetryLimits:
     max_message_bytes: int = 64 * 1024     # the server's WebSocket frame cap (app/__main__.py ws_max_size)
     max_messages_per_s: float = 50.0     # sustained; bursts of twice that
     auth_timeout_s: float = 10.0
+    estimate_interval_s: float = 0.5     # wall time between two estimates sent (the last one always is):
+                                         # a stream sent at 100x real time costs 2 messages a second, not 100
 
 
-def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: str) -> None:
-    """The stream's filter process: rows in, estimates out, until ("end",)."""
+def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: str,
+                  interval_s: float = 0.0) -> None:
+    """The stream's filter process: rows in, estimates out, until ("end",).  An estimate is due
+    every ESTIMATE_EVERY_S of stream time and sent at most every ``interval_s`` of wall time: one
+    that is due waits for the interval (and goes with the next rows, or when no rows come in it)."""
     from sim.modelfile import model_from_dict
     from ident.online import OnlineIdentifier
     try:
@@ -78,19 +87,29 @@ def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: st
         conn.send(("done",))
         return
     conn.send(("estimate", oi.estimate()))
-    last = None
+    last, sent_at, due = None, time.monotonic(), False
+
+    def send_due():
+        nonlocal sent_at, due
+        conn.send(("estimate", oi.estimate()))
+        sent_at, due = time.monotonic(), False
+
     while True:
         try:
+            if due and not conn.poll(max(0.0, sent_at + interval_s - time.monotonic())):
+                send_due()                       # nothing came in the interval: the due one goes now
+                continue
             msg = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             return
         if msg[0] == "rows":
             had_error = oi.error
             for row in msg[1]:
                 oi.add(row)
                 if oi.t is not None and (last is None or oi.t - last >= ESTIMATE_EVERY_S):
-                    last = oi.t
-                    conn.send(("estimate", oi.estimate()))
+                    last, due = oi.t, True
+                    if time.monotonic() - sent_at >= interval_s:
+                        send_due()
             if oi.error and not had_error:
                 conn.send(("error", oi.error))
         elif msg[0] == "end":
@@ -118,13 +137,67 @@ def advice_worker(conn) -> None:
             return
         _, sid, model_dict, theta, free, prior, meas, path = msg
         try:
-            out = stream_advice(model_from_dict(model_dict), theta, free, prior, meas, Path(path).read_bytes())
+            out = stream_advice(model_from_dict(model_dict), theta, free, prior, meas,
+                                advice_window(Path(path), ADVICE_WINDOW_S, ADVICE_MAX_ROWS))
         except Exception as e:  # noqa: BLE001 - said on the page; the stream goes on
             out = {"error": f"{type(e).__name__}: {e}"}
         try:
             conn.send(("advice", sid, out))
         except (OSError, BrokenPipeError):
             return
+
+
+def advice_window(path: Path, window_s: float, max_rows: int) -> bytes:
+    """A trial file's header lines and its last complete rows, at most ``max_rows`` of them and
+    at most ``window_s`` of stream time: what the advisor reads.  Read from the end in blocks, so
+    that neither the bytes read nor the advice's memory grows with the stream (a stream may reach
+    360,000 samples: the advice on 131,000 took 807 MB)."""
+    head = []
+    with open(path, "rb") as f:
+        while True:                              # the metadata lines and the column names
+            line = f.readline()
+            if not line.endswith(b"\n"):
+                return b"".join(head)          # no complete row yet
+            head.append(line)
+            if not line.startswith(b"#"):
+                break
+        start = f.tell()
+        end = f.seek(0, os.SEEK_END)
+        block, pos, tail = 64 * 1024, end, b""
+        while pos > start and tail.count(b"\n") <= max_rows + 1:
+            step = min(block, pos - start)
+            pos -= step
+            f.seek(pos)
+            tail = f.read(step) + tail
+    k = tail.rfind(b"\n")
+    tail = tail[:k + 1] if k >= 0 else b""      # a line being written is left out
+    lines = tail.split(b"\n")[:-1]
+    if pos > start:
+        lines = lines[1:]                        # the first may be cut by the block's start
+    lines = lines[-max_rows:] if max_rows > 0 else []
+    if lines:
+        try:
+            t_end = float(lines[-1].split(b",", 1)[0])
+            k = 0
+            while k < len(lines) - 1 and float(lines[k].split(b",", 1)[0]) < t_end - window_s:
+                k += 1
+            lines = lines[k:]
+        except ValueError:
+            pass                                 # the trial reader says what is wrong
+    return b"".join(head) + b"".join(ln + b"\n" for ln in lines)
+
+
+def _thin(items: list, n: int) -> list:
+    """At most ``n`` of ``items``, evenly spread, the last one kept."""
+    if len(items) <= n:
+        return list(items)
+    step = len(items) / n
+    return [items[min(len(items) - 1, int(round((k + 1) * step)) - 1)] for k in range(n)]
+
+
+def compact(est: dict) -> dict:
+    """A history entry: stream time and each coefficient's [value, std] (no covariance, no theta)."""
+    return {"t_s": est["t_s"], "coefficients": {n: [c["value"], c["std"]] for n, c in est["coefficients"].items()}}
 
 
 # the recordings' rows (app.training.recorder.COLUMNS, SI) as trial-log columns
@@ -171,7 +244,9 @@ class Stream:
     advice: dict | None = None           # {"summary", "best", "t_s", "samples"} or {"error"}
     advice_due: float | None = 0.0       # monotonic time of the next advice (None: not now)
 
-    def public(self, full: bool = False) -> dict:
+    def public(self, full: bool = False, since: float | None = None) -> dict:
+        """The stream as the API answers it; ``full``: with its history and track (those after
+        stream time ``since`` only, when given: what a poller has not had yet)."""
         d = {"stream_id": self.id, "trial_id": self.trial_id, "name": self.name, "state": self.state,
              "base_model_id": self.base_model_id, "samples": self.samples, "t_s": self.last_t,
              "created_at": self.created_at, "ended_at": self.ended_at, "frozen": list(self.frozen),
@@ -180,13 +255,36 @@ class Stream:
         if self.estimate:
             d["estimate"] = {k: self.estimate[k] for k in ("t_s", "samples", "coefficients", "innovation")}
         if full:
-            d["history"] = [{"t_s": h["t_s"], "coefficients": {n: [c["value"], c["std"]]
-                                                                for n, c in h["coefficients"].items()}}
-                            for h in self.history]
-            d["track"] = self.track
+            d["history"] = [h for h in self.history if since is None or h["t_s"] > since]
+            d["track"] = [p for p in self.track if since is None or p[0] > since]
             d["options"] = self.options
             d["errors"] = self.errors[-20:]
         return d
+
+    def record(self) -> dict:
+        """What the store keeps of a stream (telemetry_streams.record_json): its public fields,
+        the last estimate whole (theta, covariance: freeze and identify need them), a thinned
+        history and track, and its options."""
+        d = self.public()
+        d.pop("estimate", None)
+        est = self.estimate
+        if est and est.get("t_s") is not None:
+            d["estimate"] = {k: est.get(k) for k in ("t_s", "samples", "coefficients", "innovation", "theta",
+                                                     "free", "cov", "error")}
+        d.update(history=_thin(self.history, STORED_HISTORY), track=_thin(self.track, STORED_TRACK),
+                 options=self.options, errors=self.errors[-20:], columns=list(self.columns),
+                 first_t=self.first_t, path=str(self.path))
+        return d
+
+    @classmethod
+    def from_record(cls, d: dict) -> "Stream":
+        return cls(id=d["stream_id"], trial_id=d["trial_id"], name=d["name"], base_model_id=d["base_model_id"],
+                   options=d.get("options") or {}, columns=tuple(d.get("columns") or ()), path=Path(d["path"]),
+                   created_at=d["created_at"], state=d["state"], samples=d["samples"], last_t=d["t_s"],
+                   first_t=d.get("first_t"), estimate=d.get("estimate"), history=d.get("history") or [],
+                   track=d.get("track") or [], errors=d.get("errors") or [], filter_error=d.get("filter_error"),
+                   frozen=d.get("frozen") or [], ended_at=d.get("ended_at"), source=d.get("source") or "websocket",
+                   session_id=d.get("session_id"), advice=d.get("advice"), advice_due=None)
 
 
 class TelemetryHub:
@@ -198,7 +296,40 @@ class TelemetryHub:
         self._lock = threading.Lock()
         self._advisor = None             # (process, connection), started with the first stream
         self._advising: str | None = None
+        self._final_advice: list = []    # advice requests of ended streams (gone from memory), in order
+        self._closed = False
         self.recordings = None           # app.training.recordings.Recordings: sessions as sources
+
+    # -- what lasts: the store's telemetry_streams ------------------------------------------------
+    def _save(self, st: Stream, insert: bool = False) -> None:
+        rec = json.dumps(st.record())
+        with self.store.transaction() as db:
+            if insert:
+                db.execute("INSERT INTO telemetry_streams (id, trial_id, created_at, state, record_json) "
+                           "VALUES (?,?,?,?,?)", (st.id, st.trial_id, st.created_at, st.state, rec))
+            else:
+                db.execute("UPDATE telemetry_streams SET state = ?, record_json = ? WHERE id = ?",
+                           (st.state, rec, st.id))
+
+    def get(self, stream_id: str) -> Stream | None:
+        """A stream: the running ones (and those ending) from memory, the others from the store."""
+        st = self.streams.get(stream_id)
+        if st is not None:
+            return st
+        r = self.store.one("SELECT record_json FROM telemetry_streams WHERE id = ?", (stream_id,))
+        return Stream.from_record(json.loads(r["record_json"])) if r else None
+
+    def count(self) -> int:
+        return int(self.store.one("SELECT COUNT(*) AS n FROM telemetry_streams")["n"])
+
+    def page(self, limit: int, offset: int) -> list[dict]:
+        """Newest first: the streams' public fields (live ones from memory)."""
+        out = []
+        for r in self.store.query("SELECT id, record_json FROM telemetry_streams ORDER BY created_at DESC, id "
+                                  "LIMIT ? OFFSET ?", (limit, offset)):
+            st = self.streams.get(r["id"])
+            out.append(st.public() if st is not None else Stream.from_record(json.loads(r["record_json"])).public())
+        return out
 
     def running(self) -> int:
         return sum(s.state == "running" for s in self.streams.values())
@@ -223,18 +354,22 @@ class TelemetryHub:
         st = Stream(id=sid, trial_id=tid, name=name, base_model_id=base_model_id, options=options,
                     columns=tuple(columns), path=path, source=source, model_dict=model_dict)
         st._file = open(path, "a", encoding="utf-8")
+        self._save(st, insert=True)
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=filter_worker, args=(child, model_dict, options, list(columns), name), daemon=True)
+        proc = ctx.Process(target=filter_worker, daemon=True,
+                           args=(child, model_dict, options, list(columns), name, self.limits.estimate_interval_s))
         proc.start()
         child.close()
         q: queue.Queue = queue.Queue()
-        sender = threading.Thread(target=self._sender, args=(parent, q), daemon=True, name=f"telemetry-{sid}")
-        sender.start()
-        self._procs[sid] = (proc, parent, q, sender)
         loop = asyncio.get_running_loop()
-        loop.add_reader(parent.fileno(), self._readable, st, parent, loop)
+        sender = threading.Thread(target=self._sender, args=(parent, q), daemon=True, name=f"telemetry-{sid}")
+        reader = threading.Thread(target=self._reader, args=(st, parent, proc, loop), daemon=True,
+                                  name=f"telemetry-{sid}-in")
+        self._procs[sid] = (proc, parent, q, sender)
         self.streams[sid] = st
+        sender.start()
+        reader.start()
         self._start_advisor(loop)
         return st
 
@@ -291,30 +426,70 @@ class TelemetryHub:
                         json.dumps(channels), json.dumps(self._meta(st.id, st.source, state)), st.trial_id))
         if st.session_id is not None and self.recordings is not None:
             self.recordings.untap(st.session_id, st.id)
-        self._procs[st.id][2].put(("end",))
+        self._save(st)
+        if st.id in self._procs:
+            self._procs[st.id][2].put(("end",))
 
-    def _readable(self, st: Stream, conn, loop) -> None:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            loop.remove_reader(conn.fileno())
+    def _reader(self, st: Stream, conn, proc, loop) -> None:
+        """The stream's thread reading its filter's pipe: the estimates are unpickled and their
+        messages to the clients made (JSON text) here, off the event loop, which only files them."""
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                msg = ("done",)                  # the process died: the stream ends without it
+            if msg[0] == "estimate":
+                est = msg[1]
+                text = json.dumps({"type": "estimate", **{k: est[k] for k in ("t_s", "coefficients", "innovation")}})
+                msg = ("estimate", est, compact(est) if est.get("t_s") is not None else None, text)
+            elif msg[0] == "done":
+                proc.join(timeout=10.0)
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join(timeout=2.0)
+                conn.close()
+            try:
+                loop.call_soon_threadsafe(self._filed, st, msg)
+            except RuntimeError:                 # the loop has closed (shutdown)
+                return
+            if msg[0] == "done":
+                return
+
+    def _filed(self, st: Stream, msg) -> None:
+        """On the event loop: a message of a stream's filter (made by _reader)."""
+        if self._closed:
             return
         kind = msg[0]
         if kind == "estimate":
             st.estimate = msg[1]
-            if msg[1].get("t_s") is not None:
-                st.history.append(msg[1])
+            if msg[2] is not None:
+                st.history.append(msg[2])
                 del st.history[:-HISTORY]
-            self._tell(st, {"type": "estimate", **{k: msg[1][k] for k in ("t_s", "coefficients", "innovation")}})
+            self._tell(st, msg[3])
         elif kind == "error":
             st.filter_error = msg[1]
             self._tell(st, {"type": "error", "detail": f"the filter stopped: {msg[1]}"})
         elif kind == "done":
-            loop.remove_reader(conn.fileno())
-            proc = self._procs[st.id][0]
-            proc.join(timeout=0)
-            st.advice_due = 0.0                  # one more on the whole trial
+            self._procs.pop(st.id, None)
+            if st.state == "running":            # the filter died under a running stream
+                st.filter_error = st.filter_error or "the filter process ended"
+                self.end(st, "broken")
+            self._evict(st)
         self._advise_next()
+
+    def _evict(self, st: Stream) -> None:
+        """The filter is done: the stream's record goes to the store, the stream leaves memory
+        (after its listeners have had the last estimate: they hold it), and one last advice on
+        the whole trial is queued."""
+        est = st.estimate
+        if (est and est.get("t_s") is not None and not est.get("error") and st.samples >= ADVICE_MIN_SAMPLES
+                and st.model_dict is not None and self._advisor is not None):
+            prior = {n: c["prior_std"] for n, c in est["coefficients"].items()}
+            self._final_advice.append(("advise", st.id, st.model_dict, est["theta"], est["free"], prior,
+                                       st.options.get("meas_std") or {}, str(st.path)))
+        st.model_dict = None
+        self._save(st)
+        self.streams.pop(st.id, None)
 
     # -- which manoeuvre next (the advisor process) --------------------------------------------
     def _start_advisor(self, loop) -> None:
@@ -329,8 +504,17 @@ class TelemetryHub:
         loop.add_reader(parent.fileno(), self._advice_readable, parent, loop)
 
     def _advise_next(self) -> None:
-        """Ask the advisor about the stream whose advice is most overdue, if it is idle."""
+        """Ask the advisor about the stream whose advice is most overdue, if it is idle (an
+        ended stream's last advice first)."""
         if self._advisor is None or self._advising is not None:
+            return
+        if self._final_advice:
+            req = self._final_advice.pop(0)
+            try:
+                self._advisor[1].send(req)
+            except (OSError, BrokenPipeError):
+                return
+            self._advising = req[1]
             return
         now = time.monotonic()
         due = [s for s in self.streams.values()
@@ -360,8 +544,13 @@ class TelemetryHub:
         st = self.streams.get(sid)
         if st is not None:
             st.advice = out
-            if st.advice_due is None and st.state == "running":      # (the end asks for one more)
+            if st.advice_due is None and st.state == "running":
                 st.advice_due = time.monotonic() + ADVICE_EVERY_S
+        else:                                    # an ended stream's last advice: into its record
+            gone = self.get(sid)
+            if gone is not None:
+                gone.advice = out
+                self._save(gone)
         self._advise_next()
 
     # -- a training session as the source -----------------------------------------------------
@@ -442,6 +631,14 @@ class TelemetryHub:
                             json.dumps(samples), json.dumps(meta), r["id"]))
             log.warning("telemetry trial %s left open by a crash: completed from its file (%d rows)", r["id"], rows)
             n += 1
+        for r in self.store.query("SELECT id, trial_id, record_json FROM telemetry_streams WHERE state = 'running'"):
+            rec = json.loads(r["record_json"])
+            t = self.store.one("SELECT rows FROM trials WHERE id = ?", (r["trial_id"],))
+            rec.update(state="broken", samples=t["rows"] if t else rec.get("samples", 0),
+                       filter_error=rec.get("filter_error") or "the server stopped during the stream")
+            with self.store.transaction() as db:
+                db.execute("UPDATE telemetry_streams SET state = 'broken', record_json = ? WHERE id = ?",
+                           (json.dumps(rec), r["id"]))
         return n
 
     def _tell(self, st: Stream, msg: dict) -> None:
@@ -452,13 +649,14 @@ class TelemetryHub:
                 pass
 
     def shutdown(self) -> None:
+        self._closed = True
         for st in list(self.streams.values()):
             if st.state == "running":
                 try:
                     self.end(st, "broken")
                 except Exception:  # noqa: BLE001
                     log.exception("stream %s not closed cleanly", st.id)
-        for proc, conn, q, _ in self._procs.values():
+        for proc, conn, q, _ in list(self._procs.values()):
             proc.join(timeout=2.0)
             if proc.is_alive():
                 proc.terminate()
@@ -495,4 +693,6 @@ class TelemetryHub:
         with self.store.transaction() as db:
             self.models.insert(db, mid, model.name, None, "online", [st.trial_id], summary)
         st.frozen.append({"model_id": mid, "t_s": est["t_s"]})
+        if st.id not in self.streams:            # an ended stream: its record says so
+            self._save(st)
         return mid
