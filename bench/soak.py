@@ -15,6 +15,17 @@ Bounded: it stops by itself after --minutes.
 
     python -m bench.soak [--minutes 30] [--warmup-min 5] [--clients 100] [--exercise ID] [--record-name NAME] [--no-record]
 
+Telemetry phase (issue 22): ``--telemetry-minutes M`` runs it instead of the above -- one fast
+telemetry stream after another for M minutes (a 950 s trial, 9,500 samples, sent as fast as the
+protocol's limits allow: 150 rows a message, under 50 messages a second; ended; the next), while
+--telemetry-pages clients poll as the identification page does (the list every 3 s, the newest
+stream every 2 s with ?since=, an ended one no more once it is settled: a Python client, not a
+browser) and --clients trainees steer (a command every 0.5 s, as bench/bench_load.py; command
+to state latency).  Goals: the server's memory within +10 % of its value at the end of the
+warm-up, command-to-state p99 under 60 ms in every minute.
+
+    python -m bench.soak --telemetry-minutes 10 [--warmup-min 2] [--clients 20] [--telemetry-pages 5]
+
 The clients run on the same 2-core machine as the server, so the figures include their CPU use.
 """
 from __future__ import annotations
@@ -281,6 +292,219 @@ def summarise(r: dict) -> tuple[str, bool]:
     return text, ok and r["alive"]
 
 
+# --- the telemetry phase ------------------------------------------------------------------------
+
+class Streamer:
+    """One fast stream after another (a thread), until stopped."""
+
+    def __init__(self, srv, rows: list, cols: list, delay_s: float = 0.0):
+        self.srv, self.rows, self.cols, self.delay_s = srv, rows, cols, delay_s
+        self.stop_event, self.n, self.samples, self.errors, self.estimates = threading.Event(), 0, 0, [], 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _one(self):
+        from websockets.sync.client import connect
+        from servers import INSTRUCTOR
+        with connect(self.srv.ws_url(f"/ws/telemetry?token={INSTRUCTOR}"), max_size=2 ** 22) as ws:
+            ws.send(json.dumps({"type": "start", "name": f"soak stream {self.n}", "columns": self.cols,
+                                "options": {"free": ["Y_Hv", "N_Hv", "N_Hr", "C_R2", "C_R3", "X_Hu"],
+                                            "control_delay_s": 0.01}}))
+            m = json.loads(ws.recv(timeout=120))
+            if m["type"] != "started":
+                raise RuntimeError(f"not started: {m}")
+            for i in range(0, len(self.rows), 150):
+                if self.stop_event.is_set():
+                    break
+                ws.send(json.dumps({"type": "samples", "rows": self.rows[i:i + 150]}))
+                time.sleep(0.025)
+                self.samples += len(self.rows[i:i + 150])
+            ws.send(json.dumps({"type": "end"}))
+            while True:
+                try:
+                    m = json.loads(ws.recv(timeout=120))
+                except Exception:  # noqa: BLE001 - closed after the last estimate
+                    break
+                self.estimates += m["type"] == "estimate"
+                if m["type"] == "error":
+                    self.errors.append(m["detail"])
+        self.n += 1
+
+    def _run(self):
+        self.stop_event.wait(self.delay_s)      # the steering alone first: the baseline
+        while not self.stop_event.is_set():
+            try:
+                self._one()
+            except Exception as e:  # noqa: BLE001 - counted
+                self.errors.append(f"{type(e).__name__}: {e}")
+                time.sleep(1.0)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop_event.set()
+        self.thread.join(180)
+
+
+async def page_poller(srv, stop: asyncio.Event, stats: dict):
+    """As static/identify.js: the list every 3 s (a page of 50), the followed stream every 2 s
+    with ?since= the last estimate's time it has, not again once it is settled."""
+    hdr = srv.headers("instructor")
+    live_id, hist_t, done = None, None, False
+    async with httpx.AsyncClient(timeout=30) as hc:
+        k = 0
+        while not stop.is_set():
+            try:
+                if k % 3 == 0:
+                    r = await hc.get(srv.url("/api/telemetry"), params={"limit": 50}, headers=hdr)
+                    stats["bytes"] += len(r.content)
+                    stats["requests"] += 1
+                    lst = r.json()
+                    run = [x for x in lst if x["state"] == "running"]
+                    if run and run[0]["stream_id"] != live_id:
+                        live_id, hist_t, done = run[0]["stream_id"], None, False
+                if k % 2 == 0 and live_id and not done:
+                    r = await hc.get(srv.url(f"/api/telemetry/{live_id}"), headers=hdr,
+                                     params={} if hist_t is None else {"since": hist_t})
+                    stats["bytes"] += len(r.content)
+                    stats["requests"] += 1
+                    s = r.json()
+                    if s.get("history"):
+                        hist_t = s["history"][-1]["t_s"]
+                    done = bool(s.get("settled"))
+            except (httpx.HTTPError, ValueError) as e:
+                stats["errors"].append(f"{type(e).__name__}: {e}")
+            k += 1
+            await asyncio.sleep(1.0)
+
+
+def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: int, baseline_s: float = 45.0) -> dict:
+    from bench.bench_load import client as steer_client
+    from bench.bench_telemetry import long_trial, rows_of
+    cols, rows = rows_of(long_trial(950.0)[0])
+    samples: list[tuple[float, dict[int, float]]] = []
+    labels: dict[int, str] = {}
+    lat: list[tuple[float, float]] = []                 # (time since start, latency s)
+    fds: list[tuple[float, int]] = []
+    with tempfile.TemporaryDirectory(prefix="acv-soak-tm-") as d:
+        srv = start_server(Path(d) / "data", viser=False,
+                           extra_args=("--max-sessions", str(max(n_clients + 10, 20))))
+        try:
+            hdr = srv.headers("instructor")
+            sessions = [httpx.post(srv.url("/api/sessions"), json={"name": f"tm{i}"}, headers=hdr, timeout=60).json()
+                        for i in range(n_clients)]
+            root = srv.proc.pid
+            stats = {"bytes": 0, "requests": 0, "errors": []}
+
+            async def main():
+                stop = asyncio.Event()
+                raw: list[float] = []
+                counts = [0] * n_clients
+                t0 = time.monotonic()
+                t_end = t0 + minutes * 60
+
+                class Stamped(list):            # the latencies with the time they were measured
+                    def append(self, v):
+                        lat.append((time.monotonic() - t0, v))
+
+                tasks = [asyncio.create_task(steer_client(srv.ws_url(f"/ws/sessions/{s['id']}"), s["control_token"],
+                                                          stop, Stamped(), counts, i))
+                         for i, s in enumerate(sessions)]
+                tasks += [asyncio.create_task(page_poller(srv, stop, stats)) for _ in range(n_pages)]
+                while time.monotonic() < t_end:
+                    snap = {}
+                    for p in process_tree(root):
+                        m = rss_mb(p)
+                        if m is not None:
+                            snap[p] = m
+                            labels.setdefault(p, label(p, root))
+                    samples.append((time.monotonic() - t0, snap))
+                    try:
+                        fds.append((time.monotonic() - t0, len(os.listdir(f"/proc/{root}/fd"))))
+                    except OSError:
+                        pass
+                    await asyncio.sleep(SAMPLE_S)
+                stop.set()
+                await asyncio.gather(*tasks, return_exceptions=True)
+                del raw
+
+            with Streamer(srv, rows, cols, delay_s=baseline_s) as streamer:
+                asyncio.run(main())
+            health = httpx.get(srv.url("/api/health"), timeout=30).json()
+            alive = srv.proc.poll() is None
+            listed = int(httpx.get(srv.url("/api/telemetry"), params={"limit": 1}, headers=hdr,
+                                   timeout=30).headers.get("X-Total-Count", "0"))
+        finally:
+            srv.stop()
+    return {"samples": samples, "labels": labels, "lat": lat, "fds": fds, "minutes": minutes,
+            "warmup_min": warmup_min, "clients": n_clients, "pages": n_pages, "streams": streamer.n,
+            "stream_samples": streamer.samples, "stream_errors": streamer.errors, "estimates": streamer.estimates,
+            "poll": stats, "health": health, "alive": alive, "listed": listed, "trial_rows": len(rows),
+            "baseline_s": baseline_s}
+
+
+def summarise_telemetry(r: dict) -> tuple[str, bool]:
+    import numpy as np
+    samples, labels, warm = r["samples"], r["labels"], r["warmup_min"] * 60
+    root = min(samples[0][1]) if samples else None
+    root = next((p for p in samples[0][1] if labels.get(p, "").startswith("server")), root)
+    first, last = set(samples[0][1]), set(samples[-1][1])
+    long_lived = [p for p in first & last if all(p in s for _, s in samples)]
+    rows = ["| process | RSS at start [MB] | at end of warm-up [MB] | max after warm-up [MB] | at end [MB] | growth |",
+            "|---|---:|---:|---:|---:|---:|"]
+    ok = True
+    for p in sorted(long_lived, key=lambda p: (p != root, p)):
+        series = [(t, s[p]) for t, s in samples]
+        at_w = [m for t, m in series if t <= warm][-1]
+        after = [m for t, m in series if t > warm]
+        growth = (max(after) - at_w) / at_w if after else float("nan")
+        if p == root:
+            ok &= growth <= 0.10
+        rows.append(f"| {labels[p]} | {series[0][1]:.1f} | {at_w:.1f} | {max(after):.1f} | {series[-1][1]:.1f} "
+                    f"| {100 * growth:+.1f} % |")
+    b = r["baseline_s"]
+    base = np.array([v for t, v in r["lat"] if 5.0 <= t < b]) * 1e3
+    lat = [(t - b, v) for t, v in r["lat"] if t >= b]            # with the streams
+    minutes = []
+    for k in range(int(np.ceil(r["minutes"] - b / 60))):
+        L = np.array([v for t, v in lat if k * 60 <= t < (k + 1) * 60]) * 1e3
+        if len(L):
+            minutes.append((k, float(np.percentile(L, 50)), float(np.percentile(L, 99)), len(L)))
+    all_l = np.array([v for _, v in lat]) * 1e3
+    p99_ok = bool(minutes) and all(p99 < 60.0 for _, _, p99, _ in minutes)
+    ok &= p99_ok
+    fd_w = [n for t, n in r["fds"] if t <= warm][-1:] or [float("nan")]
+    fd_max = max((n for t, n in r["fds"] if t > warm), default=float("nan"))
+    text = "\n".join([
+        f"Telemetry phase: one stream after another ({r['trial_rows']} samples each, a 950 s 15/15 zig-zag at "
+        f"10 Hz sent as fast as the limits allow), {r['pages']} clients polling as the identification page does "
+        f"(a Python client, not a browser), {r['clients']} trainees steering (a command every 0.5 s), the "
+        f"first {b:g} s without streams (the baseline); "
+        f"{r['minutes']:g} min, warm-up {r['warmup_min']:g} min, memory of every process of the server's "
+        f"tree every {SAMPLE_S:g} s.",
+        "",
+        f"Result: **{'holds' if ok else 'does not hold'}**: server memory "
+        f"{'within' if ok or p99_ok else 'see table;'} +10 % after the warm-up; command-to-state p99 "
+        f"{'under' if p99_ok else 'NOT under'} 60 ms in every minute of the streams (overall p50 "
+        f"{np.percentile(all_l, 50):.1f} ms, p99 {np.percentile(all_l, 99):.1f} ms, {len(all_l)} commands; "
+        f"the baseline without streams p50 {np.percentile(base, 50) if len(base) else float('nan'):.1f} ms, p99 "
+        f"{np.percentile(base, 99) if len(base) else float('nan'):.1f} ms); "
+        f"server {'up' if r['alive'] else 'DEAD'}; {r['streams']} streams ended ({r['stream_samples']} samples, "
+        f"{r['estimates']} estimates received, {len(r['stream_errors'])} errors), {r['listed']} listed at the end; "
+        f"the pollers made {r['poll']['requests']} requests, {r['poll']['bytes'] / 2**20:.1f} MiB in all "
+        f"({r['poll']['bytes'] / max(r['poll']['requests'], 1) / 1024:.1f} KiB each), {len(r['poll']['errors'])} "
+        f"errors; the server's open files {fd_w[0]} at the end of the warm-up, at most {fd_max} after; "
+        f"tick lateness p99 {r['health']['loop']['lateness_ms']['p99']:.2f} ms (last window).",
+        "", *rows, "",
+        "| minute of the streams | command to state p50 [ms] | p99 [ms] | commands |", "|---:|---:|---:|---:|",
+        *[f"| {k + 1} | {p50:.1f} | {p99:.1f} | {n} |" for k, p50, p99, n in minutes]])
+    errs = r["stream_errors"][:3] + r["poll"]["errors"][:3]
+    if errs:
+        text += "\n\nFirst errors: " + "; ".join(map(str, errs))
+    return text, ok and r["alive"]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=30.0)
@@ -289,8 +513,30 @@ def main(argv=None) -> int:
     p.add_argument("--exercise", default=None, help="every session runs this exercise (e.g. lane)")
     p.add_argument("--record-name", default="soak", help="section of docs/benchmarks.md")
     p.add_argument("--no-record", action="store_true", help="do not write docs/benchmarks.md")
+    p.add_argument("--telemetry-minutes", type=float, default=None,
+                   help="run the telemetry phase for this long instead (issue 22; e.g. 10, or 2 for a quick check)")
+    p.add_argument("--telemetry-pages", type=int, default=5, help="clients polling as the identification page")
     a = p.parse_args(argv)
     load0 = os.getloadavg()[0]
+    if a.telemetry_minutes is not None:
+        clients = a.clients if a.clients != 100 else 20
+        warm = min(a.warmup_min, a.telemetry_minutes / 3)
+        r = run_telemetry(a.telemetry_minutes, warm, clients, a.telemetry_pages)
+        body, ok = summarise_telemetry(r)
+        with open("/proc/loadavg") as f:
+            load1 = f.read().split()[:3]
+        busy = (f" The machine was loaded by others before the run (load {load0:.2f} on {os.cpu_count()} cores: "
+                f"other developers' tests and benchmarks), so the latencies include their CPU use."
+                if load0 > 1.0 else "")
+        body = (f"Load average before: {load0:.2f}; after: {' '.join(load1)} (uptime's 1, 5, 15 min).{busy}\n\n"
+                + body)
+        print(body)
+        if not a.no_record:
+            from bench._record import record
+            record(a.record_name if a.record_name != "soak" else "soak-telemetry", body,
+                   f"python -m bench.soak --telemetry-minutes {a.telemetry_minutes:g} --warmup-min {warm:g} "
+                   f"--clients {clients} --telemetry-pages {a.telemetry_pages}")
+        return 0 if ok else 1
     r = run(a.minutes, a.warmup_min, a.clients, a.exercise)
     body, ok = summarise(r)
     body = f"Load average before: {load0:.2f}.\n\n" + body

@@ -3,7 +3,8 @@
 // the validation plots, fly the model in a training session. Live streams (telemetry during a sea
 // trial, or a training session streamed in): the track, each coefficient's estimate and ±2 std band
 // against time with its status, the innovation levels, which manoeuvre next (polled every
-// LIVE_POLL_MS from GET /api/telemetry/{id}); freeze a model, fly it; at the end a batch
+// LIVE_POLL_MS from GET /api/telemetry/{id}?since=<the last estimate's time it has>: only what is
+// new comes, and an ended stream is not polled again); freeze a model, fly it; at the end a batch
 // identification of the stored trial whose report compares the two.
 // URL: /identify?token=<instructor token>  (a trainee token can read results but not upload or start)
 "use strict";
@@ -15,6 +16,8 @@
   let jobId = null, source = null, modelId = null;
   const LIVE_POLL_MS = 2000, LIST_POLL_MS = 3000;
   let liveId = null, liveTimer = null, liveBusy = false;
+  const LIVE_HISTORY = 900, LIVE_TRACK = 3000, LIST_LIMIT = 50;     // as the server keeps (and the list's page)
+  let live = { hist: [], track: [], done: false };               // the selected stream's history and track so far
 
   function log(text) {
     const l = $("log");
@@ -237,7 +240,7 @@
 
   async function loadStreams() {
     let list;
-    try { list = await ACV.api("/api/telemetry", { token }); } catch (e) { return; }
+    try { list = await ACV.api(`/api/telemetry?limit=${LIST_LIMIT}`, { token }); } catch (e) { return; }
     const tb = $("streams");
     if (!list.length) return;
     tb.replaceChildren(...list.map((s) => {
@@ -273,6 +276,8 @@
   });
 
   function selectStream(id) {
+    if (id !== liveId) live = { hist: [], track: [], done: false };
+    else live.done = false;                  // asked again: one more full read
     liveId = id;
     for (const tr of document.querySelectorAll("#streams tr[data-stream]")) tr.classList.toggle("selected", tr.dataset.stream === id);
     $("live").hidden = false;
@@ -280,9 +285,20 @@
     pollLive();
   }
   async function pollLive() {
-    if (!liveId || liveBusy) return;
+    if (!liveId || liveBusy || live.done) return;       // an ended stream has nothing new
     liveBusy = true;
-    try { showLive(await ACV.api(`/api/telemetry/${liveId}`, { token })); }
+    const id = liveId, last = live.hist.length ? live.hist[live.hist.length - 1].t_s : null;
+    try {
+      const s = await ACV.api(`/api/telemetry/${id}` + (last !== null ? `?since=${last}` : ""), { token });
+      if (id !== liveId) return;
+      const lastTrack = live.track.length ? live.track[live.track.length - 1][0] : -Infinity;
+      live.hist.push(...(s.history || []).filter((h) => last === null || h.t_s > last));
+      live.track.push(...(s.track || []).filter((p) => p[0] > lastTrack));
+      if (live.hist.length > LIVE_HISTORY) live.hist.splice(0, live.hist.length - LIVE_HISTORY);
+      if (live.track.length > LIVE_TRACK) live.track.splice(0, live.track.length - LIVE_TRACK);
+      live.done = !!s.settled;               // ended, its last estimate and advice in: no more polls
+      showLive({ ...s, history: live.hist, track: live.track });
+    }
     catch (e) { $("live-state").textContent = e.message; }
     finally { liveBusy = false; }
   }
@@ -341,7 +357,7 @@
       el("tr", { "data-channel": ch }, el("td", {}, ch), el("td", { class: "n" + (v > 3 ? " lvl-bad" : "") }, num(v)))));
     const a = s.advice;
     $("live-advice").textContent = !a ? "not yet (the advice is computed every few seconds in a worker once the stream has 50 samples)"
-      : a.error ? `no advice: ${a.error}` : `${a.summary} (on the first ${ACV.fmt(a.t_s, 0)} s)`;
+      : a.error ? `no advice: ${a.error}` : `${a.summary} (on the trial up to ${ACV.fmt(a.t_s, 0)} s, its last 30 min at most)`;
     if (s.frozen && s.frozen.length && !$("live-frozen").childElementCount) showFrozen(s.frozen[s.frozen.length - 1].model_id);
   }
   function showFrozen(mid) {
@@ -359,7 +375,7 @@
   });
   $("live-end").addEventListener("click", async () => {
     if (!liveId) return;
-    try { showLive(await ACV.api(`/api/telemetry/${liveId}/end`, { method: "POST", token })); loadStreams(); }
+    try { await ACV.api(`/api/telemetry/${liveId}/end`, { method: "POST", token }); live.done = false; pollLive(); loadStreams(); }
     catch (e) { log(e.message); }
   });
   $("live-batch").addEventListener("click", async () => {

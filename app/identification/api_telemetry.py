@@ -1,10 +1,12 @@
 """Telemetry streams over a WebSocket, and their REST routes (docs/protocol.md, "Telemetry").
 
 WS  /ws/telemetry?token=<instructor token>: ``start`` -> ``started``; ``sample`` / ``samples``;
-    ``estimate`` (server, at least once a second of stream time); ``error`` (a sample refused,
-    naming it: the stream goes on); ``end`` -> ``ended``.
-GET /api/telemetry                  the streams with their state (any role)
-GET /api/telemetry/{stream_id}      one, with its estimate history and track (live view)
+    ``estimate`` (server, once a second of stream time, at most every 0.5 s of wall time);
+    ``error`` (a sample or message refused, naming it: the stream goes on); ``end`` -> ``ended``.
+    The message rate is measured as the messages reach the socket (a receiver task), not when
+    the handler gets to them.
+GET /api/telemetry                  the streams with their state, paged (any role)
+GET /api/telemetry/{stream_id}      one, with its estimate history and track (live view; ?since=)
 POST /api/telemetry/{stream_id}/freeze   the current estimate as a model -> {"model_id"} (instructor)
 POST /api/telemetry {"session_id", ...}  a training session as the source -> 201 the stream (instructor)
 POST /api/telemetry/{stream_id}/end      end a stream (instructor)

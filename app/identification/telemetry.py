@@ -5,7 +5,14 @@ in a worker process, estimates out.
 makes a stream (its trial row and file first), ``add(stream, rows)`` appends checked rows to the
 file and hands them to the stream's filter process, ``end(stream, reason)`` closes the file,
 completes the trial's row and stops the filter after its last estimate, ``freeze(stream_id)``
-stores the current estimate as a model, ``list()`` / ``get()`` the streams with their state.
+stores the current estimate as a model, ``page()`` / ``get()`` the streams with their state.
+
+What lasts is in the store (table ``telemetry_streams``: each stream's record, written at its
+start, end and last estimate): once a stream's filter is done its record (last estimate whole,
+STORED_HISTORY estimates and STORED_TRACK track points, thinned) is saved and the stream leaves
+memory with its process, pipe and threads; ``get()`` and ``page()`` answer ended streams from the
+store.  In memory a running stream keeps the latest HISTORY estimates, compact (t, each
+coefficient's value and std: no covariance, no theta; the last estimate whole) and TRACK points.
 
 The trial: ``<data_dir>/trials/stream-<trial_id>.csv``, a trial log (docs/trial-log-format.md)
 whose header is written at the start and each accepted sample appended (flushed) as it arrives,
@@ -16,14 +23,21 @@ rows, duration and channels at the end.  The batch path (jobs, GET /api/trials) 
 The filter: one ``multiprocessing`` process ('spawn') per stream, ``filter_worker``, running
 ident.online.OnlineIdentifier (ident.ekf.TrialFilter with the compiled kernel): rows go to it
 through a pipe from a sender thread (never blocking the event loop), estimates come back through
-the pipe, read on the event loop when it is readable (``loop.add_reader``) -- at least one a
-second of stream time.  Nothing of the filter runs on the event loop or the physics loop.
-Bounds: TelemetryLimits (streams, samples per stream, rows per message, message size and rate).
+the pipe, unpickled by a reader thread that also makes their JSON text for the clients (the event
+loop only files them) -- one a second of stream time at most, and at most one per
+``estimate_interval_s`` of wall time (0.5 s; the last one always), so that a stream sent at 100x
+real time costs two messages a second, not a hundred.  The filter runs at niceness 10 (below the
+server and the physics loop).  Nothing of the filter runs on the event loop or the physics loop.
+Bounds: TelemetryLimits (streams, samples per stream, rows per message, message size and rate,
+estimate interval).
 
-Which manoeuvre next: one advisor process for all streams (``advice_worker``, niced below the
-filters) runs ident.online_advice.stream_advice on a stream's trial so far with its current
-estimate, at most every ADVICE_EVERY_S of wall time per stream and once more at its end, one
-stream at a time (a request is sent only when the advisor is idle, so the event loop never waits).
+Which manoeuvre next: one advisor process for all streams (``advice_worker``, niceness 15)
+runs ident.online_advice.stream_advice on a stream's trial so far with its current estimate, at
+most every ADVICE_EVERY_S of wall time per stream and once more at its end, one stream at a time
+(a request is sent only when the advisor is idle, so the event loop never waits).  It reads the
+last ADVICE_WINDOW_S (30 min) of stream time of the trial, at most ADVICE_MAX_ROWS rows, from the
+end of the file (``advice_window``): its memory does not grow with the stream (the whole trial
+of 131,000 samples took it to 807 MB).
 
 A training session as the source (``open_session``): the session's recording rows (10 Hz,
 app.training.recordings, sampled from the frames the clients get: nothing added to the physics
@@ -78,6 +92,10 @@ def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: st
     """The stream's filter process: rows in, estimates out, until ("end",).  An estimate is due
     every ESTIMATE_EVERY_S of stream time and sent at most every ``interval_s`` of wall time: one
     that is due waits for the interval (and goes with the next rows, or when no rows come in it)."""
+    try:
+        os.nice(10)                       # below the server and the physics loop: a stream sent at 100x
+    except OSError:                       # real time takes a core, the training sessions come first
+        pass
     from sim.modelfile import model_from_dict
     from ident.online import OnlineIdentifier
     try:
@@ -123,7 +141,7 @@ def advice_worker(conn) -> None:
     """The advisor process: ("advise", stream_id, model_dict, theta, free, prior_std, meas_std,
     path) in, ("advice", stream_id, result) out, until ("stop",) or the pipe closes."""
     try:
-        os.nice(10)                       # below the filters, the server and the physics loop
+        os.nice(15)                       # below the filters (10), the server and the physics loop
     except OSError:
         pass
     from sim.modelfile import model_from_dict
@@ -243,6 +261,7 @@ class Stream:
     model_dict: dict | None = None       # the base model (the advisor flies the estimate on it)
     advice: dict | None = None           # {"summary", "best", "t_s", "samples"} or {"error"}
     advice_due: float | None = 0.0       # monotonic time of the next advice (None: not now)
+    settled: bool = False                # ended, its last estimate and last advice in: nothing more will change
 
     def public(self, full: bool = False, since: float | None = None) -> dict:
         """The stream as the API answers it; ``full``: with its history and track (those after
@@ -251,7 +270,7 @@ class Stream:
              "base_model_id": self.base_model_id, "samples": self.samples, "t_s": self.last_t,
              "created_at": self.created_at, "ended_at": self.ended_at, "frozen": list(self.frozen),
              "filter_error": self.filter_error, "source": self.source, "session_id": self.session_id,
-             "advice": self.advice}
+             "advice": self.advice, "settled": self.settled}
         if self.estimate:
             d["estimate"] = {k: self.estimate[k] for k in ("t_s", "samples", "coefficients", "innovation")}
         if full:
@@ -284,7 +303,8 @@ class Stream:
                    first_t=d.get("first_t"), estimate=d.get("estimate"), history=d.get("history") or [],
                    track=d.get("track") or [], errors=d.get("errors") or [], filter_error=d.get("filter_error"),
                    frozen=d.get("frozen") or [], ended_at=d.get("ended_at"), source=d.get("source") or "websocket",
-                   session_id=d.get("session_id"), advice=d.get("advice"), advice_due=None)
+                   session_id=d.get("session_id"), advice=d.get("advice"), advice_due=None,
+                   settled=bool(d.get("settled", d.get("state") != "running")))
 
 
 class TelemetryHub:
@@ -482,11 +502,13 @@ class TelemetryHub:
         (after its listeners have had the last estimate: they hold it), and one last advice on
         the whole trial is queued."""
         est = st.estimate
+        st.settled = True
         if (est and est.get("t_s") is not None and not est.get("error") and st.samples >= ADVICE_MIN_SAMPLES
                 and st.model_dict is not None and self._advisor is not None):
             prior = {n: c["prior_std"] for n, c in est["coefficients"].items()}
             self._final_advice.append(("advise", st.id, st.model_dict, est["theta"], est["free"], prior,
                                        st.options.get("meas_std") or {}, str(st.path)))
+            st.settled = False                   # until its last advice is in
         st.model_dict = None
         self._save(st)
         self.streams.pop(st.id, None)
@@ -549,7 +571,7 @@ class TelemetryHub:
         else:                                    # an ended stream's last advice: into its record
             gone = self.get(sid)
             if gone is not None:
-                gone.advice = out
+                gone.advice, gone.settled = out, True
                 self._save(gone)
         self._advise_next()
 
