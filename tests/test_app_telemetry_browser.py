@@ -2,10 +2,12 @@
 executable_path): a simulated sea trial streams (ident.stream_client at --speed 20) while the
 identification page is open; the page follows the stream, its coefficient estimates change between
 two reads while samples arrive, their bands are drawn, and "freeze" stores a model that GET
-/api/models lists with the stream's provenance and that the page offers to fly."""
+/api/models lists with the stream's provenance and that the page offers to fly.  Issue 22: the
+page polls the stream with ?since= (only what is new) and not at all once it has settled."""
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import httpx
@@ -42,6 +44,8 @@ def test_live_view_shows_coefficients_moving_and_freezes_a_model(browser, srv, a
     page = browser.new_page(viewport={"width": 1500, "height": 1100})
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    polls = []
+    page.on("request", lambda r: polls.append(r.url) if "/api/telemetry/s-" in r.url and r.method == "GET" else None)
     page.goto(srv.url(f"/identify?token={INSTRUCTOR}"))
     page.wait_for_selector("#status.ok")
     out, failed = {}, []
@@ -93,4 +97,13 @@ def test_live_view_shows_coefficients_moving_and_freezes_a_model(browser, srv, a
     # at the end: the batch identification is offered
     wait_for(lambda: page.locator("#live-state").get_attribute("data-state") != "running", timeout=30)
     page.wait_for_selector("#live-batch:not([hidden])", timeout=10000)
+    # only what is new, and nothing once the stream has settled (its last estimate and advice in)
+    mine = [u for u in polls if f"/api/telemetry/{sid}" in u]
+    assert len(mine) >= 3 and all("since=" in u for u in mine[-3:]), mine[-5:]
+    wait_for(lambda: httpx.get(srv.url(f"/api/telemetry/{sid}"),
+                               headers={"Authorization": f"Bearer {INSTRUCTOR}"}).json()["settled"], timeout=120)
+    time.sleep(2.5)                                  # the page's next poll sees it settled
+    n = len(polls)
+    time.sleep(4.5)                                  # two more poll periods
+    assert len(polls) == n, polls[n:]
     assert not errors, errors

@@ -342,9 +342,35 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
             pass
 
 
+def _check_rows(rows_in: list, columns: tuple, last: float | None, room: int):
+    """Each row checked (ident.online.parse_sample) and the good ones as trial-file lines: run in
+    a thread (about 20-100 us a row: a message of 1000 rows on the event loop would hold it for
+    up to 0.1 s).  Returns (good rows, their lines, refusals (index, detail, time_s, field), full)."""
+    good, errs, full = [], [], False
+    for i, r in enumerate(rows_in):
+        if len(good) >= room:
+            full = True
+            break
+        try:
+            row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
+                               columns, last)
+        except SampleError as e:
+            t = r.get("time_s") if isinstance(r, dict) else None
+            try:
+                t = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
+            except OverflowError:
+                t = None
+            errs.append((i, f"sample refused: {e}", t if t is not None and math.isfinite(t) else None, e.field))
+            continue
+        good.append(row)
+        last = row["time_s"]
+    lines = "".join(",".join("" if r[c] is None else repr(r[c]) for c in columns) + "\n" for r in good)
+    return good, lines, errs, full
+
+
 async def _samples(hub, st, m, kind, error) -> None:
-    """A ``sample`` or ``samples`` message: each row checked (refused ones said, by index), the
-    good ones to the trial file and the filter."""
+    """A ``sample`` or ``samples`` message: each row checked off the event loop (refused ones
+    said, by index), the good ones to the trial file and the filter."""
     lim = hub.limits
     rows_in = [m] if kind == "sample" else m.get("rows")
     if not isinstance(rows_in, list):
@@ -353,27 +379,17 @@ async def _samples(hub, st, m, kind, error) -> None:
     if len(rows_in) > lim.max_rows_per_message:
         await error(f"samples: at most {lim.max_rows_per_message} rows a message, got {len(rows_in)}", field="rows")
         return
-    good, last = [], st.last_t
-    for i, r in enumerate(rows_in):
-        if st.samples + len(good) >= lim.max_samples:
-            await error(f"the stream has its {lim.max_samples} samples (the limit); end it and start another")
-            break
-        try:
-            row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
-                               st.columns, last)
-        except SampleError as e:
-            t = r.get("time_s") if isinstance(r, dict) else None
-            try:
-                t = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
-            except OverflowError:
-                t = None
-            t = t if t is not None and math.isfinite(t) else None
-            await error(f"sample refused: {e}", index=i, time_s=t, field=e.field)
-            continue
-        good.append(row)
-        last = row["time_s"]
+    room = max(0, lim.max_samples - st.samples)
+    good, lines, errs, full = await asyncio.to_thread(_check_rows, rows_in, st.columns, st.last_t, room)
+    for i, detail, t, fld in errs:
+        await error(detail, index=i, time_s=t, field=fld)
+    if full or (not room and rows_in):
+        await error(f"the stream has its {lim.max_samples} samples (the limit); end it and start another")
     if good:
-        hub.add(st, good)
+        if st.state != "running":
+            await error("the stream has ended")
+            return
+        hub.add(st, good, lines)
 
 
 async def _flush(out: asyncio.Queue):

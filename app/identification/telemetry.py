@@ -408,16 +408,18 @@ class TelemetryHub:
             if msg[0] == "end":
                 return
 
-    def add(self, st: Stream, rows: list) -> None:
-        """Append checked rows (ident.online.parse_sample) to the trial file and the filter."""
+    def add(self, st: Stream, rows: list, lines: str | None = None) -> None:
+        """Append checked rows (ident.online.parse_sample) to the trial file and the filter
+        (``lines``: the rows as the file's lines, when made already, off the event loop)."""
         cols = st.columns
-        lines = []
-        for r in rows:
-            lines.append(",".join("" if r[c] is None else repr(r[c]) for c in cols))
-            if r.get("x_m") is not None and (not st.track or r["time_s"] - st.track[-1][0] >= 1.0):
-                st.track.append((r["time_s"], r["x_m"], r["y_m"]))
-                del st.track[:-TRACK]
-        st._file.write("\n".join(lines) + "\n")
+        if lines is None:
+            lines = "".join(",".join("" if r[c] is None else repr(r[c]) for c in cols) + "\n" for r in rows)
+        if "x_m" in cols:
+            for r in rows:
+                if r.get("x_m") is not None and (not st.track or r["time_s"] - st.track[-1][0] >= 1.0):
+                    st.track.append((r["time_s"], r["x_m"], r["y_m"]))
+            del st.track[:-TRACK]
+        st._file.write(lines)
         st._file.flush()
         if st.first_t is None:
             st.first_t = rows[0]["time_s"]
