@@ -159,7 +159,7 @@ def test_history_is_capped_and_since_sends_only_what_is_new(client, monkeypatch)
         st = start(ws)
         sid = st["stream_id"]
         send_rows(ws, rows(600))                                  # 60 s: an estimate a second
-        wait(lambda: (hub.streams[sid].estimate or {}).get("t_s", 0) >= 55.0)
+        wait(lambda: ((hub.streams[sid].estimate or {}).get("t_s") or 0) >= 55.0)
         live = hub.streams[sid]
         assert len(live.history) == 25                            # the latest 25, no more
         assert all(set(h) == {"t_s", "coefficients"} for h in live.history)   # no covariance or theta kept

@@ -145,7 +145,8 @@ MIGRATIONS: list[tuple[str, str]] = [
             trial_id     TEXT NOT NULL,
             created_at   REAL NOT NULL,
             state        TEXT NOT NULL,          -- running | ended | broken
-            record_json  TEXT NOT NULL
+            public_json  TEXT NOT NULL,          -- what GET /api/telemetry lists (small)
+            record_json  TEXT NOT NULL           -- the rest: last estimate whole, history, track, options
         );
         CREATE INDEX telemetry_streams_created ON telemetry_streams (created_at);
     """),

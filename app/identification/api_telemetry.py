@@ -25,7 +25,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from ident.online import SampleError, check_columns, parse_sample
+from ident.online import SampleError, check_columns
 from ident.options import StreamOptions, options_error_text
 
 from ..core.auth import Role, require_any, require_instructor
@@ -306,13 +306,16 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
                         await out.put({"type": "started", "stream_id": st.id, "trial_id": st.trial_id,
                                        "columns": list(st.columns)})
                     continue
-                if st.state != "running":
+                if st.state != "running" or st.ending:
                     await error("the stream has ended")
                     continue
                 if kind in ("sample", "samples"):
                     await _samples(hub, st, m, kind, error)
                 elif kind == "end":
                     hub.end(st, "ended")
+                    t_end = time.monotonic() + 60.0          # every sample sent is in the trial (bounded wait)
+                    while not st.closed.is_set() and time.monotonic() < t_end:
+                        await asyncio.sleep(0.02)
                     await out.put({"type": "ended", "stream_id": st.id, "trial_id": st.trial_id,
                                    "samples": st.samples})
                     await _drain(st, out, timeout=30.0)
@@ -342,35 +345,9 @@ async def telemetry_socket(websocket: WebSocket, token: str | None = None):
             pass
 
 
-def _check_rows(rows_in: list, columns: tuple, last: float | None, room: int):
-    """Each row checked (ident.online.parse_sample) and the good ones as trial-file lines: run in
-    a thread (about 20-100 us a row: a message of 1000 rows on the event loop would hold it for
-    up to 0.1 s).  Returns (good rows, their lines, refusals (index, detail, time_s, field), full)."""
-    good, errs, full = [], [], False
-    for i, r in enumerate(rows_in):
-        if len(good) >= room:
-            full = True
-            break
-        try:
-            row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
-                               columns, last)
-        except SampleError as e:
-            t = r.get("time_s") if isinstance(r, dict) else None
-            try:
-                t = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
-            except OverflowError:
-                t = None
-            errs.append((i, f"sample refused: {e}", t if t is not None and math.isfinite(t) else None, e.field))
-            continue
-        good.append(row)
-        last = row["time_s"]
-    lines = "".join(",".join("" if r[c] is None else repr(r[c]) for c in columns) + "\n" for r in good)
-    return good, lines, errs, full
-
-
 async def _samples(hub, st, m, kind, error) -> None:
-    """A ``sample`` or ``samples`` message: each row checked off the event loop (refused ones
-    said, by index), the good ones to the trial file and the filter."""
+    """A ``sample`` or ``samples`` message: its rows to the stream's process, which checks them
+    (off the event loop: refused ones come back as errors naming them, by index)."""
     lim = hub.limits
     rows_in = [m] if kind == "sample" else m.get("rows")
     if not isinstance(rows_in, list):
@@ -379,17 +356,8 @@ async def _samples(hub, st, m, kind, error) -> None:
     if len(rows_in) > lim.max_rows_per_message:
         await error(f"samples: at most {lim.max_rows_per_message} rows a message, got {len(rows_in)}", field="rows")
         return
-    room = max(0, lim.max_samples - st.samples)
-    good, lines, errs, full = await asyncio.to_thread(_check_rows, rows_in, st.columns, st.last_t, room)
-    for i, detail, t, fld in errs:
-        await error(detail, index=i, time_s=t, field=fld)
-    if full or (not room and rows_in):
-        await error(f"the stream has its {lim.max_samples} samples (the limit); end it and start another")
-    if good:
-        if st.state != "running":
-            await error("the stream has ended")
-            return
-        hub.add(st, good, lines)
+    if rows_in:
+        hub.add(st, rows_in)
 
 
 async def _flush(out: asyncio.Queue):

@@ -87,25 +87,61 @@ class TelemetryLimits:
                                          # a stream sent at 100x real time costs 2 messages a second, not 100
 
 
+def check_rows(rows_in: list, columns: tuple, last: float | None, room: int):
+    """Each row checked (ident.online.parse_sample) and the good ones as trial-file lines.
+    Returns (good rows, their lines, refusals [(index, detail, time_s, field)], full: the
+    samples' limit was reached in this message)."""
+    from ident.online import SampleError, parse_sample
+    good, errs, full = [], [], False
+    for i, r in enumerate(rows_in):
+        if len(good) >= room:
+            full = True
+            break
+        try:
+            row = parse_sample({k: v for k, v in r.items() if k != "type"} if isinstance(r, dict) else r,
+                               columns, last)
+        except SampleError as e:
+            t = r.get("time_s") if isinstance(r, dict) else None
+            try:
+                t = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
+            except OverflowError:
+                t = None
+            errs.append((i, f"sample refused: {e}", t if t is not None and math.isfinite(t) else None, e.field))
+            continue
+        good.append(row)
+        last = row["time_s"]
+    lines = "".join(",".join("" if r[c] is None else repr(r[c]) for c in columns) + "\n" for r in good)
+    return good, lines, errs, full
+
+
 def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: str,
-                  interval_s: float = 0.0) -> None:
-    """The stream's filter process: rows in, estimates out, until ("end",).  An estimate is due
-    every ESTIMATE_EVERY_S of stream time and sent at most every ``interval_s`` of wall time: one
-    that is due waits for the interval (and goes with the next rows, or when no rows come in it)."""
+                  interval_s: float = 0.0, max_samples: int = 10**9) -> None:
+    """The stream's process: the samples as they came in (("rows", rows)), checked here (about
+    20-100 us a row: not on the server's event loop), ("accepted", lines, n, first_t, last_t,
+    track points) and ("refused", [(index, detail, time_s, field)]) back -- the server writes
+    the lines to the trial file -- then the filter on the good ones, estimates out; ("end",) ->
+    ("flushed",) (every accepted row has been said), the last estimate, ("done",).  An estimate
+    is due every ESTIMATE_EVERY_S of stream time and sent at most every ``interval_s`` of wall
+    time: one that is due waits for the interval (and goes with the next rows, or when no rows
+    come in it).  A filter that cannot start: said once, the samples are still checked."""
     try:
         os.nice(10)                       # below the server and the physics loop: a stream sent at 100x
     except OSError:                       # real time takes a core, the training sessions come first
         pass
     from sim.modelfile import model_from_dict
     from ident.online import OnlineIdentifier
+    columns = tuple(columns)
     try:
         oi = OnlineIdentifier(model_from_dict(model_dict), options, columns, name=name)
     except Exception as e:  # noqa: BLE001 - said to the client, the stream goes on without a filter
+        oi = None
         conn.send(("error", f"the filter cannot start: {e}"))
-        conn.send(("done",))
-        return
-    conn.send(("estimate", oi.estimate()))
+        conn.send(("estimate", {"t_s": None, "samples": 0, "coefficients": {}, "innovation": {},
+                                "error": str(e)}))
+    else:
+        conn.send(("estimate", oi.estimate()))
     last, sent_at, due = None, time.monotonic(), False
+    n, t_last, t_track = 0, None, None
 
     def send_due():
         nonlocal sent_at, due
@@ -121,8 +157,26 @@ def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: st
         except (EOFError, OSError):
             return
         if msg[0] == "rows":
+            good, lines, errs, full = check_rows(msg[1], columns, t_last, max_samples - n)
+            if errs:
+                conn.send(("refused", errs))
+            if full:
+                conn.send(("full", max_samples))
+            if not good:
+                continue
+            track = []
+            if "x_m" in columns:
+                for r in good:
+                    if r["x_m"] is not None and (t_track is None or r["time_s"] - t_track >= 1.0):
+                        t_track = r["time_s"]
+                        track.append((r["time_s"], r["x_m"], r["y_m"]))
+            n += len(good)
+            t_last = good[-1]["time_s"]
+            conn.send(("accepted", lines, len(good), good[0]["time_s"], t_last, track))
+            if oi is None:
+                continue
             had_error = oi.error
-            for row in msg[1]:
+            for row in good:
                 oi.add(row)
                 if oi.t is not None and (last is None or oi.t - last >= ESTIMATE_EVERY_S):
                     last, due = oi.t, True
@@ -131,8 +185,10 @@ def filter_worker(conn, model_dict: dict, options: dict, columns: list, name: st
             if oi.error and not had_error:
                 conn.send(("error", oi.error))
         elif msg[0] == "end":
-            oi.finish()
-            conn.send(("estimate", oi.estimate()))
+            conn.send(("flushed",))
+            if oi is not None:
+                oi.finish()
+                conn.send(("estimate", oi.estimate()))
             conn.send(("done",))
             return
 
@@ -262,6 +318,9 @@ class Stream:
     advice: dict | None = None           # {"summary", "best", "t_s", "samples"} or {"error"}
     advice_due: float | None = 0.0       # monotonic time of the next advice (None: not now)
     settled: bool = False                # ended, its last estimate and last advice in: nothing more will change
+    ending: bool = False                 # end() asked: no more samples; the trial closes when flushed
+    end_state: str | None = None
+    closed: threading.Event = field(default_factory=threading.Event)   # the trial is complete
 
     def public(self, full: bool = False, since: float | None = None) -> dict:
         """The stream as the API answers it; ``full``: with its history and track (those after
@@ -318,18 +377,19 @@ class TelemetryHub:
         self._advising: str | None = None
         self._final_advice: list = []    # advice requests of ended streams (gone from memory), in order
         self._closed = False
+        self._gone = False               # shut down: the store may be closed
         self.recordings = None           # app.training.recordings.Recordings: sessions as sources
 
     # -- what lasts: the store's telemetry_streams ------------------------------------------------
     def _save(self, st: Stream, insert: bool = False) -> None:
-        rec = json.dumps(st.record())
+        rec, pub = json.dumps(st.record()), json.dumps(st.public())
         with self.store.transaction() as db:
             if insert:
-                db.execute("INSERT INTO telemetry_streams (id, trial_id, created_at, state, record_json) "
-                           "VALUES (?,?,?,?,?)", (st.id, st.trial_id, st.created_at, st.state, rec))
+                db.execute("INSERT INTO telemetry_streams (id, trial_id, created_at, state, public_json, record_json) "
+                           "VALUES (?,?,?,?,?,?)", (st.id, st.trial_id, st.created_at, st.state, pub, rec))
             else:
-                db.execute("UPDATE telemetry_streams SET state = ?, record_json = ? WHERE id = ?",
-                           (st.state, rec, st.id))
+                db.execute("UPDATE telemetry_streams SET state = ?, public_json = ?, record_json = ? WHERE id = ?",
+                           (st.state, pub, rec, st.id))
 
     def get(self, stream_id: str) -> Stream | None:
         """A stream: the running ones (and those ending) from memory, the others from the store."""
@@ -345,10 +405,10 @@ class TelemetryHub:
     def page(self, limit: int, offset: int) -> list[dict]:
         """Newest first: the streams' public fields (live ones from memory)."""
         out = []
-        for r in self.store.query("SELECT id, record_json FROM telemetry_streams ORDER BY created_at DESC, id "
+        for r in self.store.query("SELECT id, public_json FROM telemetry_streams ORDER BY created_at DESC, id "
                                   "LIMIT ? OFFSET ?", (limit, offset)):
             st = self.streams.get(r["id"])
-            out.append(st.public() if st is not None else Stream.from_record(json.loads(r["record_json"])).public())
+            out.append(st.public() if st is not None else json.loads(r["public_json"]))
         return out
 
     def running(self) -> int:
@@ -378,7 +438,8 @@ class TelemetryHub:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=filter_worker, daemon=True,
-                           args=(child, model_dict, options, list(columns), name, self.limits.estimate_interval_s))
+                           args=(child, model_dict, options, list(columns), name, self.limits.estimate_interval_s,
+                                 self.limits.max_samples))
         proc.start()
         child.close()
         q: queue.Queue = queue.Queue()
@@ -408,30 +469,32 @@ class TelemetryHub:
             if msg[0] == "end":
                 return
 
-    def add(self, st: Stream, rows: list, lines: str | None = None) -> None:
-        """Append checked rows (ident.online.parse_sample) to the trial file and the filter
-        (``lines``: the rows as the file's lines, when made already, off the event loop)."""
-        cols = st.columns
-        if lines is None:
-            lines = "".join(",".join("" if r[c] is None else repr(r[c]) for c in cols) + "\n" for r in rows)
-        if "x_m" in cols:
-            for r in rows:
-                if r.get("x_m") is not None and (not st.track or r["time_s"] - st.track[-1][0] >= 1.0):
-                    st.track.append((r["time_s"], r["x_m"], r["y_m"]))
-            del st.track[:-TRACK]
-        st._file.write(lines)
-        st._file.flush()
-        if st.first_t is None:
-            st.first_t = rows[0]["time_s"]
-        st.samples += len(rows)
-        st.last_t = rows[-1]["time_s"]
+    def add(self, st: Stream, rows: list) -> None:
+        """Samples as they came (dicts of trial-log columns, unchecked) to the stream's process,
+        which checks them: the accepted ones come back as the trial file's lines (``_filed``),
+        the refused ones as errors naming them (to the stream's listeners and ``errors``)."""
+        if st.ending or st.id not in self._procs:
+            return
         self._procs[st.id][2].put(("rows", rows))
 
     def end(self, st: Stream, state: str = "ended") -> None:
-        """Close the trial (fsynced; its row completed) and let the filter finish."""
+        """No more samples; the process says when every accepted one is in the trial file
+        (``flushed``), then the trial is closed (fsynced; its row completed: ``_close``) and the
+        filter gives its last estimate.  ``st.closed`` is set once the trial is complete."""
+        if st.state != "running" or st.ending:
+            return
+        st.ending, st.end_state = True, state
+        if st.session_id is not None and self.recordings is not None:
+            self.recordings.untap(st.session_id, st.id)
+        if st.id in self._procs:
+            self._procs[st.id][2].put(("end",))
+        else:
+            self._close(st)
+
+    def _close(self, st: Stream) -> None:
         if st.state != "running":
             return
-        st.state, st.ended_at = state, time.time()
+        st.state, st.ended_at = st.end_state or "broken", time.time()
         try:
             st._file.flush()
             os.fsync(st._file.fileno())
@@ -445,16 +508,14 @@ class TelemetryHub:
             db.execute("UPDATE trials SET rows = ?, duration_s = ?, size_bytes = ?, channels_json = ?, "
                        "meta_json = ? WHERE id = ?",
                        (st.samples, (st.last_t - st.first_t) if st.samples else 0.0, st.path.stat().st_size,
-                        json.dumps(channels), json.dumps(self._meta(st.id, st.source, state)), st.trial_id))
-        if st.session_id is not None and self.recordings is not None:
-            self.recordings.untap(st.session_id, st.id)
+                        json.dumps(channels), json.dumps(self._meta(st.id, st.source, st.state)), st.trial_id))
         self._save(st)
-        if st.id in self._procs:
-            self._procs[st.id][2].put(("end",))
+        st.closed.set()
 
     def _reader(self, st: Stream, conn, proc, loop) -> None:
-        """The stream's thread reading its filter's pipe: the estimates are unpickled and their
-        messages to the clients made (JSON text) here, off the event loop, which only files them."""
+        """The stream's thread reading its process's pipe: the messages are unpickled and the
+        estimates' JSON text for the clients made here, off the event loop, which only files
+        them (``_filed``; directly, under the lock, while the hub shuts down)."""
         while True:
             try:
                 msg = conn.recv()
@@ -470,19 +531,51 @@ class TelemetryHub:
                     proc.terminate()
                     proc.join(timeout=2.0)
                 conn.close()
-            try:
-                loop.call_soon_threadsafe(self._filed, st, msg)
-            except RuntimeError:                 # the loop has closed (shutdown)
-                return
+            if self._closed:
+                with self._lock:
+                    self._filed(st, msg, sync=True)
+            else:
+                try:
+                    loop.call_soon_threadsafe(self._filed, st, msg)
+                except RuntimeError:             # the loop has closed
+                    with self._lock:
+                        self._filed(st, msg, sync=True)
             if msg[0] == "done":
                 return
 
-    def _filed(self, st: Stream, msg) -> None:
-        """On the event loop: a message of a stream's filter (made by _reader)."""
-        if self._closed:
-            return
+    def _filed(self, st: Stream, msg, sync: bool = False) -> None:
+        """A message of a stream's process (made by _reader), on the event loop."""
+        if (self._closed and not sync) or self._gone:
+            return                               # shutdown: the readers file directly; after it, nothing
         kind = msg[0]
-        if kind == "estimate":
+        if kind == "accepted":
+            _, lines, n, t0, t1, track = msg
+            if st._file.closed:
+                return
+            st._file.write(lines)
+            st._file.flush()
+            if st.first_t is None:
+                st.first_t = t0
+            st.samples += n
+            st.last_t = t1
+            if track:
+                st.track.extend(track)
+                del st.track[:-TRACK]
+        elif kind == "refused":
+            for i, detail, t, fld in msg[1]:
+                st.errors.append(f"{detail} (index {i}, time_s {t})")
+                self._tell(st, {"type": "error", "detail": detail, "index": i, "time_s": t, "field": fld})
+            del st.errors[:-100]
+        elif kind == "full":
+            text = f"the stream has its {msg[1]} samples (the limit); end it and start another"
+            if not st.errors or st.errors[-1] != text:
+                st.errors.append(text)
+            self._tell(st, {"type": "error", "detail": text})
+            if st.session_id is not None:
+                self.end(st, "ended")
+        elif kind == "flushed":
+            self._close(st)
+        elif kind == "estimate":
             st.estimate = msg[1]
             if msg[2] is not None:
                 st.history.append(msg[2])
@@ -493,11 +586,13 @@ class TelemetryHub:
             self._tell(st, {"type": "error", "detail": f"the filter stopped: {msg[1]}"})
         elif kind == "done":
             self._procs.pop(st.id, None)
-            if st.state == "running":            # the filter died under a running stream
+            if st.state == "running":            # the process died under a running stream
                 st.filter_error = st.filter_error or "the filter process ended"
-                self.end(st, "broken")
+                st.end_state = st.end_state or "broken"
+                self._close(st)
             self._evict(st)
-        self._advise_next()
+        if not sync:
+            self._advise_next()
 
     def _evict(self, st: Stream) -> None:
         """The filter is done: the stream's record goes to the store, the stream leaves memory
@@ -558,6 +653,9 @@ class TelemetryHub:
         st.advice_due = None
 
     def _advice_readable(self, conn, loop) -> None:
+        if self._gone:
+            loop.remove_reader(conn.fileno())
+            return
         try:
             _, sid, out = conn.recv()
         except (EOFError, OSError, ValueError):
@@ -601,23 +699,7 @@ class TelemetryHub:
         if rows is None:
             self.end(st, "ended")
             return
-        from ident.online import SampleError, parse_sample
-        good, last = [], st.last_t
-        for r in rows:
-            if st.samples + len(good) >= self.limits.max_samples:
-                st.errors.append(f"the stream reached its {self.limits.max_samples} samples (the limit)")
-                self.end(st, "ended")
-                break
-            try:
-                row = parse_sample(session_row(r), st.columns, last)
-            except SampleError as e:
-                st.errors.append(f"session row at t={r[0]:.2f} s refused: {e}")
-                del st.errors[:-100]
-                continue
-            good.append(row)
-            last = row["time_s"]
-        if good:
-            self.add(st, good)
+        self.add(st, [session_row(r) for r in rows])      # checked by the stream's process
 
     # -- after a crash ------------------------------------------------------------------------
     def close_unfinished(self) -> int:
@@ -660,9 +742,15 @@ class TelemetryHub:
             t = self.store.one("SELECT rows FROM trials WHERE id = ?", (r["trial_id"],))
             rec.update(state="broken", samples=t["rows"] if t else rec.get("samples", 0),
                        filter_error=rec.get("filter_error") or "the server stopped during the stream")
+            pub = {k: rec.get(k) for k in ("stream_id", "trial_id", "name", "state", "base_model_id", "samples",
+                                           "t_s", "created_at", "ended_at", "frozen", "filter_error", "source",
+                                           "session_id", "advice", "settled")}
+            pub["settled"] = True
+            if rec.get("estimate"):
+                pub["estimate"] = {k: rec["estimate"].get(k) for k in ("t_s", "samples", "coefficients", "innovation")}
             with self.store.transaction() as db:
-                db.execute("UPDATE telemetry_streams SET state = 'broken', record_json = ? WHERE id = ?",
-                           (json.dumps(rec), r["id"]))
+                db.execute("UPDATE telemetry_streams SET state = 'broken', public_json = ?, record_json = ? "
+                           "WHERE id = ?", (json.dumps(pub), json.dumps(rec), r["id"]))
         return n
 
     def _tell(self, st: Stream, msg: dict) -> None:
@@ -673,17 +761,31 @@ class TelemetryHub:
                 pass
 
     def shutdown(self) -> None:
-        self._closed = True
-        for st in list(self.streams.values()):
-            if st.state == "running":
-                try:
-                    self.end(st, "broken")
-                except Exception:  # noqa: BLE001
-                    log.exception("stream %s not closed cleanly", st.id)
+        """Running streams end "broken": their processes' last accepted rows are filed (by their
+        reader threads, directly: the event loop is here) and their trials closed, within 5 s."""
+        with self._lock:
+            self._closed = True
+        running = [st for st in self.streams.values() if st.state == "running"]
+        for st in running:
+            try:
+                self.end(st, "broken")
+            except Exception:  # noqa: BLE001
+                log.exception("stream %s not closed cleanly", st.id)
+        t_end = time.monotonic() + 5.0
+        for st in running:
+            st.closed.wait(max(0.0, t_end - time.monotonic()))
+            with self._lock:
+                if st.state == "running":
+                    try:
+                        self._close(st)
+                    except Exception:  # noqa: BLE001
+                        log.exception("stream %s not closed cleanly", st.id)
         for proc, conn, q, _ in list(self._procs.values()):
             proc.join(timeout=2.0)
             if proc.is_alive():
                 proc.terminate()
+        with self._lock:
+            self._gone = True
         if self._advisor is not None:
             proc, conn = self._advisor
             try:
