@@ -379,6 +379,16 @@ async def page_poller(srv, stop: asyncio.Event, stats: dict):
             await asyncio.sleep(1.0)
 
 
+def cpu_s(pid: int) -> float | None:
+    """A process's CPU time so far (user + system) [s]."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            parts = f.read().rsplit(")", 1)[1].split()
+        return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: int, baseline_s: float = 45.0) -> dict:
     from bench.bench_load import client as steer_client
     from bench.bench_telemetry import long_trial, rows_of
@@ -387,6 +397,7 @@ def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: in
     labels: dict[int, str] = {}
     lat: list[tuple[float, float]] = []                 # (time since start, latency s)
     fds: list[tuple[float, int]] = []
+    cpu: list[tuple[float, float]] = []                 # (time, the server process's CPU seconds)
     with tempfile.TemporaryDirectory(prefix="acv-soak-tm-") as d:
         srv = start_server(Path(d) / "data", viser=False,
                            extra_args=("--max-sessions", str(max(n_clients + 10, 20))))
@@ -424,6 +435,9 @@ def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: in
                         fds.append((time.monotonic() - t0, len(os.listdir(f"/proc/{root}/fd"))))
                     except OSError:
                         pass
+                    c = cpu_s(root)
+                    if c is not None:
+                        cpu.append((time.monotonic() - t0, c))
                     await asyncio.sleep(SAMPLE_S)
                 stop.set()
                 await asyncio.gather(*tasks, return_exceptions=True)
@@ -437,7 +451,7 @@ def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: in
                                    timeout=30).headers.get("X-Total-Count", "0"))
         finally:
             srv.stop()
-    return {"samples": samples, "labels": labels, "lat": lat, "fds": fds, "minutes": minutes,
+    return {"samples": samples, "labels": labels, "lat": lat, "fds": fds, "cpu": cpu, "minutes": minutes,
             "warmup_min": warmup_min, "clients": n_clients, "pages": n_pages, "streams": streamer.n,
             "stream_samples": streamer.samples, "stream_errors": streamer.errors, "estimates": streamer.estimates,
             "poll": stats, "health": health, "alive": alive, "listed": listed, "trial_rows": len(rows),
@@ -474,6 +488,10 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
     all_l = np.array([v for _, v in lat]) * 1e3
     p99_ok = bool(minutes) and all(p99 < 60.0 for _, _, p99, _ in minutes)
     ok &= p99_ok
+    def cpu_share(t_a, t_b):
+        pts = [(t, c) for t, c in r["cpu"] if t_a <= t <= t_b]
+        return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0]) if len(pts) >= 2 else float("nan")
+    cpu_base, cpu_streams = cpu_share(0.0, b), cpu_share(b, 1e9)
     fd_w = [n for t, n in r["fds"] if t <= warm][-1:] or [float("nan")]
     fd_max = max((n for t, n in r["fds"] if t > warm), default=float("nan"))
     text = "\n".join([
@@ -495,7 +513,8 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
         f"the pollers made {r['poll']['requests']} requests, {r['poll']['bytes'] / 2**20:.1f} MiB in all "
         f"({r['poll']['bytes'] / max(r['poll']['requests'], 1) / 1024:.1f} KiB each), {len(r['poll']['errors'])} "
         f"errors; the server's open files {fd_w[0]} at the end of the warm-up, at most {fd_max} after; "
-        f"tick lateness p99 {r['health']['loop']['lateness_ms']['p99']:.2f} ms (last window).",
+        f"tick lateness p99 {r['health']['loop']['lateness_ms']['p99']:.2f} ms (last window); the server "
+        f"process's CPU {100 * cpu_base:.0f} % of a core without streams, {100 * cpu_streams:.0f} % with them.",
         "", *rows, "",
         "| minute of the streams | command to state p50 [ms] | p99 [ms] | commands |", "|---:|---:|---:|---:|",
         *[f"| {k + 1} | {p50:.1f} | {p99:.1f} | {n} |" for k, p50, p99, n in minutes]])
