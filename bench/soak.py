@@ -467,7 +467,7 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
     long_lived = [p for p in first & last if all(p in s for _, s in samples)]
     rows = ["| process | RSS at start [MB] | at end of warm-up [MB] | max after warm-up [MB] | at end [MB] | growth |",
             "|---|---:|---:|---:|---:|---:|"]
-    ok = True
+    ok, server_growth = True, float("nan")
     for p in sorted(long_lived, key=lambda p: (p != root, p)):
         series = [(t, s[p]) for t, s in samples]
         at_w = [m for t, m in series if t <= warm][-1]
@@ -475,6 +475,7 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
         growth = (max(after) - at_w) / at_w if after else float("nan")
         if p == root:
             ok &= growth <= 0.10
+            server_growth = growth
         rows.append(f"| {labels[p]} | {series[0][1]:.1f} | {at_w:.1f} | {max(after):.1f} | {series[-1][1]:.1f} "
                     f"| {100 * growth:+.1f} % |")
     b = r["baseline_s"]
@@ -487,6 +488,7 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
             minutes.append((k, float(np.percentile(L, 50)), float(np.percentile(L, 99)), len(L)))
     all_l = np.array([v for _, v in lat]) * 1e3
     p99_ok = bool(minutes) and all(p99 < 60.0 for _, _, p99, _ in minutes)
+    mem_ok = ok
     ok &= p99_ok
     def cpu_share(t_a, t_b):
         pts = [(t, c) for t, c in r["cpu"] if t_a <= t <= t_b]
@@ -502,9 +504,9 @@ def summarise_telemetry(r: dict) -> tuple[str, bool]:
         f"{r['minutes']:g} min, warm-up {r['warmup_min']:g} min, memory of every process of the server's "
         f"tree every {SAMPLE_S:g} s.",
         "",
-        f"Result: **{'holds' if ok else 'does not hold'}**: server memory "
-        f"{'within' if ok or p99_ok else 'see table;'} +10 % after the warm-up; command-to-state p99 "
-        f"{'under' if p99_ok else 'NOT under'} 60 ms in every minute of the streams (overall p50 "
+        f"Result: server memory **{'within' if mem_ok else 'NOT within'} +10 %** after the warm-up "
+        f"(its largest sample {100 * server_growth:+.1f} %); command-to-state p99 "
+        f"**{'under' if p99_ok else 'NOT under'} 60 ms** in every minute of the streams (overall p50 "
         f"{np.percentile(all_l, 50):.1f} ms, p99 {np.percentile(all_l, 99):.1f} ms, {len(all_l)} commands; "
         f"the baseline without streams p50 {np.percentile(base, 50) if len(base) else float('nan'):.1f} ms, p99 "
         f"{np.percentile(base, 99) if len(base) else float('nan'):.1f} ms); "

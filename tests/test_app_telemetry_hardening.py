@@ -56,9 +56,10 @@ def make_app(data_dir: Path, **limits) -> FastAPI:
     return app
 
 
-@pytest.fixture()
-def client(tmp_path):
-    with TestClient(make_app(tmp_path, estimate_interval_s=0.0)) as c:
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    """One app for the file (its streams' processes are the cost): the tests set its limits."""
+    with TestClient(make_app(tmp_path_factory.mktemp("telemetry-hardening"), estimate_interval_s=0.0)) as c:
         yield c
 
 
@@ -137,18 +138,19 @@ def test_ended_streams_leave_memory_and_are_served_from_the_store(client):
 
 
 def test_the_list_is_paged(client):
-    ids = []
-    for k in range(3):
+    for k in range(3 - len(client.get("/api/telemetry", headers=HDR).json())):      # (the test above made 3)
         with client.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
-            ids.append(start(ws, f"p{k}")["stream_id"])
+            start(ws, f"p{k}")
             send_rows(ws, rows(20))
             finish(ws)
-    r = client.get("/api/telemetry?limit=2", headers=HDR)
-    assert r.status_code == 200 and r.headers["X-Total-Count"] == "3"
-    assert [s["stream_id"] for s in r.json()] == ids[::-1][:2]
-    assert 'rel="next"' in r.headers["Link"] and "offset=2" in r.headers["Link"]
-    r2 = client.get("/api/telemetry?limit=2&offset=2", headers=HDR)
-    assert [s["stream_id"] for s in r2.json()] == ids[:1] and "Link" not in r2.headers
+    every = [s["stream_id"] for s in client.get("/api/telemetry", headers=HDR).json()]
+    n = len(every)
+    r = client.get(f"/api/telemetry?limit={n - 1}", headers=HDR)
+    assert r.status_code == 200 and r.headers["X-Total-Count"] == str(n)
+    assert [s["stream_id"] for s in r.json()] == every[:n - 1]
+    assert 'rel="next"' in r.headers["Link"] and f"offset={n - 1}" in r.headers["Link"]
+    r2 = client.get(f"/api/telemetry?limit={n - 1}&offset={n - 1}", headers=HDR)
+    assert [s["stream_id"] for s in r2.json()] == every[n - 1:] and "Link" not in r2.headers
     assert client.get("/api/telemetry?limit=0", headers=HDR).status_code == 422
 
 
@@ -177,23 +179,23 @@ def test_history_is_capped_and_since_sends_only_what_is_new(client, monkeypatch)
 
 
 # -- item 5 ---------------------------------------------------------------------------------------
-def test_estimates_are_capped_in_wall_clock_time(tmp_path):
+def test_estimates_are_capped_in_wall_clock_time(client, monkeypatch):
     """120 s of stream time sent as fast as the rate limit allows: an estimate every second of
     stream time would be 120 messages; at most one per estimate_interval_s of wall time (and the
     last one) reach the client."""
-    with TestClient(make_app(tmp_path, estimate_interval_s=0.5)) as c:
-        with c.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
-            start(ws)
-            t0 = time.monotonic()
-            send_rows(ws, rows(1200), batch=100)
-            msgs = finish(ws)
-            elapsed = time.monotonic() - t0
+    monkeypatch.setattr(client.app.state.telemetry.limits, "estimate_interval_s", 0.5)
+    with client.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
+        start(ws)
+        t0 = time.monotonic()
+        send_rows(ws, rows(1200), batch=100)
+        msgs = finish(ws)
+        elapsed = time.monotonic() - t0
     est = [m for m in msgs if m["type"] == "estimate"]
     assert est and est[-1]["t_s"] == pytest.approx(119.9)         # the last one is always sent
     assert len(est) <= elapsed / 0.5 + 3, (len(est), elapsed)
 
 
-def test_a_server_stall_does_not_close_a_logger_within_the_rate(tmp_path, monkeypatch):
+def test_a_server_stall_does_not_close_a_logger_within_the_rate(client, monkeypatch):
     """A logger at 8 messages/s against a limit of 10/s (bursts of 20) that does not wait for
     "started": the server takes 3 s more than usual to start the stream (its filter process on a
     busy machine), so 24 samples wait at the socket.  Counted by when they came, the logger is
@@ -207,23 +209,24 @@ def test_a_server_stall_does_not_close_a_logger_within_the_rate(tmp_path, monkey
         return await start_stream(*a, **kw)
 
     monkeypatch.setattr(api_telemetry, "_start", slow_start)
-    with TestClient(make_app(tmp_path, estimate_interval_s=0.5, max_messages_per_s=10.0)) as c:
-        with c.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
-            ws.send_text(json.dumps({"type": "start", "name": "eager", "options": OPTIONS, "columns": COLUMNS}))
-            send_rows(ws, rows(400), batch=8, pause=1 / 8)
-            msgs = finish(ws)
-        ended = [m for m in msgs if m["type"] == "ended"]
-        assert ended and ended[0]["samples"] == 400, msgs[-3:]
-        # and a logger far above the rate is still closed
-        monkeypatch.setattr(api_telemetry, "_start", start_stream)
-        with c.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
-            start(ws)
-            with pytest.raises(WebSocketDisconnect) as e:
-                for k in range(200):
-                    ws.send_text(json.dumps({"type": "sample", **rows(1, t0=k)[0]}))
-                while True:
-                    ws.receive_json()
-            assert e.value.code == 1008
+    monkeypatch.setattr(client.app.state.telemetry.limits, "max_messages_per_s", 10.0)
+    monkeypatch.setattr(client.app.state.telemetry.limits, "estimate_interval_s", 0.5)
+    with client.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
+        ws.send_text(json.dumps({"type": "start", "name": "eager", "options": OPTIONS, "columns": COLUMNS}))
+        send_rows(ws, rows(400), batch=8, pause=1 / 8)
+        msgs = finish(ws)
+    ended = [m for m in msgs if m["type"] == "ended"]
+    assert ended and ended[0]["samples"] == 400, msgs[-3:]
+    # and a logger far above the rate is still closed
+    monkeypatch.setattr(api_telemetry, "_start", start_stream)
+    with client.websocket_connect(f"/ws/telemetry?token={INSTRUCTOR}") as ws:
+        start(ws)
+        with pytest.raises(WebSocketDisconnect) as e:
+            for k in range(200):
+                ws.send_text(json.dumps({"type": "sample", **rows(1, t0=k)[0]}))
+            while True:
+                ws.receive_json()
+        assert e.value.code == 1008
 
 
 # -- item 6 ---------------------------------------------------------------------------------------

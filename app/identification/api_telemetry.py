@@ -140,6 +140,7 @@ def end_stream(stream_id: str, request: Request, role: Role = Depends(require_in
     st = _stream(request, stream_id)
     if st.state == "running":
         hub_of(request.app).end(st, "ended")
+        st.closed.wait(30.0)             # (a worker thread) until its process has filed the last samples
     return st.public()
 
 
