@@ -6,6 +6,8 @@ two reads while samples arrive, their bands are drawn, and "freeze" stores a mod
 page polls the stream with ?since= (only what is new) and not at all once it has settled."""
 from __future__ import annotations
 
+import json
+
 import threading
 import time
 from pathlib import Path
@@ -13,7 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import CHROMIUM, wait_for
+from conftest import CHROMIUM, wait_for, wait_js
 from servers import INSTRUCTOR, running_server
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -61,21 +63,22 @@ def test_live_view_shows_coefficients_moving_and_freezes_a_model(browser, srv, a
     th.start()
     try:
         # the page follows the running stream on its own (the newest running one)
-        page.wait_for_function("document.querySelectorAll('#live-coef tr[data-coef]').length === 6", timeout=60000)
+        wait_js(page, "document.querySelectorAll('#live-coef tr[data-coef]').length === 6", timeout=60,
+                what="six coefficient rows")
         assert page.locator("#live-state").get_attribute("data-state") == "running"
         first = values(page)
         assert set(first) == set(FREE)
-        page.wait_for_function("""(first) => [...document.querySelectorAll('#live-coef tr[data-coef]')]
-            .some((tr) => Number(tr.querySelector('td.value').dataset.value) !== first[tr.dataset.coef])""",
-                               arg=first, timeout=30000)
+        wait_js(page, f"""[...document.querySelectorAll('#live-coef tr[data-coef]')]
+            .some((tr) => Number(tr.querySelector('td.value').dataset.value) !== {json.dumps(first)}[tr.dataset.coef])""",
+                timeout=30, what="an estimate moving")
         second = values(page)
         moved = [n for n in FREE if second[n] != first[n]]
         assert moved, (first, second)
         streams = httpx.get(srv.url("/api/telemetry"), headers={"Authorization": f"Bearer {INSTRUCTOR}"}).json()
         assert streams[0]["state"] == "running"             # moved while samples arrived
         # each coefficient's band and estimate are drawn, and its status in the report's words
-        page.wait_for_function("document.querySelectorAll('#live-coef svg.spark polygon.band').length === 6",
-                               timeout=30000)
+        wait_js(page, "document.querySelectorAll('#live-coef svg.spark polygon.band').length === 6",
+                timeout=30, what="six bands drawn")
         statuses = page.locator("#live-coef td.cstatus").all_inner_texts()
         assert set(statuses) <= {"identified", "in combination", "not identified"}, statuses
         assert page.locator("#live-innovation tr[data-channel]").count() >= 4
