@@ -93,6 +93,17 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def memory_snapshot(root: int, labels: dict) -> dict[int, float]:
+    """RSS [MB] of every process of the server's tree now; names new ones in ``labels``."""
+    snap = {}
+    for p in process_tree(root):
+        m = rss_mb(p)
+        if m is not None:
+            snap[p] = m
+            labels.setdefault(p, label(p, root))
+    return snap
+
+
 def label(pid: int, root: int) -> str:
     if pid == root:
         return "server (uvicorn, FastAPI, viser)"
@@ -215,13 +226,7 @@ def run(minutes: float, warmup_min: float, n_clients: int, exercise: str | None 
             async def sampler():
                 t0 = time.monotonic()
                 while time.monotonic() < t_end:
-                    snap = {}
-                    for p in process_tree(root):
-                        m = rss_mb(p)
-                        if m is not None:
-                            snap[p] = m
-                            labels.setdefault(p, label(p, root))
-                    samples.append((time.monotonic() - t0, snap))
+                    samples.append((time.monotonic() - t0, memory_snapshot(root, labels)))
                     await asyncio.sleep(SAMPLE_S)
                 stop.set()
 
@@ -424,13 +429,7 @@ def run_telemetry(minutes: float, warmup_min: float, n_clients: int, n_pages: in
                          for i, s in enumerate(sessions)]
                 tasks += [asyncio.create_task(page_poller(srv, stop, stats)) for _ in range(n_pages)]
                 while time.monotonic() < t_end:
-                    snap = {}
-                    for p in process_tree(root):
-                        m = rss_mb(p)
-                        if m is not None:
-                            snap[p] = m
-                            labels.setdefault(p, label(p, root))
-                    samples.append((time.monotonic() - t0, snap))
+                    samples.append((time.monotonic() - t0, memory_snapshot(root, labels)))
                     try:
                         fds.append((time.monotonic() - t0, len(os.listdir(f"/proc/{root}/fd"))))
                     except OSError:
